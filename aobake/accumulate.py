@@ -1,0 +1,302 @@
+"""Generating, tracing and accumulating the rays of every baked texel, chunk by chunk.
+
+Per texel the bake draws ``samples`` cosine-distributed directions about the shading normal,
+split into ``R`` replicates, each an independently Owen-scrambled Sobol' set (``sample.py``).
+A replicate's unoccluded fraction is an unbiased estimate of the accessibility
+A = (1/pi) int V(w) (n.w) dw; their mean is the texel's AO and their spread its standard
+error, which stays honest for low-discrepancy points (docs/accuracy.md).
+
+Rays whose answer is already known are not traced:
+
+* a direction below the triangle's geometric plane (possible when the shading normal tilts
+  away from it) would enter the surface: it counts as occluded;
+* when the whole scene's bounding box lies on or below the texel's geometric plane, nothing
+  can block a ray leaving it: those rays count as open.
+
+Chunks of texels run on a thread pool; each chunk's ray generation and accumulation are
+numba kernels and its trace an Embree call, all of which release the GIL. A texel's rays
+depend only on the seed and the texel's index, so the result is the same for any thread
+count or chunk size.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._jit import njit
+from .sample import (cosine_hemisphere, hash32, hash_combine, orthonormal_basis, scramble_seeds,
+                     scrambled_sobol2_seeded)
+
+# Rays per chunk: large enough to amortise a Python round trip and an Embree call, small
+# enough (about 7 MB of rays) that memory stays flat at any resolution.
+RAYS_PER_CHUNK = 1 << 18
+
+# Wächter & Binder 2019, "A Fast and Robust Method for Avoiding Self-Intersection" (Ray
+# Tracing Gems, ch. 6): move the origin along the geometric normal by a fixed number of
+# float32 ulps, or by a fixed absolute step near the origin where ulps vanish. The constants
+# are theirs, in the local frame of ``trace.LocalFrame`` where coordinates are at most ~1.
+_ORIGIN = 1.0 / 32.0
+_FLOAT_SCALE = 1.0 / 65536.0
+_INT_SCALE = 256.0
+
+# E[w] for w cosine-distributed about n is (2/3) n: the control variate of the bent normal.
+_MEAN_COSINE_DIRECTION = 2.0 / 3.0
+
+
+@dataclass
+class TexelBake:
+    """Per-texel results, aligned with ``TexelSet.index``.
+
+    ao : (k,) float32 in [0, 1].  error : (k,) float32 >= 0, standard error of ``ao``.
+    bent : (k, 3) float32 unit vectors, or None when not asked for.
+    """
+
+    ao: np.ndarray
+    error: np.ndarray
+    bent: np.ndarray | None
+    rays_traced: int = 0
+    rays_known: int = 0
+    timings: dict = field(default_factory=dict)
+
+
+@dataclass
+class RayScene:
+    """Everything the ray kernels need, in the tracer's local frame.
+
+    positions : (n, 3) float64.  faces : (m, 3) int64.  normals : (n, 3) float64 unit.
+    face_normals : (m, 3) float64 unit geometric normals, zero for degenerate faces.
+    box_lo, box_hi : (3,) float64 scene bounds.  tmax : float, inf for unlimited.
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    face_normals: np.ndarray
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    tmax: float
+
+
+def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *, samples: int,
+                replicates: int, seed: int, want_bent: bool, threads: int, progress=None) -> TexelBake:
+    """Bake AO, its standard error and (optionally) the bent normal of every texel.
+
+    texel_index : (k,) int64 linear texel index (drives the per-texel scrambling).
+    texel_face : (k,) int64.  texel_bary : (k, 3) float64.
+    progress : callable(done, total) or None, called from this thread.
+    """
+    k = len(texel_index)
+    ao = np.empty(k, np.float32)
+    err = np.empty(k, np.float32)
+    bent = np.empty((k, 3), np.float32) if want_bent else None
+    chunk = max(1, RAYS_PER_CHUNK // samples)
+    bounds = [(lo, min(k, lo + chunk)) for lo in range(0, k, chunk)]
+    seed32 = hash32(seed & 0xFFFFFFFF) ^ hash32((seed >> 32) & 0xFFFFFFFF)
+    box = np.concatenate([scene.box_lo, scene.box_hi])
+
+    def run(lo: int, hi: int):
+        t0 = time.perf_counter()
+        c = hi - lo
+        cap = c * samples
+        origins = np.empty((cap, 3), np.float32)
+        dirs = np.empty((cap, 3), np.float32)
+        ray_tex = np.empty(cap, np.int32)
+        ray_rep = np.empty(cap, np.int32)
+        n_rep = np.zeros((c, replicates), np.int32)
+        open_rep = np.zeros((c, replicates), np.int32)
+        open_dir = np.zeros((c, 3), np.float64)
+        occ_dir = np.zeros((c, 3), np.float64)
+        shading = np.empty((c, 3), np.float64)
+        n = _generate(texel_index[lo:hi], texel_face[lo:hi], texel_bary[lo:hi], scene.positions, scene.faces,
+                      scene.normals, scene.face_normals, box, samples, replicates, seed32, want_bent,
+                      origins, dirs, ray_tex, ray_rep, n_rep, open_rep, open_dir, occ_dir, shading)
+        t1 = time.perf_counter()
+        occluded = tracer.occluded(origins[:n], dirs[:n], scene.tmax) if n else np.zeros(0, bool)
+        t2 = time.perf_counter()
+        _accumulate(occluded, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir)
+        _finalize(n_rep, open_rep, open_dir, occ_dir, shading, want_bent, ao[lo:hi], err[lo:hi],
+                  bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
+        t3 = time.perf_counter()
+        return c, n, c * samples - n, t1 - t0, t2 - t1, t3 - t2
+
+    stats = np.zeros(5)
+    done = 0
+    pool = cf.ThreadPoolExecutor(max_workers=max(1, threads))
+    try:
+        futures = [pool.submit(run, lo, hi) for lo, hi in bounds]
+        for fut in cf.as_completed(futures):
+            c, *rest = fut.result()
+            stats += rest
+            done += c
+            if progress is not None:
+                progress(done, k)
+    finally:
+        # On Ctrl-C: drop the chunks not started yet; running ones end within a chunk.
+        pool.shutdown(wait=True, cancel_futures=True)
+    return TexelBake(ao, err, bent, rays_traced=int(stats[0]), rays_known=int(stats[1]),
+                     timings={"generate_thread_s": stats[2], "embree_thread_s": stats[3],
+                              "accumulate_thread_s": stats[4]})
+
+
+@njit
+def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, face_normals, box,
+              samples, replicates, seed32, want_bent, origins, dirs, ray_tex, ray_rep,
+              n_rep, open_rep, open_dir, occ_dir, shading):
+    """Write the rays that must be traced; count the ones whose answer is known.
+
+    Returns the number of rays written to ``origins``/``dirs``.
+    """
+    bits = np.empty(3, np.float32)
+    ibits = bits.view(np.int32)
+    w = 0
+    for k in range(texel_index.shape[0]):
+        f = texel_face[k]
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        b0, b1, b2 = texel_bary[k, 0], texel_bary[k, 1], texel_bary[k, 2]
+        px = b0 * positions[i0, 0] + b1 * positions[i1, 0] + b2 * positions[i2, 0]
+        py = b0 * positions[i0, 1] + b1 * positions[i1, 1] + b2 * positions[i2, 1]
+        pz = b0 * positions[i0, 2] + b1 * positions[i1, 2] + b2 * positions[i2, 2]
+        gx, gy, gz = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
+        sx = b0 * normals[i0, 0] + b1 * normals[i1, 0] + b2 * normals[i2, 0]
+        sy = b0 * normals[i0, 1] + b1 * normals[i1, 1] + b2 * normals[i2, 1]
+        sz = b0 * normals[i0, 2] + b1 * normals[i1, 2] + b2 * normals[i2, 2]
+        sl = math.sqrt(sx * sx + sy * sy + sz * sz)
+        g_ok = gx != 0.0 or gy != 0.0 or gz != 0.0
+        if sl > 1e-12 and math.isfinite(sl):
+            sx, sy, sz = sx / sl, sy / sl, sz / sl
+        elif g_ok:
+            sx, sy, sz = gx, gy, gz
+        else:
+            sx, sy, sz = normals[i0, 0], normals[i0, 1], normals[i0, 2]
+        if not g_ok:
+            gx, gy, gz = sx, sy, sz
+        elif gx * sx + gy * sy + gz * sz < 0.0:
+            # Winding disagrees with the normals: the side the normals face is the outside.
+            gx, gy, gz = -gx, -gy, -gz
+        shading[k, 0], shading[k, 1], shading[k, 2] = sx, sy, sz
+
+        # Nothing above the geometric plane => every ray that leaves the surface is open.
+        top = -np.inf
+        for cx in (box[0], box[3]):
+            for cy in (box[1], box[4]):
+                for cz in (box[2], box[5]):
+                    top = max(top, (cx - px) * gx + (cy - py) * gy + (cz - pz) * gz)
+        known_open = top <= 0.0
+
+        # Origin: the point in float32, pushed off the surface along the geometric normal.
+        bits[0], bits[1], bits[2] = px, py, pz
+        g = (gx, gy, gz)
+        for a in range(3):
+            of = np.int32(_INT_SCALE * g[a])
+            ibits[a] += -of if bits[a] < 0 else of
+        ox = px + _FLOAT_SCALE * gx if abs(px) < _ORIGIN else bits[0]
+        oy = py + _FLOAT_SCALE * gy if abs(py) < _ORIGIN else bits[1]
+        oz = pz + _FLOAT_SCALE * gz if abs(pz) < _ORIGIN else bits[2]
+
+        tx, ty, tz, bx, by, bz = orthonormal_basis(sx, sy, sz)
+        t = texel_index[k]
+        texel_seed = hash_combine(hash_combine(seed32, t & 0xFFFFFFFF), (t >> 32) & 0xFFFFFFFF)
+        for r in range(replicates):
+            # Replicate r takes samples r, r + R, r + 2R, ...: points 0, 1, 2, ... of its set.
+            count = (samples - r + replicates - 1) // replicates
+            n_rep[k, r] = count
+            s_index, s_x, s_y = scramble_seeds(hash_combine(texel_seed, r))
+            for i in range(count):
+                u1, u2 = scrambled_sobol2_seeded(i, s_index, s_x, s_y)
+                lx, ly, lz = cosine_hemisphere(u1, u2)
+                dx = lx * tx + ly * bx + lz * sx
+                dy = lx * ty + ly * by + lz * sy
+                dz = lx * tz + ly * bz + lz * sz
+                if dx * gx + dy * gy + dz * gz <= 0.0:
+                    if want_bent:
+                        occ_dir[k, 0] += dx
+                        occ_dir[k, 1] += dy
+                        occ_dir[k, 2] += dz
+                elif known_open:
+                    open_rep[k, r] += 1
+                    if want_bent:
+                        open_dir[k, 0] += dx
+                        open_dir[k, 1] += dy
+                        open_dir[k, 2] += dz
+                else:
+                    origins[w, 0], origins[w, 1], origins[w, 2] = ox, oy, oz
+                    dirs[w, 0], dirs[w, 1], dirs[w, 2] = dx, dy, dz
+                    ray_tex[w] = k
+                    ray_rep[w] = r
+                    w += 1
+    return w
+
+
+@njit
+def _accumulate(occluded, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir):
+    for w in range(occluded.shape[0]):
+        k = ray_tex[w]
+        if occluded[w]:
+            if want_bent:
+                occ_dir[k, 0] += dirs[w, 0]
+                occ_dir[k, 1] += dirs[w, 1]
+                occ_dir[k, 2] += dirs[w, 2]
+        else:
+            open_rep[k, ray_rep[w]] += 1
+            if want_bent:
+                open_dir[k, 0] += dirs[w, 0]
+                open_dir[k, 1] += dirs[w, 1]
+                open_dir[k, 2] += dirs[w, 2]
+
+
+@njit
+def _finalize(n_rep, open_rep, open_dir, occ_dir, shading, want_bent, ao, err, bent):
+    """Per texel: AO = pooled open fraction; error from the replicate means; bent normal.
+
+    The bent normal estimates E[V w] (then normalised) with whichever of two unbiased
+    estimators has less variance here: the mean of the open directions when most rays are
+    blocked, or the control variate (2/3) n - mean of the blocked directions when most are
+    open, which is exact for an unoccluded texel.
+    """
+    reps = n_rep.shape[1]
+    for k in range(n_rep.shape[0]):
+        total = 0
+        opened = 0
+        for r in range(reps):
+            total += n_rep[k, r]
+            opened += open_rep[k, r]
+        a = opened / total
+        ao[k] = a
+        if reps >= 2:
+            mean = 0.0
+            for r in range(reps):
+                mean += open_rep[k, r] / n_rep[k, r]
+            mean /= reps
+            ss = 0.0
+            for r in range(reps):
+                d = open_rep[k, r] / n_rep[k, r] - mean
+                ss += d * d
+            err[k] = math.sqrt(ss / (reps * (reps - 1)))
+        else:
+            # One replicate cannot show its own spread: report the Bernoulli worst case.
+            err[k] = 0.5 / math.sqrt(total)
+        if not want_bent:
+            continue
+        sx, sy, sz = shading[k, 0], shading[k, 1], shading[k, 2]
+        if opened == 0 or opened == total:
+            bent[k, 0], bent[k, 1], bent[k, 2] = sx, sy, sz
+            continue
+        if 2 * opened >= total:
+            vx = _MEAN_COSINE_DIRECTION * sx - occ_dir[k, 0] / total
+            vy = _MEAN_COSINE_DIRECTION * sy - occ_dir[k, 1] / total
+            vz = _MEAN_COSINE_DIRECTION * sz - occ_dir[k, 2] / total
+        else:
+            vx, vy, vz = open_dir[k, 0] / total, open_dir[k, 1] / total, open_dir[k, 2] / total
+        length = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if not length > 1e-9:
+            vx, vy, vz = open_dir[k, 0] / total, open_dir[k, 1] / total, open_dir[k, 2] / total
+            length = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if length > 1e-12:
+            bent[k, 0], bent[k, 1], bent[k, 2] = vx / length, vy / length, vz / length
+        else:
+            bent[k, 0], bent[k, 1], bent[k, 2] = sx, sy, sz

@@ -1,0 +1,158 @@
+"""The command line: a thin click parser over ``aobake.bake()``.
+
+``aobake MESH [OPTIONS]`` bakes; later subcommands (``aobake convergence ...``) live beside it
+in the same group, and a first argument that is not a subcommand name is taken as the mesh
+of the default ``bake`` command.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+from pathlib import Path
+
+import click
+
+from .errors import AobakeError
+from .settings import MAP_NAMES
+
+
+class _DefaultGroup(click.Group):
+    """A group whose unknown first word is the MESH argument of its default command."""
+
+    default_command = "bake"
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and args[0] not in ("-h", "--help", "--version"):
+            args = [self.default_command, *args]
+        return super().parse_args(ctx, args)
+
+    def format_usage(self, ctx, formatter):
+        formatter.write_usage("aobake", "MESH [OPTIONS]  |  aobake COMMAND [ARGS]...")
+
+    def format_options(self, ctx, formatter):
+        # `aobake --help` shows the bake options too: baking is what most people came for.
+        command = self.commands[self.default_command]
+        with formatter.section("Bake options (aobake MESH ...)"):
+            formatter.write_dl([r for p in command.get_params(ctx) if (r := p.get_help_record(ctx))])
+        super().format_options(ctx, formatter)
+
+
+def _maps(ctx, param, value: str) -> tuple[str, ...]:
+    names = tuple(v.strip() for v in value.split(",") if v.strip())
+    bad = [n for n in names if n not in MAP_NAMES]
+    if bad or not names:
+        raise click.BadParameter(f"{', '.join(bad) or 'nothing'} is not a map; choose a comma list of {', '.join(MAP_NAMES)}")
+    return names
+
+
+def _padding(ctx, param, value: str) -> int | None:
+    if value == "full":
+        return None
+    try:
+        n = int(value)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise click.BadParameter(f"{value!r}: give a number of texels (0 or more) or 'full'")
+    return n
+
+
+@click.group(cls=_DefaultGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="aobake", prog_name="aobake")
+def main():
+    """Bake ambient occlusion and bent normals from a mesh's UV layout.
+
+    \b
+      aobake mesh.obj --res 2048            bake AO and bent normals beside the mesh
+      aobake bake --help                    every bake option
+    """
+
+
+@main.command(context_settings={"show_default": True})
+@click.argument("mesh", type=click.Path(dir_okay=True, path_type=Path))
+@click.option("--res", type=click.IntRange(1, 16384), default=2048, help="Texture width and height in texels.")
+@click.option("--samples", type=click.IntRange(min=1), default=64, help="Rays per texel.")
+@click.option("--maps", default="ao,bent", callback=_maps, help=f"Maps to compute and write: a comma list of {', '.join(MAP_NAMES)}.")
+@click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Ignore occluders farther than this, in scene units.  [default: unlimited]", show_default=False)
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
+@click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
+@click.option("--padding", default="8", callback=_padding, help="Texels of padding around charts, or 'full' to fill the background.")
+@click.option("--float32", is_flag=True, help="Write full-float EXRs instead of half floats.")
+@click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where to write the outputs.  [default: beside the mesh]", show_default=False)
+@click.option("-q", "--quiet", is_flag=True, help="No summary and no progress bar.")
+def bake(mesh: Path, res, samples, maps, max_distance, seed, threads, padding, float32, unwrap, out_dir, quiet):
+    """Bake MESH (OBJ, glTF/GLB, PLY, STL, OFF) into <stem>_ao.exr and <stem>_bent.exr.
+
+    Also writes <stem>_bake.json (counts, timings, estimated error) and, when the mesh is
+    unwrapped, <stem>_unwrapped.obj (or .glb) whose UVs the maps follow.
+    """
+    from .files import check_writable_dir
+    from .settings import BakeSettings
+
+    try:
+        settings = BakeSettings(res=res, samples=samples, maps=maps,
+                                max_distance=math.inf if max_distance is None else max_distance,
+                                seed=seed, threads=threads, padding=padding, float32=float32, unwrap=unwrap)
+        target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
+        with _terminate_as_interrupt():
+            result = _run_bake(mesh, settings, quiet)
+            result.save(target)
+    except AobakeError as exc:
+        _fail(exc)
+    if not quiet:
+        from .pipeline import summary
+
+        click.echo(summary(result.report), err=True)
+
+
+def _run_bake(mesh, settings, quiet):
+    from .pipeline import bake as run_bake
+
+    show_bar = not quiet and sys.stderr.isatty()
+    if not show_bar:
+        return run_bake(mesh, settings)
+    with click.progressbar(length=1, label="Tracing", file=sys.stderr) as bar:
+        def progress(done, total):
+            bar.length = total
+            bar.update(done - bar.pos)
+
+        return run_bake(mesh, settings, progress=progress)
+
+
+def _fail(exc: AobakeError):
+    click.echo(f"Error: {exc}", err=True)
+    sys.exit(exc.exit_code)
+
+
+class _terminate_as_interrupt:
+    """Turn SIGTERM into an exit with status 143 that still runs every cleanup handler."""
+
+    def __enter__(self):
+        def handler(signum, frame):
+            raise _Terminated()
+
+        try:
+            self._old = signal.signal(signal.SIGTERM, handler)
+        except ValueError:  # not the main thread (embedded use): leave signals alone
+            self._old = None
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+        if exc_type is _Terminated:
+            click.echo("aobake: terminated; no partial output was left", err=True)
+            sys.exit(143)
+        if exc_type is KeyboardInterrupt:
+            click.echo("aobake: interrupted; no partial output was left", err=True)
+            sys.exit(130)
+        return False
+
+
+class _Terminated(BaseException):
+    pass

@@ -1,0 +1,89 @@
+"""The mesh as the bake sees it, and the normal computations on it (numpy only)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class MeshData:
+    """A flattened triangle mesh with one UV and one normal per vertex.
+
+    positions : (n, 3) float64
+        Vertex positions, scene transforms applied.
+    faces : (m, 3) int64
+        Vertex indices per triangle. UV seams are duplicated vertices and stay so.
+    normals : (n, 3) float64
+        Unit shading normals (the file's, else smooth normals; see ``smooth_normals``).
+    uv : (n, 2) float64 or None
+        Texture coordinates, origin bottom-left, v up (trimesh's and OBJ's convention).
+    part : (m,) int32
+        Index of the scene part each face came from.
+    name : str
+        File stem (or a given name), used to name the outputs.
+    source : str or None
+        Path of the file it was loaded from.
+    warnings : dict of str to int
+        Counts of problems found and repaired while loading (see docs/robustness.md).
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    uv: np.ndarray | None
+    part: np.ndarray
+    name: str = "mesh"
+    source: str | None = None
+    normals_from_file: bool = False
+    warnings: dict = field(default_factory=dict)
+
+    @property
+    def face_count(self) -> int:
+        return len(self.faces)
+
+
+def face_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unnormalised geometric normals (v1 - v0) x (v2 - v0), (m, 3) float64, length 2 * area."""
+    tri = positions[faces]
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def smooth_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Angle-weighted vertex normals, shared by all vertices at the same position.
+
+    Vertices duplicated along UV seams get the same normal, so no seam shows in the bake.
+    Vertices whose faces are all degenerate get the normal (0, 0, 1) and are counted by the
+    caller through ``unit_or_zero``. Returns (n, 3) float64.
+    """
+    # Weld by exact position: UV seams duplicate vertices but not their positions.
+    _, weld = np.unique(positions, axis=0, return_inverse=True)
+    weld = weld.reshape(-1)
+    tri = positions[faces]
+    fn = unit_or_zero(face_normals(positions, faces))
+    weights = np.empty((len(faces), 3))
+    for k in range(3):
+        a = tri[:, (k + 1) % 3] - tri[:, k]
+        b = tri[:, (k + 2) % 3] - tri[:, k]
+        na = np.linalg.norm(a, axis=1)
+        nb = np.linalg.norm(b, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = np.einsum("ij,ij->i", a, b) / (na * nb)
+        weights[:, k] = np.arccos(np.clip(np.nan_to_num(c, nan=1.0), -1.0, 1.0))
+    acc = np.zeros((weld.max() + 1 if len(weld) else 0, 3))
+    for k in range(3):
+        np.add.at(acc, weld[faces[:, k]], fn * weights[:, k : k + 1])
+    n = unit_or_zero(acc)[weld]
+    n[~np.any(n != 0.0, axis=1)] = (0.0, 0.0, 1.0)
+    return n
+
+
+def unit_or_zero(v: np.ndarray) -> np.ndarray:
+    """Normalise rows of ``v`` (k, 3); rows that are zero, tiny or non-finite become zero."""
+    v = np.asarray(v, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        length = np.linalg.norm(v, axis=1, keepdims=True)
+        ok = np.isfinite(length) & (length > 1e-300)
+        out = np.where(ok, v / np.where(ok, length, 1.0), 0.0)
+    return out

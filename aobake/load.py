@@ -1,0 +1,133 @@
+"""Loading meshes from files (and writing unwrapped ones): the one module that uses trimesh.
+
+Scenes are flattened by hand, node by node, because trimesh's own flattening
+(``to_mesh``, ``force='mesh'``, ``util.concatenate``) repacks the UVs of multi-material files
+into a new atlas (docs/conventions: trimesh surprises 6 and 9). Everything is loaded with
+``process=False`` so UV seams, which are duplicated vertices, are never merged.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .geometry import MeshData, smooth_normals, unit_or_zero
+
+SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
+
+
+def load_mesh(path: str | os.PathLike) -> MeshData:
+    """Read ``path`` into a ``MeshData`` (scene transforms applied, seams kept).
+
+    Raises ``InputError`` with a one-line message for a missing, empty, unreadable or
+    unsupported file, and for a file that holds no triangles.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file; check the path")
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory; pass a mesh file ({', '.join(SUPPORTED_SUFFIXES)})")
+    suffix = path.suffix.lower()
+    if suffix not in SUPPORTED_SUFFIXES:
+        raise InputError(f"{path}: unsupported file type {suffix or '(none)'!r}; use one of {', '.join(SUPPORTED_SUFFIXES)}")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: file is empty; re-export the mesh")
+
+    import trimesh
+
+    try:
+        scene = trimesh.load_scene(str(path), process=False)
+    except Exception as exc:  # trimesh raises many unrelated types for corrupt files
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"{path}: cannot read as {suffix[1:].upper()} ({reason[:160]}); check that the file is complete") from exc
+    return _flatten(scene, path, trimesh)
+
+
+def mesh_from_trimesh(mesh, name: str = "mesh") -> MeshData:
+    """Convert an in-memory ``trimesh.Trimesh`` or ``trimesh.Scene`` to ``MeshData``."""
+    import trimesh
+
+    scene = mesh if isinstance(mesh, trimesh.Scene) else trimesh.Scene(mesh)
+    return _flatten(scene, Path(name), trimesh)
+
+
+def _flatten(scene, path: Path, trimesh) -> MeshData:
+    positions, faces, normals, uvs, parts = [], [], [], [], []
+    has_points = False
+    file_normals = True
+    offset = 0
+    for node in scene.graph.nodes_geometry:
+        transform, geom_name = scene.graph[node]
+        geom = scene.geometry[geom_name]
+        if not isinstance(geom, trimesh.Trimesh):
+            has_points = has_points or isinstance(geom, trimesh.PointCloud)
+            continue
+        if len(geom.faces) == 0:
+            continue
+        v = np.asarray(geom.vertices, dtype=np.float64)
+        f = np.asarray(geom.faces, dtype=np.int64)
+        m = np.asarray(transform, dtype=np.float64)
+        positions.append(v @ m[:3, :3].T + m[:3, 3])
+        # Normals recorded by the file sit in trimesh's cache (it would otherwise compute them
+        # lazily); they transform with the inverse transpose.
+        n = geom._cache.cache.get("vertex_normals") if hasattr(geom, "_cache") else None
+        if n is not None and len(n) == len(v):
+            normals.append(np.asarray(n, dtype=np.float64) @ np.linalg.inv(m[:3, :3]))
+        else:
+            normals.append(None)
+            file_normals = False
+        uv = getattr(geom.visual, "uv", None)
+        uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, dtype=np.float64))
+        faces.append(f + offset)
+        parts.append(np.full(len(f), len(parts), dtype=np.int32))
+        offset += len(v)
+    if not faces:
+        what = "a point cloud" if has_points else "no triangles"
+        raise InputError(f"{path}: holds {what}; aobake needs a triangle mesh")
+
+    positions = np.vstack(positions)
+    faces = np.vstack(faces)
+    warnings: dict[str, int] = {}
+    if file_normals:
+        normals = np.vstack(normals)
+        unit = unit_or_zero(normals)
+        bad = ~np.any(unit != 0.0, axis=1)
+        if bad.any():
+            warnings["bad_file_normals"] = int(bad.sum())
+            unit[bad] = smooth_normals(positions, faces)[bad]
+        normals = unit
+    else:
+        normals = smooth_normals(positions, faces)
+    uv = None if any(u is None for u in uvs) else np.vstack(uvs)
+    if uv is None and any(u is not None for u in uvs):
+        warnings["parts_without_uv"] = sum(u is None for u in uvs)
+    return MeshData(
+        positions=positions,
+        faces=faces,
+        normals=normals,
+        uv=uv,
+        part=np.concatenate(parts),
+        name=path.stem,
+        source=str(path),
+        normals_from_file=file_normals,
+        warnings=warnings,
+    )
+
+
+def export_mesh(mesh: MeshData, path: str | os.PathLike) -> None:
+    """Write ``mesh`` (positions, normals, UVs) as OBJ or GLB, atomically."""
+    import trimesh
+
+    from .files import atomic_path
+
+    path = Path(path)
+    visual = trimesh.visual.TextureVisuals(uv=mesh.uv) if mesh.uv is not None else None
+    tm = trimesh.Trimesh(mesh.positions, mesh.faces, vertex_normals=mesh.normals, visual=visual, process=False)
+    file_type = path.suffix.lower().lstrip(".")
+    data = tm.export(file_type=file_type, include_normals=True) if file_type == "obj" else tm.export(file_type=file_type)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data.encode() if isinstance(data, str) else data)

@@ -1,0 +1,262 @@
+"""The bake, stage by stage: load -> uv -> raster -> (sample, trace, accumulate) -> pad -> write.
+
+``bake()`` is the whole product as one call; the CLI only parses flags into it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError
+from .geometry import MeshData, face_normals, unit_or_zero
+from .settings import BakeSettings
+
+#: Value of background texels (neither baked nor padded): no occlusion, no direction.
+BACKGROUND_AO = 1.0
+
+
+@dataclass
+class BakeResult:
+    """What a bake produced.
+
+    images : dict
+        ``"ao"`` (H, W) float32, ``"bent"`` (H, W, 3) float32 unit vectors (object space),
+        ``"error"`` (H, W) float32 standard error of the AO; only the maps asked for.
+    mask : (H, W) bool
+        Texels baked from the surface (before padding).
+    filled : (H, W) bool
+        Texels holding data after padding.
+    error : (H, W) float32
+        Per-texel standard error of the AO (always computed: the report needs it).
+    report : dict
+        Counts, timings and error estimates (also written as ``<stem>_bake.json``).
+    """
+
+    images: dict
+    mask: np.ndarray
+    filled: np.ndarray
+    error: np.ndarray
+    report: dict
+    settings: BakeSettings
+    mesh: MeshData
+    unwrapped: bool = False
+    source_suffix: str = ".obj"
+    timings: dict = field(default_factory=dict)
+
+    def save(self, out_dir: str | os.PathLike | None = None, stem: str | None = None) -> dict[str, Path]:
+        """Write the maps asked for, the unwrapped mesh (if any) and ``<stem>_bake.json``.
+
+        Defaults: ``out_dir`` beside the source mesh (else the working directory), ``stem``
+        the mesh's file stem. Returns map name -> path written.
+        """
+        from .files import check_writable_dir
+        from .write import write_exr, write_json
+
+        if out_dir is None:
+            out_dir = Path(self.mesh.source).parent if self.mesh.source else Path.cwd()
+        out_dir = check_writable_dir(out_dir)
+        stem = stem or self.mesh.name
+        t0 = time.perf_counter()
+        attrs = {"aobake:version": __version__, "aobake:settings": _settings_json(self.settings)}
+        half = not self.settings.float32
+        paths: dict[str, Path] = {}
+        for name, img in self.images.items():
+            path = out_dir / f"{stem}_{name}.exr"
+            key = "RGB" if img.ndim == 3 else "Y"
+            write_exr(path, {key: img}, {**attrs, "aobake:map": name}, half=half)
+            paths[name] = path
+        if self.unwrapped:
+            from .load import export_mesh
+
+            suffix = ".glb" if self.source_suffix in (".gltf", ".glb") else ".obj"
+            path = out_dir / f"{stem}_unwrapped{suffix}"
+            export_mesh(self.mesh, path)
+            paths["mesh"] = path
+        self.timings["write"] = time.perf_counter() - t0
+        self.report["timings_s"]["write"] = round(self.timings["write"], 4)
+        self.report["outputs"] = {k: str(v) for k, v in paths.items()}
+        path = out_dir / f"{stem}_bake.json"
+        write_json(path, self.report)
+        paths["report"] = path
+        return paths
+
+
+def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs) -> BakeResult:
+    """Bake ambient occlusion and bent normals for a mesh.
+
+    mesh : path, ``trimesh.Trimesh``/``trimesh.Scene``, or ``MeshData``.
+    settings : a ``BakeSettings``; or pass its fields as keyword arguments
+        (``res=1024, samples=128, maps=("ao",)``...).
+    progress : callable(done_texels, total_texels) or None.
+
+    Raises ``AobakeError`` subclasses for bad input; returns a ``BakeResult`` (nothing is
+    written until ``result.save()``).
+    """
+    if settings is None:
+        settings = BakeSettings(**kwargs)
+    elif kwargs:
+        settings = dataclasses.replace(settings, **kwargs)
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+
+    t = time.perf_counter()
+    data, suffix = _as_mesh_data(mesh)
+    _check_finite(data)
+    timings["load"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    unwrapped = False
+    from .uv import needs_unwrap
+
+    if needs_unwrap(data, settings.unwrap):
+        from .uv import unwrap
+
+        pad = settings.padding if settings.padding is not None else 4
+        data = unwrap(data, settings.res, max(1, min(pad, 16)))
+        unwrapped = True
+    timings["uv"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    from .raster import rasterize
+
+    texels = rasterize(data.uv, data.faces, (settings.res, settings.res))
+    timings["raster"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    from .accumulate import RayScene, bake_texels
+    from .trace import LocalFrame, Tracer
+
+    frame = LocalFrame.fit(data.positions)
+    local = frame.to_local(data.positions)
+    fn = unit_or_zero(face_normals(local, data.faces))
+    degenerate_faces = int(np.count_nonzero(~np.any(fn != 0.0, axis=1)))
+    tracer = Tracer(local, data.faces)
+    scene = RayScene(local, data.faces, data.normals, fn, local.min(axis=0), local.max(axis=0),
+                     settings.max_distance * frame.scale)
+    timings["build"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    want_bent = "bent" in settings.maps
+    result = bake_texels(texels.index, texels.face, texels.bary, scene, tracer,
+                         samples=settings.samples, replicates=settings.replicate_count,
+                         seed=settings.seed, want_bent=want_bent, threads=settings.thread_count,
+                         progress=progress)
+    timings["trace"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    h = w = settings.res
+    mask = texels.mask()
+    images: dict[str, np.ndarray] = {}
+    error = np.zeros(h * w, np.float32)
+    error[texels.index] = result.error
+    error = error.reshape(h, w)
+    if "ao" in settings.maps:
+        ao = np.full(h * w, BACKGROUND_AO, np.float32)
+        ao[texels.index] = result.ao
+        images["ao"] = ao.reshape(h, w)
+    if want_bent:
+        bent = np.zeros((h * w, 3), np.float32)
+        bent[texels.index] = result.bent
+        images["bent"] = bent.reshape(h, w, 3)
+    if "error" in settings.maps:
+        images["error"] = error.copy()
+    from .dilate import pad
+
+    filled = pad(images, mask, settings.padding)
+    timings["pad"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_start
+
+    warnings = dict(data.warnings)
+    for key, value in (("overlapping_uv_texels", texels.overlapped),
+                       ("degenerate_uv_faces", texels.degenerate_uv_faces),
+                       ("faces_with_uv_outside_0_1", texels.outside_unit_faces),
+                       ("degenerate_faces", degenerate_faces)):
+        if value:
+            warnings[key] = value
+    report = _report(data, settings, texels.count, result, timings, warnings, unwrapped)
+    return BakeResult(images=images, mask=mask, filled=filled, error=error, report=report,
+                      settings=settings, mesh=data, unwrapped=unwrapped, source_suffix=suffix,
+                      timings=timings)
+
+
+def _as_mesh_data(mesh) -> tuple[MeshData, str]:
+    if isinstance(mesh, MeshData):
+        return mesh, ".obj"
+    if isinstance(mesh, (str, os.PathLike)):
+        from .load import load_mesh
+
+        return load_mesh(mesh), Path(mesh).suffix.lower()
+    from .load import mesh_from_trimesh
+
+    return mesh_from_trimesh(mesh), ".obj"
+
+
+def _check_finite(data: MeshData) -> None:
+    bad = ~np.isfinite(data.positions).all(axis=1)
+    if bad.any():
+        used = np.isin(np.arange(len(data.positions)), data.faces[np.any(bad[data.faces], axis=1)])
+        raise InputError(f"{data.source or data.name}: {int(bad.sum())} vertices have non-finite (NaN/inf) positions "
+                         f"({int(np.count_nonzero(used & bad))} used by faces); fix or remove them in the source file")
+
+
+def _settings_json(settings: BakeSettings) -> str:
+    import json
+
+    return json.dumps(settings.to_dict(), sort_keys=True)
+
+
+def _report(data: MeshData, settings: BakeSettings, texel_count: int, result, timings: dict,
+            warnings: dict, unwrapped: bool) -> dict:
+    se = result.error.astype(np.float64)
+    trace_s = timings["trace"]
+    return {
+        "aobake_version": __version__,
+        "input": data.source,
+        "triangles": int(data.face_count),
+        "vertices": int(len(data.positions)),
+        "unwrapped": unwrapped,
+        "resolution": [settings.res, settings.res],
+        "texels_baked": int(texel_count),
+        "samples_per_texel": settings.samples,
+        "replicates": settings.replicate_count,
+        "rays_traced": int(result.rays_traced),
+        "rays_known_without_tracing": int(result.rays_known),
+        "mrays_per_s": round(result.rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
+        "threads": settings.thread_count,
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+        "thread_seconds": {k: round(v, 4) for k, v in result.timings.items()},
+        "error": {
+            "ao_mean_standard_error": float(se.mean()) if len(se) else 0.0,
+            "ao_p95_standard_error": float(np.percentile(se, 95)) if len(se) else 0.0,
+            "ao_estimated_rmse": float(math.sqrt(np.mean(se * se))) if len(se) else 0.0,
+        },
+        "warnings": warnings,
+        "settings": settings.to_dict(),
+    }
+
+
+def summary(report: dict) -> str:
+    """A few human lines for stderr."""
+    t = report["timings_s"]
+    e = report["error"]
+    lines = [
+        f"aobake: {report['input']}: {report['triangles']:,} triangles, "
+        f"{report['texels_baked']:,} texels at {report['resolution'][0]}x{report['resolution'][1]}, "
+        f"{report['samples_per_texel']} samples",
+        f"  rays traced {report['rays_traced']:,} (+{report['rays_known_without_tracing']:,} known without tracing), "
+        f"{report['mrays_per_s']} Mrays/s on {report['threads']} threads",
+        "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
+        f"  AO error: estimated RMSE {e['ao_estimated_rmse']:.4f}, mean std. error {e['ao_mean_standard_error']:.4f}, "
+        f"95th percentile {e['ao_p95_standard_error']:.4f}",
+    ]
+    if report["warnings"]:
+        lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
+    return "\n".join(lines)

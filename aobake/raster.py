@@ -1,0 +1,252 @@
+"""Rasterising the UV layout: which surface point each texel bakes.
+
+Image convention (used everywhere in aobake): images are (H, W) arrays indexed [row, col];
+row 0 is the top of the image. The centre of texel (r, c) is at
+
+    u = (c + 0.5) / W,    v = 1 - (r + 0.5) / H
+
+so v = 1 is the top row, as DCC tools and OBJ UVs expect. In continuous texel coordinates
+x = u W - 0.5, y = (1 - v) H - 0.5 the centre of texel (r, c) is (x, y) = (c, r).
+
+Two passes:
+
+1. every texel whose centre lies inside a UV triangle takes that triangle (the lowest face
+   index wins where UVs overlap; such texels are counted) and the barycentrics of its centre;
+2. every texel still empty whose square a triangle partly covers (chart borders) takes the
+   nearest such triangle and the barycentrics of the nearest point of it, so bilinear
+   filtering never reads an unbaked texel.
+
+UVs outside [0, 1] wrap around (repeat addressing, as a renderer samples them by default).
+UV triangles of zero area are skipped and counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._jit import njit
+
+# Twice the signed area, in texel units, below which a UV triangle counts as degenerate.
+_MIN_AREA2 = 1e-12
+
+
+@dataclass
+class TexelSet:
+    """The texels to bake and where on the surface each one lies.
+
+    index : (k,) int64
+        Linear texel index r * W + c, ascending.
+    face : (k,) int64
+        Triangle each texel bakes.
+    bary : (k, 3) float64
+        Barycentric coordinates of the baked point in that triangle (sum 1, each >= 0).
+    shape : (H, W)
+    overlapped : int
+        Texels whose centre lies inside more than one UV triangle.
+    degenerate_uv_faces : int
+        Faces skipped because their UV triangle has no area.
+    outside_unit_faces : int
+        Faces with a UV outside [0, 1] (wrapped).
+    """
+
+    index: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    shape: tuple[int, int]
+    overlapped: int = 0
+    degenerate_uv_faces: int = 0
+    outside_unit_faces: int = 0
+
+    @property
+    def count(self) -> int:
+        return len(self.index)
+
+    def mask(self) -> np.ndarray:
+        """(H, W) bool: True where a texel is baked."""
+        m = np.zeros(self.shape[0] * self.shape[1], dtype=bool)
+        m[self.index] = True
+        return m.reshape(self.shape)
+
+
+def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int]) -> TexelSet:
+    """Find the texels covered by the UV triangles.
+
+    uv : (n, 2) float64, v up.   faces : (m, 3) int64.   shape : (H, W).
+    """
+    h, w = shape
+    corners = uv[faces]  # (m, 3, 2)
+    tri = np.empty_like(corners)
+    tri[..., 0] = corners[..., 0] * w - 0.5
+    tri[..., 1] = (1.0 - corners[..., 1]) * h - 0.5
+    finite = np.isfinite(tri).all(axis=(1, 2))
+    tri[~finite] = 0.0
+    outside = int(np.count_nonzero(finite & ((corners < 0.0) | (corners > 1.0)).any(axis=(1, 2))))
+    owner = np.full(h * w, -1, dtype=np.int64)
+    overlapped, degenerate = _inside_pass(tri, finite, h, w, owner)
+    inside = owner >= 0
+    dist = np.full(h * w, np.inf, dtype=np.float64)
+    _border_pass(tri, finite, h, w, owner, dist)
+    index = np.flatnonzero(owner >= 0)
+    face = owner[index]
+    bary = _barycentrics(tri, index, face, inside[index], (h, w))
+    return TexelSet(index, face, bary, (h, w), int(overlapped), int(degenerate), outside)
+
+
+@njit
+def _wrap(i, n):
+    i = i % n
+    return i + n if i < 0 else i
+
+
+@njit
+def _inside_pass(tri, finite, h, w, owner):
+    """Claim every texel whose centre is inside a triangle; first (lowest) face wins."""
+    overlapped = 0
+    degenerate = 0
+    strict = np.zeros(h * w, dtype=np.bool_)
+    for f in range(tri.shape[0]):
+        if not finite[f]:
+            degenerate += 1
+            continue
+        x0, y0 = tri[f, 0, 0], tri[f, 0, 1]
+        x1, y1 = tri[f, 1, 0], tri[f, 1, 1]
+        x2, y2 = tri[f, 2, 0], tri[f, 2, 1]
+        area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if abs(area2) < _MIN_AREA2:
+            degenerate += 1
+            continue
+        s = 1.0 if area2 > 0 else -1.0  # mirrored UVs have negative area
+        c_lo = int(np.ceil(min(x0, x1, x2)))
+        c_hi = int(np.floor(max(x0, x1, x2)))
+        r_lo = int(np.ceil(min(y0, y1, y2)))
+        r_hi = int(np.floor(max(y0, y1, y2)))
+        # A triangle larger than the texture covers every texel at most once per wrap.
+        c_hi = min(c_hi, c_lo + 4 * w)
+        r_hi = min(r_hi, r_lo + 4 * h)
+        tol = 1e-12 * abs(area2)
+        for r in range(r_lo, r_hi + 1):
+            for c in range(c_lo, c_hi + 1):
+                e0 = s * ((x2 - x1) * (r - y1) - (y2 - y1) * (c - x1))
+                e1 = s * ((x0 - x2) * (r - y2) - (y0 - y2) * (c - x2))
+                e2 = s * ((x1 - x0) * (r - y0) - (y1 - y0) * (c - x0))
+                if e0 < -tol or e1 < -tol or e2 < -tol:
+                    continue
+                t = _wrap(r, h) * w + _wrap(c, w)
+                is_strict = e0 > tol and e1 > tol and e2 > tol
+                if owner[t] < 0:
+                    owner[t] = f
+                    strict[t] = is_strict
+                elif owner[t] != f and is_strict and strict[t]:
+                    overlapped += 1
+    return overlapped, degenerate
+
+
+@njit
+def _point_segment(px, py, ax, ay, bx, by):
+    """Squared distance from p to segment ab and the parameter t of the nearest point."""
+    dx, dy = bx - ax, by - ay
+    ll = dx * dx + dy * dy
+    t = 0.0 if ll == 0.0 else ((px - ax) * dx + (py - ay) * dy) / ll
+    t = min(1.0, max(0.0, t))
+    qx, qy = ax + t * dx - px, ay + t * dy - py
+    return qx * qx + qy * qy, t
+
+
+@njit
+def _border_pass(tri, finite, h, w, owner, dist):
+    """Give every still-empty texel that a triangle partly covers to the nearest triangle.
+
+    Overlap of the texel square with the triangle is decided exactly with the separating
+    axis theorem (axes: the square's two and the triangle's three edge normals).
+    """
+    claimed = owner >= 0
+    for f in range(tri.shape[0]):
+        if not finite[f]:
+            continue
+        x0, y0 = tri[f, 0, 0], tri[f, 0, 1]
+        x1, y1 = tri[f, 1, 0], tri[f, 1, 1]
+        x2, y2 = tri[f, 2, 0], tri[f, 2, 1]
+        area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if abs(area2) < _MIN_AREA2:
+            continue
+        s = 1.0 if area2 > 0 else -1.0
+        c_lo = int(np.floor(min(x0, x1, x2) - 0.5))
+        c_hi = int(np.ceil(max(x0, x1, x2) + 0.5))
+        r_lo = int(np.floor(min(y0, y1, y2) - 0.5))
+        r_hi = int(np.ceil(max(y0, y1, y2) + 0.5))
+        c_hi = min(c_hi, c_lo + 4 * w)
+        r_hi = min(r_hi, r_lo + 4 * h)
+        xmin, xmax = min(x0, x1, x2), max(x0, x1, x2)
+        ymin, ymax = min(y0, y1, y2), max(y0, y1, y2)
+        for r in range(r_lo, r_hi + 1):
+            if r + 0.5 <= ymin or r - 0.5 >= ymax:
+                continue
+            for c in range(c_lo, c_hi + 1):
+                if c + 0.5 <= xmin or c - 0.5 >= xmax:
+                    continue
+                t = _wrap(r, h) * w + _wrap(c, w)
+                if claimed[t]:
+                    continue
+                # Edge functions are lengths times |edge|; the square's half-extent along the
+                # edge normal is 0.5 (|nx| + |ny|) in the same units.
+                sep = False
+                for k in range(3):
+                    ax, ay = tri[f, (k + 1) % 3, 0], tri[f, (k + 1) % 3, 1]
+                    bx, by = tri[f, (k + 2) % 3, 0], tri[f, (k + 2) % 3, 1]
+                    nx, ny = -(by - ay) * s, (bx - ax) * s  # inward normal
+                    e = nx * (c - ax) + ny * (r - ay)
+                    if e + 0.5 * (abs(nx) + abs(ny)) <= 0.0:
+                        sep = True
+                        break
+                if sep:
+                    continue
+                d = np.inf
+                for k in range(3):
+                    dk, _ = _point_segment(c, r, tri[f, k, 0], tri[f, k, 1], tri[f, (k + 1) % 3, 0], tri[f, (k + 1) % 3, 1])
+                    d = min(d, dk)
+                if d < dist[t]:
+                    dist[t] = d
+                    owner[t] = f
+
+
+def _barycentrics(tri, index, face, inside, shape):
+    out = np.empty((len(index), 3), dtype=np.float64)
+    _barycentrics_kernel(tri, index, face, inside, shape[1], shape[0], out)
+    return out
+
+
+@njit
+def _barycentrics_kernel(tri, index, face, inside, w, h, out):
+    """Barycentrics of each texel's centre (inside texels) or of its nearest triangle point."""
+    for i in range(index.shape[0]):
+        f = face[i]
+        px = float(index[i] % w)
+        py = float(index[i] // w)
+        x0, y0 = tri[f, 0, 0], tri[f, 0, 1]
+        x1, y1 = tri[f, 1, 0], tri[f, 1, 1]
+        x2, y2 = tri[f, 2, 0], tri[f, 2, 1]
+        # Wrapped UVs: move the centre into the copy of the texture the triangle lies in.
+        px += w * np.floor(((x0 + x1 + x2) / 3.0 - px) / w + 0.5)
+        py += h * np.floor(((y0 + y1 + y2) / 3.0 - py) / h + 0.5)
+        area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if inside[i]:
+            b0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) / area2
+            b1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) / area2
+            b0 = min(1.0, max(0.0, b0))
+            b1 = min(1.0 - b0, max(0.0, b1))
+            out[i, 0], out[i, 1], out[i, 2] = b0, b1, 1.0 - b0 - b1
+        else:
+            best = np.inf
+            for k in range(3):
+                a = k
+                b = (k + 1) % 3
+                d, t = _point_segment(px, py, tri[f, a, 0], tri[f, a, 1], tri[f, b, 0], tri[f, b, 1])
+                if d < best:
+                    best = d
+                    out[i, 0] = 0.0
+                    out[i, 1] = 0.0
+                    out[i, 2] = 0.0
+                    out[i, a] = 1.0 - t
+                    out[i, b] = t

@@ -1,0 +1,185 @@
+"""Sample points and hemisphere directions: pure maths, no meshes, no files.
+
+Per texel and replicate, the bake uses an Owen-scrambled 2-D Sobol' point set (hash-based
+nested uniform scrambling, Burley 2020, "Practical Hash-based Owen Scrambling", JCGT 9(4)),
+so the points keep their (0, m, 2)-net stratification while every texel and replicate gets an
+independent randomisation: no structured pattern across texels, and replicates that are
+independent, which is what the standard-error estimate needs. scipy's ``qmc.Sobol`` does the
+same job for one point set at a time, but the bake needs millions of differently scrambled
+sets inside a compiled loop, hence this small port.
+
+Directions are cosine-distributed around a normal (Malley's method over Shirley and Chiu's
+concentric disk map, which keeps the stratification of the points) and rotated into a
+tangent frame built with the branchless orthonormal basis of Duff et al. 2017, which is
+stable for every normal direction.
+
+All kernels are numba functions that also run as plain Python on scalars (``.py_func``).
+"""
+
+import math
+
+import numpy as np
+
+from ._jit import njit_inline
+
+_MASK32 = 0xFFFFFFFF
+
+
+@njit_inline
+def reverse_bits32(x):
+    """Reverse the 32 bits of ``x`` (an int holding an unsigned 32-bit value)."""
+    x = ((x >> 1) & 0x55555555) | ((x & 0x55555555) << 1)
+    x = ((x >> 2) & 0x33333333) | ((x & 0x33333333) << 2)
+    x = ((x >> 4) & 0x0F0F0F0F) | ((x & 0x0F0F0F0F) << 4)
+    x = ((x >> 8) & 0x00FF00FF) | ((x & 0x00FF00FF) << 8)
+    x = ((x >> 16) & 0x0000FFFF) | ((x & 0x0000FFFF) << 16)
+    return x & _MASK32
+
+
+@njit_inline
+def hash32(x):
+    """A 32-bit integer hash with good avalanche (the "lowbias32" hash of C. Wellons)."""
+    x &= _MASK32
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & _MASK32
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & _MASK32
+    x ^= x >> 16
+    return x
+
+
+@njit_inline
+def hash_combine(seed, v):
+    """Mix ``v`` into ``seed`` (both unsigned 32-bit values)."""
+    return hash32((seed ^ (v + 0x9E3779B9 + ((seed << 6) & _MASK32) + (seed >> 2))) & _MASK32)
+
+
+@njit_inline
+def laine_karras_permutation(x, seed):
+    """A bijection of 32-bit values in which each bit depends only on the bits below it.
+
+    Applied to bit-reversed values this is a nested uniform (Owen) scramble.
+    """
+    x = (x + seed) & _MASK32
+    x ^= (x * 0x6C50B47C) & _MASK32
+    x ^= (x * 0xB82F1E52) & _MASK32
+    x ^= (x * 0xC7AFE638) & _MASK32
+    x ^= (x * 0x8D22F6E6) & _MASK32
+    return x
+
+
+@njit_inline
+def owen_scramble(x, seed):
+    """Nested uniform scramble of the base-2 digits of ``x`` (Burley 2020, listing 3)."""
+    return reverse_bits32(laine_karras_permutation(reverse_bits32(x), seed))
+
+
+def _sobol_dim1_table() -> np.ndarray:
+    """XORs of the direction numbers of Sobol' dimension 2, one byte of the index at a time."""
+    v = [0x80000000]
+    for _ in range(31):
+        v.append(v[-1] ^ (v[-1] >> 1))
+    table = np.zeros((4, 256), dtype=np.int64)
+    for p in range(4):
+        for b in range(256):
+            x = 0
+            for bit in range(8):
+                if b >> bit & 1:
+                    x ^= v[8 * p + bit]
+            table[p, b] = x
+    return table
+
+
+_SOBOL_DIM1 = _sobol_dim1_table()
+
+
+@njit_inline
+def sobol_dim1(i):
+    """Second dimension of the Sobol' sequence (generator matrix: Pascal's triangle mod 2).
+
+    The sequence is linear over GF(2) in the index bits, so it is a XOR of four byte lookups.
+    """
+    t = _SOBOL_DIM1
+    return t[0, i & 255] ^ t[1, (i >> 8) & 255] ^ t[2, (i >> 16) & 255] ^ t[3, (i >> 24) & 255]
+
+
+@njit_inline
+def scramble_seeds(seed):
+    """The three 32-bit scrambling seeds (index shuffle, x, y) of one point set."""
+    return hash_combine(seed, 0x5EED), hash_combine(seed, 1), hash_combine(seed, 2)
+
+
+@njit_inline
+def scrambled_sobol2_seeded(i, seed_index, seed_x, seed_y):
+    """Point ``i`` of a shuffled, Owen-scrambled 2-D Sobol' set, as two floats in (0, 1).
+
+    Index shuffling makes any prefix of the set a random stratified subset, so sample
+    counts need not be powers of two. The seeds come from ``scramble_seeds``.
+    """
+    j = owen_scramble(i, seed_index)
+    x = owen_scramble(reverse_bits32(j), seed_x)
+    y = owen_scramble(sobol_dim1(j), seed_y)
+    # Cell centres of the 2^-32 grid: never exactly 0 or 1.
+    return (x + 0.5) * 2.3283064365386963e-10, (y + 0.5) * 2.3283064365386963e-10
+
+
+@njit_inline
+def scrambled_sobol2(i, seed):
+    """``scrambled_sobol2_seeded`` with the seeds derived from one 32-bit ``seed``."""
+    a, b, c = scramble_seeds(seed)
+    return scrambled_sobol2_seeded(i, a, b, c)
+
+
+@njit_inline
+def _sin_cos_quarter(x):
+    """sin(x), cos(x) for |x| <= pi/4 by Taylor polynomials (error below 2e-9).
+
+    libm's sin and cos cost more than the rest of a ray's generation together.
+    """
+    x2 = x * x
+    s = x * (1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362880.0)))))
+    c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0 + x2 * (1.0 / 40320.0 + x2 * (-1.0 / 3628800.0)))))
+    return s, c
+
+
+@njit_inline
+def concentric_disk(u1, u2):
+    """Shirley-Chiu map of the unit square onto the unit disk (area-preserving)."""
+    a = 2.0 * u1 - 1.0
+    b = 2.0 * u2 - 1.0
+    if a == 0.0 and b == 0.0:
+        return 0.0, 0.0
+    if abs(a) > abs(b):
+        s, c = _sin_cos_quarter((math.pi / 4.0) * (b / a))
+        return a * c, a * s
+    # phi = pi/2 - psi: cos(phi) = sin(psi), sin(phi) = cos(psi)
+    s, c = _sin_cos_quarter((math.pi / 4.0) * (a / b))
+    return b * s, b * c
+
+
+@njit_inline
+def cosine_hemisphere(u1, u2):
+    """Direction with density cos(theta)/pi about +z, from a point of the unit square."""
+    x, y = concentric_disk(u1, u2)
+    z = math.sqrt(max(0.0, 1.0 - x * x - y * y))
+    return x, y, z
+
+
+def cosine_hemisphere_pdf(cos_theta):
+    """Density (per steradian) of ``cosine_hemisphere`` at polar cosine ``cos_theta``."""
+    return np.maximum(cos_theta, 0.0) / np.pi
+
+
+@njit_inline
+def orthonormal_basis(nx, ny, nz):
+    """Tangent and bitangent completing the unit normal ``n`` to a right-handed frame.
+
+    Duff et al. 2017, "Building an Orthonormal Basis, Revisited" (JCGT 6(1)): branchless
+    except for the sign, exact at n = (0, 0, +-1), no cancellation anywhere on the sphere.
+    """
+    sign = math.copysign(1.0, nz)
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    tx, ty, tz = 1.0 + sign * nx * nx * a, sign * b, -sign * nx
+    bx, by, bz = b, sign + ny * ny * a, -ny
+    return tx, ty, tz, bx, by, bz

@@ -1,0 +1,51 @@
+"""Writing maps and reports: the one module that imports OpenEXR.
+
+Every file is written under a temporary name and renamed into place (``files.atomic_path``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from .files import atomic_path
+
+
+def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attributes: dict, *, half: bool) -> None:
+    """Write a scanline, ZIP-compressed EXR.
+
+    channels : name -> (H, W) array (one channel, e.g. ``"Y"``) or (H, W, 3) under ``"RGB"``
+        (bare R, G, B channels). Row 0 is the top of the image.
+    attributes : extra header attributes (str or int values), e.g. settings and version.
+    """
+    import OpenEXR
+
+    dtype = np.float16 if half else np.float32
+    # The binding ignores strides (a view such as img[::-1] is written scrambled), so every
+    # array is made contiguous in the target dtype first.
+    data = {name: np.ascontiguousarray(a, dtype=dtype) for name, a in channels.items()}
+    for name, a in data.items():
+        if a.ndim == 3 and (a.shape[2] != 3 or name != "RGB"):
+            raise ValueError(f"EXR channel {name!r}: 3-D data must be (H, W, 3) under 'RGB'")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **attributes}
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, data) as exr:
+            exr.write(str(tmp))
+
+
+def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """Read an EXR as separate channels (the safe read path) and its header."""
+    import OpenEXR
+
+    with OpenEXR.File(str(path), separate_channels=True) as exr:
+        channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
+        return channels, dict(exr.header())
+
+
+def write_json(path: str | os.PathLike, data: dict) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=2, sort_keys=False)
+            fh.write("\n")
