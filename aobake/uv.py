@@ -24,32 +24,40 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     when ``texels_per_unit`` is set as well, and then charts may spill into several atlases.
     So a first pass estimates the density, and later passes shrink it until every chart fits
     one atlas (docs/conventions.md, xatlas). Charts are ``padding`` texels apart so the
-    bake's padding has room. Face order is preserved; seam vertices are duplicated.
+    bake's padding has room (less when the texture is too small for that; the padding
+    used is in ``warnings["unwrap_padding"]`` then). Face order is preserved; seam vertices
+    are duplicated.
     """
     import xatlas
 
-    pack = xatlas.PackOptions()
-    pack.resolution = res
-    pack.padding = padding
-    pack.bilinear = True
-
-    def generate(texels_per_unit: float):
+    def generate(texels_per_unit: float, pad: int):
+        pack = xatlas.PackOptions()
+        pack.resolution = res
+        pack.padding = pad
+        pack.bilinear = True
+        pack.texels_per_unit = texels_per_unit
         atlas = xatlas.Atlas()
         atlas.add_mesh(mesh.positions.astype(np.float32), mesh.faces.astype(np.uint32), mesh.normals.astype(np.float32))
-        pack.texels_per_unit = texels_per_unit
         atlas.generate(pack_options=pack)
         return atlas
 
-    try:
-        atlas = generate(0.0)
+    def fit(pad: int):
+        atlas = generate(0.0, pad)
         tpu = atlas.texels_per_unit * min(res / max(atlas.width, 1), res / max(atlas.height, 1))
-        for _ in range(12):
-            atlas = generate(tpu)
+        for _ in range(10):
+            atlas = generate(tpu, pad)
             if atlas.atlas_count == 1 and atlas.width <= res and atlas.height <= res:
-                break
-            tpu *= 0.9
-        else:
-            raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} atlas; raise --res or lower --padding")
+                return atlas
+            tpu *= 0.85
+        return None
+
+    try:
+        # Small textures cannot afford wide gutters: halve the padding until the charts fit.
+        pad = padding
+        while (atlas := fit(pad)) is None:
+            if pad <= 1:
+                raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} atlas; raise --res")
+            pad //= 2
         vmapping, indices, uvs = atlas[0]
     except (RuntimeError, ValueError) as exc:
         raise UVError(f"{mesh.source or mesh.name}: xatlas could not unwrap the mesh ({exc})") from exc
@@ -62,8 +70,12 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     # xatlas's v runs down the image; MeshData's runs up.
     uv[:, 1] = 1.0 - uv[:, 1]
     vmapping = np.asarray(vmapping, dtype=np.int64)
+    warnings = dict(mesh.warnings)
+    if pad != padding:
+        warnings["unwrap_padding"] = pad
     return dataclasses.replace(
         mesh,
+        warnings=warnings,
         positions=mesh.positions[vmapping],
         normals=mesh.normals[vmapping],
         faces=np.asarray(indices, dtype=np.int64),

@@ -1,0 +1,93 @@
+"""The command line: exit codes, messages, outputs."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+
+from aobake.cli import main
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], prog_name="aobake")
+
+
+def test_help_and_version():
+    r = run("--help")
+    assert r.exit_code == 0 and "--res" in r.output and "--samples" in r.output
+    r = run("--version")
+    assert r.exit_code == 0 and r.output.startswith("aobake, version")
+    assert run("bake", "--help").exit_code == 0
+
+
+def test_bake_writes_outputs(tmp_path, spot_path):
+    r = run(spot_path, "--res", 32, "--samples", 4, "--out-dir", tmp_path)
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spot_ao.exr", "spot_bake.json", "spot_bent.exr"]
+    assert "estimated RMSE" in r.stderr
+    report = json.loads((tmp_path / "spot_bake.json").read_text())
+    assert report["resolution"] == [32, 32] and report["samples_per_texel"] == 4
+    assert {"load", "raster", "trace", "pad", "write"} <= set(report["timings_s"])
+
+
+def test_quiet_and_maps(tmp_path, spot_path):
+    r = run(spot_path, "--res", 16, "--samples", 2, "--maps", "error", "-q", "--out-dir", tmp_path)
+    assert r.exit_code == 0 and r.stderr == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spot_bake.json", "spot_error.exr"]
+
+
+@pytest.mark.parametrize("args", [
+    ["--res", "0"], ["--samples", "0"], ["--maps", "ao,shiny"], ["--max-distance", "-1"],
+    ["--padding", "-3"], ["--padding", "lots"], ["--bogus"],
+])
+def test_usage_errors_exit_2(spot_path, args):
+    r = run(spot_path, *args)
+    assert r.exit_code == 2, r.output
+    assert "Error" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_missing_file_exits_1_with_one_line(tmp_path):
+    r = run(tmp_path / "nope.obj")
+    assert r.exit_code == 1
+    assert r.stderr.strip().count("\n") == 0 and "nope.obj" in r.stderr
+
+
+def test_unwritable_out_dir_fails_before_baking(tmp_path, spot_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = run(spot_path, "--res", 16, "--out-dir", blocker / "sub")
+    assert r.exit_code == 1 and "not writable" in r.stderr and "Tracing" not in r.stderr
+
+
+def test_installed_script_runs():
+    out = subprocess.run([sys.executable, "-m", "aobake", "--version"], capture_output=True, text=True)
+    assert out.returncode == 0 and "aobake" in out.stdout
+
+
+HEAVY = ("numba", "trimesh", "embreex", "OpenEXR", "xatlas", "scipy")
+
+
+def _modules_after(code):
+    probe = f"""
+import sys
+{code}
+print('loaded:' + ','.join(m for m in {HEAVY!r} if m in sys.modules))
+"""
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    line = out.stdout.strip().splitlines()[-1]
+    assert line.startswith("loaded:")
+    return set(filter(None, line[len("loaded:"):].split(",")))
+
+
+def test_help_imports_no_heavy_module():
+    code = "from aobake.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass"
+    assert _modules_after(code) == set()
+
+
+def test_bake_with_uvs_imports_neither_xatlas_nor_openexr(spot_path):
+    code = f"import aobake\naobake.bake({str(spot_path)!r}, res=16, samples=2)"
+    loaded = _modules_after(code)
+    assert "xatlas" not in loaded and "OpenEXR" not in loaded and "embreex" in loaded

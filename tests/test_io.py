@@ -1,0 +1,112 @@
+"""Outputs on disk: EXR channels, dtype and orientation, atomic writes, determinism."""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+import aobake
+from aobake.write import read_exr
+from scenes import _mesh, grid_plane, plane_under_sphere
+
+
+def _quadrant_mesh():
+    # A plane whose UVs fill only the top-left quadrant of the texture, under a sphere.
+    plane = grid_plane(4.0, uv_box=(0.0, 0.5, 0.5, 1.0))
+    from scenes import icosphere
+
+    return _mesh([plane, icosphere(1.0, (0, 0, 2.0), 3)], "quadrant")
+
+
+def test_exr_round_trip_channels_dtype_orientation(tmp_path):
+    res = aobake.bake(_quadrant_mesh(), res=32, samples=16, maps=("ao", "bent", "error"), padding=0)
+    paths = res.save(tmp_path)
+    ao, hdr = read_exr(paths["ao"])
+    assert sorted(ao) == ["Y"] and ao["Y"].dtype == np.float16 and ao["Y"].shape == (32, 32)
+    assert hdr["aobake:map"] == "ao"
+    assert json.loads(hdr["aobake:settings"])["samples"] == 16
+    y = ao["Y"].astype(np.float32)
+    # Baked texels are in the top-left quadrant of the file (row 0 = top), background is 1.
+    assert np.all(y[16:, :] == 1.0) and np.all(y[:, 16:] == 1.0)
+    assert y[:16, :16].min() < 0.9
+    assert np.allclose(y, res.images["ao"], atol=1e-3)
+    bent, _ = read_exr(paths["bent"])
+    assert sorted(bent) == ["B", "G", "R"]
+    rgb = np.stack([bent["R"], bent["G"], bent["B"]], -1).astype(np.float32)
+    assert np.allclose(rgb, res.images["bent"], atol=2e-3)
+    err, _ = read_exr(paths["error"])
+    assert np.allclose(err["Y"].astype(np.float32), res.images["error"], atol=1e-3)
+    report = json.loads(paths["report"].read_text())
+    assert report["texels_baked"] == 16 * 16 and report["rays_traced"] > 0
+
+
+def test_float32_flag(tmp_path):
+    res = aobake.bake(_quadrant_mesh(), res=16, samples=8, maps=("ao",), float32=True)
+    ch, _ = read_exr(res.save(tmp_path)["ao"])
+    assert ch["Y"].dtype == np.float32
+    assert np.array_equal(ch["Y"], res.images["ao"])
+
+
+def test_only_requested_maps_are_written(tmp_path):
+    res = aobake.bake(_quadrant_mesh(), res=16, samples=8, maps=("ao",))
+    assert set(res.images) == {"ao"}
+    paths = res.save(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["quadrant_ao.exr", "quadrant_bake.json"]
+    assert set(paths) == {"ao", "report"}
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_same_seed_same_bytes_any_thread_count(tmp_path, spot_path):
+    a = aobake.bake(spot_path, res=64, samples=16, threads=1, seed=5).save(tmp_path / "a")
+    b = aobake.bake(spot_path, res=64, samples=16, threads=2, seed=5).save(tmp_path / "b")
+    c = aobake.bake(spot_path, res=64, samples=16, threads=2, seed=6).save(tmp_path / "c")
+    for name in ("ao", "bent"):
+        assert _digest(a[name]) == _digest(b[name])
+        assert _digest(a[name]) != _digest(c[name])
+
+
+def test_chunking_does_not_change_the_result(monkeypatch):
+    import aobake.accumulate as acc
+
+    mesh = plane_under_sphere(subdivisions=3)
+    ref = aobake.bake(mesh, res=24, samples=32, seed=3)
+    monkeypatch.setattr(acc, "RAYS_PER_CHUNK", 1000)
+    other = aobake.bake(mesh, res=24, samples=32, seed=3)
+    assert np.array_equal(ref.images["ao"], other.images["ao"])
+    assert np.array_equal(ref.images["bent"], other.images["bent"])
+
+
+def test_failed_write_keeps_earlier_output(tmp_path, monkeypatch):
+    res = aobake.bake(_quadrant_mesh(), res=16, samples=8, maps=("ao",))
+    path = res.save(tmp_path)["ao"]
+    before = path.read_bytes()
+
+    import OpenEXR
+
+    def interrupted(self, path):
+        with open(path, "wb") as fh:  # half a file, then Ctrl-C
+            fh.write(b"v/1\x01partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(OpenEXR.File, "write", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        res.save(tmp_path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["quadrant_ao.exr", "quadrant_bake.json"]
+
+
+def test_padding_fills_around_charts():
+    mesh = _quadrant_mesh()
+    none = aobake.bake(mesh, res=32, samples=8, padding=0)
+    some = aobake.bake(mesh, res=32, samples=8, padding=3)
+    full = aobake.bake(mesh, res=32, samples=8, padding=None)
+    assert none.filled.sum() == 256
+    assert some.filled[:19, :19].all() and not some.filled[20:, :].any()
+    assert full.filled.all()
+    # Padded texels copy a baked neighbour: every padded value occurs among baked values.
+    baked = set(np.unique(some.images["ao"][some.mask]))
+    assert set(np.unique(some.images["ao"][some.filled & ~some.mask])) <= baked

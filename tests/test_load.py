@@ -1,0 +1,89 @@
+"""Loading: formats, seams, scene transforms, normals, and one-line errors."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from aobake.errors import InputError
+from aobake.load import load_mesh
+
+CUBE_OBJ = """\
+v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1
+vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvt 0.5 0.5
+f 1/1 3/3 2/2\nf 1/1 4/4 3/3\nf 5/1 6/2 7/3\nf 5/1 7/3 8/4
+f 1/5 2/2 6/3\nf 1/5 6/3 5/4
+"""
+
+
+def test_obj_seams_are_kept(tmp_path):
+    p = tmp_path / "cube.obj"
+    p.write_text(CUBE_OBJ)
+    m = load_mesh(p)
+    # Vertex 1 appears with two different UVs: it must stay two vertices.
+    assert len(m.positions) > 8
+    corners = m.positions[m.faces]
+    uvs = m.uv[m.faces]
+    origin = np.all(corners == 0, axis=2)
+    assert {tuple(u) for u in uvs[origin]} == {(0.0, 0.0), (0.5, 0.5)}
+    # Smooth normals are shared across the seam (computed per position).
+    n_origin = m.normals[m.faces][origin]
+    assert np.allclose(n_origin, n_origin[0])
+
+
+def test_gltf_node_transforms_are_applied(tmp_path):
+    box = trimesh.creation.box()
+    box.visual = trimesh.visual.TextureVisuals(uv=np.random.default_rng(0).random((len(box.vertices), 2)),
+                                               material=trimesh.visual.material.PBRMaterial())
+    scene = trimesh.Scene()
+    scene.add_geometry(box, node_name="a", transform=trimesh.transformations.translation_matrix([10, 0, 0]))
+    scene.add_geometry(box, node_name="b", transform=trimesh.transformations.translation_matrix([0, -5, 0]))
+    p = tmp_path / "two.glb"
+    scene.export(p)
+    m = load_mesh(p)
+    assert m.face_count == 24
+    assert np.isclose(m.positions[:, 0].max(), 10.5) and np.isclose(m.positions[:, 1].min(), -5.5)
+    assert m.uv is not None and m.uv.min() >= 0 and m.uv.max() <= 1
+    assert set(np.unique(m.part)) == {0, 1}
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".stl", ".off"])
+def test_other_formats_load(tmp_path, suffix):
+    p = tmp_path / f"ico{suffix}"
+    trimesh.creation.icosphere(subdivisions=1).export(p)
+    m = load_mesh(p)
+    assert m.face_count == 80 and np.allclose(np.linalg.norm(m.normals, axis=1), 1)
+
+
+def test_file_normals_are_used(tmp_path):
+    p = tmp_path / "tri.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0.6 0.8\nvn 0 0.6 0.8\nvn 0 0.6 0.8\nf 1//1 2//2 3//3\n")
+    m = load_mesh(p)
+    assert m.normals_from_file and np.allclose(m.normals, [0, 0.6, 0.8])
+
+
+@pytest.mark.parametrize("content, suffix, message", [
+    (None, ".obj", "no such file"),
+    ("", ".obj", "file is empty"),
+    ("v 0 0 0\nv 1 0 0\n", ".obj", "point cloud"),
+    ("# nothing here\n", ".obj", "no triangles"),
+    ("hello", ".fbx", "unsupported file type"),
+])
+def test_bad_files_give_one_line_errors(tmp_path, content, suffix, message):
+    p = tmp_path / f"bad{suffix}"
+    if content is not None:
+        p.write_text(content)
+    with pytest.raises(InputError) as e:
+        load_mesh(p)
+    assert message in str(e.value) and str(p) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_directory_is_an_error(tmp_path):
+    with pytest.raises(InputError, match="is a directory"):
+        load_mesh(tmp_path)
+
+
+def test_random_bytes_are_an_error(tmp_path):
+    p = tmp_path / "noise.glb"
+    p.write_bytes(np.random.default_rng(1).bytes(4096))
+    with pytest.raises(InputError, match="cannot read"):
+        load_mesh(p)
