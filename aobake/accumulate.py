@@ -205,9 +205,9 @@ def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, fa
             # Replicate r takes samples r, r + R, r + 2R, ...: points 0, 1, 2, ... of its set.
             count = (samples - r + replicates - 1) // replicates
             n_rep[k, r] = count
-            s_index, s_x, s_y = scramble_seeds(hash_combine(texel_seed, r))
+            s_x, s_y = scramble_seeds(hash_combine(texel_seed, r))
             for i in range(count):
-                u1, u2 = scrambled_sobol2_seeded(i, s_index, s_x, s_y)
+                u1, u2 = scrambled_sobol2_seeded(i, s_x, s_y)
                 lx, ly, lz = cosine_hemisphere(u1, u2)
                 dx = lx * tx + ly * bx + lz * sx
                 dy = lx * ty + ly * by + lz * sy

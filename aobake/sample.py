@@ -1,7 +1,8 @@
 """Sample points and hemisphere directions: pure maths, no meshes, no files.
 
 Per texel and replicate, the bake uses an Owen-scrambled 2-D Sobol' point set (hash-based
-nested uniform scrambling, Burley 2020, "Practical Hash-based Owen Scrambling", JCGT 9(4)),
+nested uniform scrambling with the Laine-Karras permutation, Burley 2020, "Practical
+Hash-based Owen Scrambling", JCGT 9(4)),
 so the points keep their (0, m, 2)-net stratification while every texel and replicate gets an
 independent randomisation: no structured pattern across texels, and replicates that are
 independent, which is what the standard-error estimate needs. scipy's ``qmc.Sobol`` does the
@@ -105,20 +106,22 @@ def sobol_dim1(i):
 
 @njit_inline
 def scramble_seeds(seed):
-    """The three 32-bit scrambling seeds (index shuffle, x, y) of one point set."""
-    return hash_combine(seed, 0x5EED), hash_combine(seed, 1), hash_combine(seed, 2)
+    """The two 32-bit scrambling seeds (x, y) of one point set."""
+    return hash_combine(seed, 1), hash_combine(seed, 2)
 
 
 @njit_inline
-def scrambled_sobol2_seeded(i, seed_index, seed_x, seed_y):
-    """Point ``i`` of a shuffled, Owen-scrambled 2-D Sobol' set, as two floats in (0, 1).
+def scrambled_sobol2_seeded(i, seed_x, seed_y):
+    """Point ``i`` of an Owen-scrambled 2-D Sobol' set, as two floats in (0, 1).
 
-    Index shuffling makes any prefix of the set a random stratified subset, so sample
-    counts need not be powers of two. The seeds come from ``scramble_seeds``.
+    Any prefix of a Sobol' sequence is well spread, and Owen scrambling makes every point
+    uniformly distributed, so prefixes of any length give unbiased estimates; the first 2^m
+    points form a (0, m, 2)-net. (Burley also shuffles the index; that decorrelates
+    dimension pairs of higher-dimensional sets, which a 2-D set does not need, and it costs
+    a third of the generation time of a ray.)
     """
-    j = owen_scramble(i, seed_index)
-    x = owen_scramble(reverse_bits32(j), seed_x)
-    y = owen_scramble(sobol_dim1(j), seed_y)
+    x = owen_scramble(reverse_bits32(i), seed_x)
+    y = owen_scramble(sobol_dim1(i), seed_y)
     # Cell centres of the 2^-32 grid: never exactly 0 or 1.
     return (x + 0.5) * 2.3283064365386963e-10, (y + 0.5) * 2.3283064365386963e-10
 
@@ -126,8 +129,8 @@ def scrambled_sobol2_seeded(i, seed_index, seed_x, seed_y):
 @njit_inline
 def scrambled_sobol2(i, seed):
     """``scrambled_sobol2_seeded`` with the seeds derived from one 32-bit ``seed``."""
-    a, b, c = scramble_seeds(seed)
-    return scrambled_sobol2_seeded(i, a, b, c)
+    a, b = scramble_seeds(seed)
+    return scrambled_sobol2_seeded(i, a, b)
 
 
 @njit_inline
