@@ -62,6 +62,9 @@ class TexelBake:
     rays_traced: int = 0
     rays_known: int = 0
     timings: dict = field(default_factory=dict)
+    #: (k,) float64 standard error of the AO from the first half of every replicate's points,
+    #: or None; the adaptive pilot compares it with ``error`` to measure the convergence rate.
+    half_error: np.ndarray | None = None
 
 
 @dataclass
@@ -82,47 +85,59 @@ class RayScene:
     tmax: float
 
 
-def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *, samples: int,
-                replicates: int, seed: int, want_bent: bool, threads: int, progress=None) -> TexelBake:
+def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *, samples,
+                replicates: int, seed: int, want_bent: bool, threads: int, stream: int = 0,
+                random_points: bool = False, want_half_error: bool = False, progress=None) -> TexelBake:
     """Bake AO, its standard error and (optionally) the bent normal of every texel.
 
     texel_index : (k,) int64 linear texel index (drives the per-texel scrambling).
     texel_face : (k,) int64.  texel_bary : (k, 3) float64.
+    samples : int or (k,) int64, rays per texel, split over ``replicates`` point sets.
+    stream : first replicate number; passes that must be independent of each other (the
+        adaptive pilot and its follow-up) use disjoint replicate numbers.
+    random_points : independent uniform points instead of scrambled Sobol' sets (for
+        comparisons only; same estimator).
+    want_half_error : also return ``half_error``.
     progress : callable(done, total) or None, called from this thread.
     """
     k = len(texel_index)
+    samples = np.broadcast_to(np.asarray(samples, dtype=np.int64), (k,))
     ao = np.empty(k, np.float32)
     err = np.empty(k, np.float32)
     bent = np.empty((k, 3), np.float32) if want_bent else None
-    chunk = max(1, RAYS_PER_CHUNK // samples)
-    bounds = [(lo, min(k, lo + chunk)) for lo in range(0, k, chunk)]
+    half_err = np.empty(k, np.float64) if want_half_error else None
+    bounds = _chunks(samples)
     seed32 = hash32(seed & 0xFFFFFFFF) ^ hash32((seed >> 32) & 0xFFFFFFFF)
     box = np.concatenate([scene.box_lo, scene.box_hi])
 
     def run(lo: int, hi: int):
         t0 = time.perf_counter()
         c = hi - lo
-        cap = c * samples
+        cap = int(samples[lo:hi].sum())
         origins = np.empty((cap, 3), np.float32)
         dirs = np.empty((cap, 3), np.float32)
         ray_tex = np.empty(cap, np.int32)
         ray_rep = np.empty(cap, np.int32)
         n_rep = np.zeros((c, replicates), np.int32)
-        open_rep = np.zeros((c, replicates), np.int32)
+        # Columns R..2R-1 count the open rays among the first half of each replicate's points.
+        open_rep = np.zeros((c, 2 * replicates), np.int32)
         open_dir = np.zeros((c, 3), np.float64)
         occ_dir = np.zeros((c, 3), np.float64)
         shading = np.empty((c, 3), np.float64)
         n = _generate(texel_index[lo:hi], texel_face[lo:hi], texel_bary[lo:hi], scene.positions, scene.faces,
-                      scene.normals, scene.face_normals, box, samples, replicates, seed32, want_bent,
-                      origins, dirs, ray_tex, ray_rep, n_rep, open_rep, open_dir, occ_dir, shading)
+                      scene.normals, scene.face_normals, box, samples[lo:hi], replicates, stream, seed32,
+                      random_points, want_bent, origins, dirs, ray_tex, ray_rep, n_rep, open_rep, open_dir,
+                      occ_dir, shading)
         t1 = time.perf_counter()
         occluded = tracer.occluded(origins[:n], dirs[:n], scene.tmax) if n else np.zeros(0, bool)
         t2 = time.perf_counter()
         _accumulate(occluded, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir)
-        _finalize(n_rep, open_rep, open_dir, occ_dir, shading, want_bent, ao[lo:hi], err[lo:hi],
+        _finalize(n_rep, open_rep[:, :replicates], open_dir, occ_dir, shading, want_bent, ao[lo:hi], err[lo:hi],
                   bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
+        if half_err is not None:
+            half_err[lo:hi] = _replicate_error(open_rep[:, replicates:], n_rep // 2)
         t3 = time.perf_counter()
-        return c, n, c * samples - n, t1 - t0, t2 - t1, t3 - t2
+        return c, n, cap - n, t1 - t0, t2 - t1, t3 - t2
 
     stats = np.zeros(5)
     done = 0
@@ -140,13 +155,37 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         pool.shutdown(wait=True, cancel_futures=True)
     return TexelBake(ao, err, bent, rays_traced=int(stats[0]), rays_known=int(stats[1]),
                      timings={"generate_thread_s": stats[2], "embree_thread_s": stats[3],
-                              "accumulate_thread_s": stats[4]})
+                              "accumulate_thread_s": stats[4]}, half_error=half_err)
+
+
+def _replicate_error(opened: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Standard error of the mean of replicate fractions ``opened / counts``, both (k, R)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        means = np.where(counts > 0, opened / np.maximum(counts, 1), np.nan)
+    r = np.sum(counts > 0, axis=1)
+    var = np.nanvar(means, axis=1, ddof=1) if means.shape[1] > 1 else np.zeros(len(means))
+    return np.where(r >= 2, np.sqrt(np.nan_to_num(var) / np.maximum(r, 1)), 0.0)
+
+
+def _chunks(samples: np.ndarray) -> list[tuple[int, int]]:
+    """Split texels into runs of about ``RAYS_PER_CHUNK`` rays (at least one texel each)."""
+    ends = np.cumsum(samples)
+    bounds = []
+    lo = 0
+    k = len(samples)
+    while lo < k:
+        start = ends[lo - 1] if lo else 0
+        hi = int(np.searchsorted(ends, start + RAYS_PER_CHUNK, side="right"))
+        hi = min(k, max(hi, lo + 1))
+        bounds.append((lo, hi))
+        lo = hi
+    return bounds
 
 
 @njit
 def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, face_normals, box,
-              samples, replicates, seed32, want_bent, origins, dirs, ray_tex, ray_rep,
-              n_rep, open_rep, open_dir, occ_dir, shading):
+              samples, replicates, stream, seed32, random_points, want_bent, origins, dirs, ray_tex,
+              ray_rep, n_rep, open_rep, open_dir, occ_dir, shading):
     """Write the rays that must be traced; count the ones whose answer is known.
 
     Returns the number of rays written to ``origins``/``dirs``.
@@ -201,13 +240,21 @@ def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, fa
         tx, ty, tz, bx, by, bz = orthonormal_basis(sx, sy, sz)
         t = texel_index[k]
         texel_seed = hash_combine(hash_combine(seed32, t & 0xFFFFFFFF), (t >> 32) & 0xFFFFFFFF)
+        n_k = samples[k]
         for r in range(replicates):
-            # Replicate r takes samples r, r + R, r + 2R, ...: points 0, 1, 2, ... of its set.
-            count = (samples - r + replicates - 1) // replicates
+            # Replicate r takes an equal share of the texel's rays: points 0, 1, 2, ... of its set.
+            count = (n_k - r + replicates - 1) // replicates
+            half = count // 2
             n_rep[k, r] = count
-            s_x, s_y = scramble_seeds(hash_combine(texel_seed, r))
+            rep_seed = hash_combine(texel_seed, stream + r)
+            s_x, s_y = scramble_seeds(rep_seed)
             for i in range(count):
-                u1, u2 = scrambled_sobol2_seeded(i, s_x, s_y)
+                if random_points:
+                    h = hash_combine(rep_seed, i)
+                    u1 = (h + 0.5) * 2.3283064365386963e-10
+                    u2 = (hash32(h ^ 0x68E31DA4) + 0.5) * 2.3283064365386963e-10
+                else:
+                    u1, u2 = scrambled_sobol2_seeded(i, s_x, s_y)
                 lx, ly, lz = cosine_hemisphere(u1, u2)
                 dx = lx * tx + ly * bx + lz * sx
                 dy = lx * ty + ly * by + lz * sy
@@ -219,6 +266,8 @@ def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, fa
                         occ_dir[k, 2] += dz
                 elif known_open:
                     open_rep[k, r] += 1
+                    if i < half:
+                        open_rep[k, replicates + r] += 1
                     if want_bent:
                         open_dir[k, 0] += dx
                         open_dir[k, 1] += dy
@@ -227,13 +276,15 @@ def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, fa
                     origins[w, 0], origins[w, 1], origins[w, 2] = ox, oy, oz
                     dirs[w, 0], dirs[w, 1], dirs[w, 2] = dx, dy, dz
                     ray_tex[w] = k
-                    ray_rep[w] = r
+                    ray_rep[w] = r + replicates if i < half else r
                     w += 1
     return w
 
 
 @njit
 def _accumulate(occluded, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir):
+    """Add the traced rays into the texel counts; ``ray_rep`` >= R marks first-half points."""
+    reps = open_rep.shape[1] // 2
     for w in range(occluded.shape[0]):
         k = ray_tex[w]
         if occluded[w]:
@@ -242,7 +293,12 @@ def _accumulate(occluded, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir,
                 occ_dir[k, 1] += dirs[w, 1]
                 occ_dir[k, 2] += dirs[w, 2]
         else:
-            open_rep[k, ray_rep[w]] += 1
+            code = ray_rep[w]
+            if code >= reps:
+                open_rep[k, code] += 1
+                open_rep[k, code - reps] += 1
+            else:
+                open_rep[k, code] += 1
             if want_bent:
                 open_dir[k, 0] += dirs[w, 0]
                 open_dir[k, 1] += dirs[w, 1]

@@ -145,10 +145,7 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
 
     t = time.perf_counter()
     want_bent = "bent" in settings.maps
-    result = bake_texels(texels.index, texels.face, texels.bary, scene, tracer,
-                         samples=settings.samples, replicates=settings.replicate_count,
-                         seed=settings.seed, want_bent=want_bent, threads=settings.thread_count,
-                         progress=progress)
+    result, adaptive = _trace(texels, scene, tracer, settings, want_bent, progress)
     timings["trace"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -182,9 +179,61 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
         if value:
             warnings[key] = value
     report = _report(data, settings, texels.count, result, timings, warnings, unwrapped)
+    if adaptive is not None:
+        report["adaptive"] = adaptive
     return BakeResult(images=images, mask=mask, filled=filled, error=error, report=report,
                       settings=settings, mesh=data, unwrapped=unwrapped, source_suffix=suffix,
                       timings=timings)
+
+
+def _trace(texels, scene, tracer, settings: BakeSettings, want_bent: bool, progress):
+    """Uniform: one pass of ``samples`` rays per texel. Adaptive: pilot, plan, fresh pass."""
+    from .accumulate import bake_texels
+
+    common = dict(seed=settings.seed, threads=settings.thread_count,
+                  random_points=settings.sampler == "random")
+    args = (texels.index, texels.face, texels.bary, scene, tracer)
+    if settings.target_error is None:
+        result = bake_texels(*args, samples=settings.samples, replicates=settings.replicate_count,
+                             want_bent=want_bent, progress=progress, **common)
+        return result, None
+
+    from . import adaptive as ad
+
+    k = texels.count
+    halves = (lambda done, total: progress(done, 2 * total), lambda done, total: progress(total + done, 2 * total))
+    pilot_rays = ad.PILOT_REPLICATES * ad.PILOT_POINTS
+    pilot = bake_texels(*args, samples=pilot_rays, replicates=ad.PILOT_REPLICATES, want_bent=False,
+                        want_half_error=True, progress=progress and halves[0], **common)
+    gamma = ad.convergence_exponent(pilot.error, pilot.half_error)
+    replicates = max(2, settings.replicates)
+    fresh_samples = ad.plan(pilot.ao, pilot.error, settings.target_error, settings.max_samples, replicates,
+                            gamma, texels.index, texels.shape)
+    # Replicate numbers after the pilot's: the fresh rays are independent of the plan.
+    fresh = bake_texels(*args, samples=fresh_samples, replicates=replicates, stream=ad.PILOT_REPLICATES,
+                        want_bent=want_bent, progress=progress and halves[1], **common)
+    se = fresh.error.astype(np.float64)
+    achieved = math.sqrt(float(np.mean(se * se))) if k else 0.0
+    total_rays = int(fresh_samples.sum()) + pilot_rays * k
+    uniform_spp = ad.uniform_equivalent(pilot.error, pilot_rays, gamma, achieved)
+    uniform_rays = uniform_spp * k
+    fresh.rays_traced += pilot.rays_traced
+    fresh.rays_known += pilot.rays_known
+    fresh.timings = {key: fresh.timings[key] + pilot.timings[key] for key in fresh.timings}
+    info = {
+        "target_error": settings.target_error,
+        "max_samples": settings.max_samples,
+        "pilot_samples_per_texel": pilot_rays,
+        "mean_samples_per_texel": round(total_rays / k, 2) if k else 0.0,
+        "texels_at_max_samples": int(np.count_nonzero(fresh_samples + pilot_rays >= settings.max_samples)),
+        "texels_below_target": int(np.count_nonzero(se <= settings.target_error)),
+        "achieved_rmse": achieved,
+        "variance_exponent": round(gamma, 3),
+        "uniform_samples_per_texel": round(uniform_spp, 1),
+        "rays_saved_vs_uniform": int(round(uniform_rays - total_rays)),
+        "ray_ratio_uniform_over_adaptive": round(uniform_rays / total_rays, 3) if total_rays else None,
+    }
+    return fresh, info
 
 
 def _as_mesh_data(mesh) -> tuple[MeshData, str]:
@@ -225,8 +274,9 @@ def _report(data: MeshData, settings: BakeSettings, texel_count: int, result, ti
         "unwrapped": unwrapped,
         "resolution": [settings.res, settings.res],
         "texels_baked": int(texel_count),
-        "samples_per_texel": settings.samples,
+        "samples_per_texel": settings.samples if settings.target_error is None else None,
         "replicates": settings.replicate_count,
+        "sampler": settings.sampler,
         "rays_traced": int(result.rays_traced),
         "rays_known_without_tracing": int(result.rays_known),
         "mrays_per_s": round(result.rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
@@ -247,16 +297,25 @@ def summary(report: dict) -> str:
     """A few human lines for stderr."""
     t = report["timings_s"]
     e = report["error"]
+    adaptive = report.get("adaptive")
+    if adaptive:
+        spp = f"adaptive to {adaptive['target_error']:g} ({adaptive['mean_samples_per_texel']:.1f} samples per texel on average)"
+    else:
+        spp = f"{report['samples_per_texel']} samples"
     lines = [
         f"aobake: {report['input']}: {report['triangles']:,} triangles, "
-        f"{report['texels_baked']:,} texels at {report['resolution'][0]}x{report['resolution'][1]}, "
-        f"{report['samples_per_texel']} samples",
+        f"{report['texels_baked']:,} texels at {report['resolution'][0]}x{report['resolution'][1]}, {spp}",
         f"  rays traced {report['rays_traced']:,} (+{report['rays_known_without_tracing']:,} known without tracing), "
         f"{report['mrays_per_s']} Mrays/s on {report['threads']} threads",
         "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
         f"  AO error: estimated RMSE {e['ao_estimated_rmse']:.4f}, mean std. error {e['ao_mean_standard_error']:.4f}, "
         f"95th percentile {e['ao_p95_standard_error']:.4f}",
     ]
+    if adaptive:
+        lines.append(f"  adaptive: {adaptive['texels_below_target']:,} of {report['texels_baked']:,} texels below target, "
+                     f"{adaptive['texels_at_max_samples']:,} at --max-samples; a uniform bake of the same RMSE would need "
+                     f"~{adaptive['uniform_samples_per_texel']:.0f} samples per texel "
+                     f"({adaptive['ray_ratio_uniform_over_adaptive']}x the rays)")
     if report["warnings"]:
         lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
     return "\n".join(lines)

@@ -15,6 +15,7 @@ from .errors import SettingsError
 
 #: Maps the bake can write. ``error`` is the per-texel standard error of the AO.
 MAP_NAMES = ("ao", "bent", "error")
+SAMPLERS = ("sobol", "random")
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,14 @@ class BakeSettings:
     replicates : int
         Independently scrambled point sets per texel, from which the standard error is
         estimated (see docs/accuracy.md). Clamped to ``samples``.
+    target_error : float or None
+        Adaptive sampling: give each texel rays until the standard error of its AO is
+        expected below this (see ``adaptive.py``); ``samples`` is then ignored.
+    max_samples : int
+        Adaptive sampling: most rays per texel, pilot included.
+    sampler : str
+        ``"sobol"`` (Owen-scrambled Sobol' sets, the default) or ``"random"`` (independent
+        uniform points, for comparisons).
     """
 
     res: int = 2048
@@ -54,6 +63,9 @@ class BakeSettings:
     float32: bool = False
     unwrap: bool = False
     replicates: int = 4
+    target_error: float | None = None
+    max_samples: int = 1024
+    sampler: str = "sobol"
 
     def __post_init__(self) -> None:
         _check_int("res", self.res, 1, 16384)
@@ -71,6 +83,14 @@ class BakeSettings:
                 raise SettingsError(f"maps: unknown map {name!r}; choose from {', '.join(MAP_NAMES)}")
         # Keep the canonical order so settings compare and serialise the same way.
         object.__setattr__(self, "maps", tuple(m for m in MAP_NAMES if m in maps))
+        if self.target_error is not None:
+            e = self.target_error
+            if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 < e < 1:
+                raise SettingsError(f"target_error: must be a standard error between 0 and 1 (e.g. 0.01), got {e!r}")
+            object.__setattr__(self, "target_error", float(e))
+        _check_int("max_samples", self.max_samples, 1, 1 << 20)
+        if self.sampler not in SAMPLERS:
+            raise SettingsError(f"sampler: unknown {self.sampler!r}; choose from {', '.join(SAMPLERS)}")
         d = self.max_distance
         if not isinstance(d, (int, float)) or math.isnan(d) or d <= 0:
             raise SettingsError(f"max_distance: must be a positive number of scene units or inf, got {d!r}")
