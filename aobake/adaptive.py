@@ -47,6 +47,25 @@ def convergence_exponent(pilot_error: np.ndarray, half_error: np.ndarray) -> flo
     return float(np.clip(math.log2(half / full), 1.0, 2.0))
 
 
+def pilot_variance(pilot_ao: np.ndarray, pilot_error: np.ndarray, texel_index=None, shape=None,
+                   conservative: bool = True) -> np.ndarray:
+    """Per-replicate variance v (k,) at the pilot's point count, regularised (see ``plan``).
+
+    ``conservative``: each texel takes the larger of its own and its neighbourhood's
+    variance (per-texel targets); otherwise the neighbourhood mean (a map-level target,
+    where over-planning only wastes rays).
+    """
+    r_p, m_p = PILOT_REPLICATES, PILOT_POINTS
+    n_p = r_p * m_p
+    p = (pilot_ao.astype(np.float64) * n_p + 0.5) / (n_p + 1.0)
+    prior = p * (1.0 - p) / m_p
+    v = ((r_p - 1) * r_p * pilot_error.astype(np.float64) ** 2 + prior) / r_p
+    if texel_index is not None:
+        smooth = _neighbourhood_mean(v, texel_index, shape)
+        v = np.maximum(v, smooth) if conservative else smooth
+    return v
+
+
 def plan(pilot_ao: np.ndarray, pilot_error: np.ndarray, target: float, max_samples: int,
          replicates: int, gamma: float = 1.0, texel_index: np.ndarray | None = None,
          shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -66,16 +85,52 @@ def plan(pilot_ao: np.ndarray, pilot_error: np.ndarray, target: float, max_sampl
     clearly open or closed region still plans few rays. The plan uses pilot data only, so
     the fresh estimate stays unbiased.
     """
-    r_p, m_p = PILOT_REPLICATES, PILOT_POINTS
-    n_p = r_p * m_p
-    budget = max(replicates * MIN_POINTS, max_samples - n_p)
-    p = (pilot_ao.astype(np.float64) * n_p + 0.5) / (n_p + 1.0)
-    prior = p * (1.0 - p) / m_p
-    v = ((r_p - 1) * r_p * pilot_error.astype(np.float64) ** 2 + prior) / r_p
-    if texel_index is not None:
-        v = np.maximum(v, _neighbourhood_mean(v, texel_index, shape))
+    m_p = PILOT_POINTS
+    budget = max(replicates * MIN_POINTS, max_samples - PILOT_REPLICATES * m_p)
+    v = pilot_variance(pilot_ao, pilot_error, texel_index, shape)
     points = np.ceil(m_p * (v / (replicates * target * target)) ** (1.0 / gamma))
     points = np.clip(points, MIN_POINTS, budget // replicates)
+    return (points * replicates).astype(np.int64)
+
+
+def plan_rmse(pilot_ao: np.ndarray, pilot_error: np.ndarray, target_rmse: float, max_samples: int,
+              replicates: int, gamma: float = 1.0, texel_index: np.ndarray | None = None,
+              shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Fresh rays per texel, (k,) int64, for a map RMSE of ``target_rmse`` with fewest rays.
+
+    With texel k's fresh variance c_k M_k^-gamma / R (c_k = v_k m_p^gamma), minimising the
+    total points sum M_k at a fixed mean variance gives M_k proportional to
+    c_k^(1 / (gamma + 1)) (a Lagrange multiplier; gamma = 1 is Neyman allocation, rays in
+    proportion to the standard deviation). The scale follows from the target; texels clipped
+    at the minimum or the budget are held there and the rest re-solved.
+    """
+    m_p = PILOT_POINTS
+    budget = max(replicates * MIN_POINTS, max_samples - PILOT_REPLICATES * m_p) // replicates
+    c = pilot_variance(pilot_ao, pilot_error, texel_index, shape, conservative=False) * m_p**gamma
+    k = len(c)
+    weight = c ** (1.0 / (gamma + 1.0))
+    goal = k * target_rmse * target_rmse * replicates  # sum of c_k M_k^-gamma allowed
+    points = np.full(k, float(MIN_POINTS))
+    free = c > 0
+    for _ in range(8):
+        fixed = ~free
+        spent = float(np.sum(c[fixed] * points[fixed] ** -gamma))
+        remaining = goal - spent
+        if not free.any() or remaining <= 0:
+            points[free] = budget
+            break
+        # sum_free c (lam w)^-gamma = remaining  ->  lam = (sum_free c w^-gamma / remaining)^(1/gamma)
+        lam = (float(np.sum(c[free] * weight[free] ** -gamma)) / remaining) ** (1.0 / gamma)
+        trial = lam * weight
+        low = free & (trial < MIN_POINTS)
+        high = free & (trial > budget)
+        points[free] = trial[free]
+        if not low.any() and not high.any():
+            break
+        points[low] = MIN_POINTS
+        points[high] = budget
+        free &= ~(low | high)
+    points = np.clip(np.ceil(points), MIN_POINTS, budget)
     return (points * replicates).astype(np.int64)
 
 

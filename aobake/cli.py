@@ -77,6 +77,15 @@ def main():
 @click.option("--maps", default="ao,bent", callback=_maps, help=f"Maps to compute and write: a comma list of {', '.join(MAP_NAMES)}.")
 @click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Ignore occluders farther than this, in scene units.  [default: unlimited]", show_default=False)
+@click.option("--target-error", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=None,
+              help="Adaptive: give each texel rays until its AO standard error is below this (e.g. 0.01); "
+                   "--samples is then ignored.", show_default=False)
+@click.option("--target-rmse", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=None,
+              help="Adaptive: share rays among texels to reach this AO map RMSE with the fewest rays.",
+              show_default=False)
+@click.option("--max-samples", type=click.IntRange(min=1), default=1024, help="Adaptive: most rays per texel.")
+@click.option("--sampler", type=click.Choice(["sobol", "random"]), default="sobol",
+              help="Scrambled Sobol' points, or independent random points (for comparisons).")
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
 @click.option("--padding", default="8", callback=_padding, help="Texels of padding around charts, or 'full' to fill the background.")
@@ -85,7 +94,8 @@ def main():
 @click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Where to write the outputs.  [default: beside the mesh]", show_default=False)
 @click.option("-q", "--quiet", is_flag=True, help="No summary and no progress bar.")
-def bake(mesh: Path, res, samples, maps, max_distance, seed, threads, padding, float32, unwrap, out_dir, quiet):
+def bake(mesh: Path, res, samples, maps, max_distance, target_error, target_rmse, max_samples, sampler, seed,
+         threads, padding, float32, unwrap, out_dir, quiet):
     """Bake MESH (OBJ, glTF/GLB, PLY, STL, OFF) into <stem>_ao.exr and <stem>_bent.exr.
 
     Also writes <stem>_bake.json (counts, timings, estimated error) and, when the mesh is
@@ -95,9 +105,13 @@ def bake(mesh: Path, res, samples, maps, max_distance, seed, threads, padding, f
     from .settings import BakeSettings
 
     try:
+        if target_error is not None and target_rmse is not None:
+            raise click.UsageError("--target-error and --target-rmse: choose one")
         settings = BakeSettings(res=res, samples=samples, maps=maps,
                                 max_distance=math.inf if max_distance is None else max_distance,
-                                seed=seed, threads=threads, padding=padding, float32=float32, unwrap=unwrap)
+                                target_error=target_error, target_rmse=target_rmse, max_samples=max_samples,
+                                sampler=sampler, seed=seed, threads=threads, padding=padding, float32=float32,
+                                unwrap=unwrap)
         target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
         with _terminate_as_interrupt():
             result = _run_bake(mesh, settings, quiet)
@@ -108,6 +122,68 @@ def bake(mesh: Path, res, samples, maps, max_distance, seed, threads, padding, f
         from .pipeline import summary
 
         click.echo(summary(result.report), err=True)
+
+
+def _sample_list(ctx, param, value: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        counts = ()
+    if not counts or min(counts) < 1:
+        raise click.BadParameter(f"{value!r}: give a comma list of positive sample counts, e.g. 4,16,64,256")
+    return counts
+
+
+@main.command(context_settings={"show_default": True})
+@click.argument("mesh", type=click.Path(dir_okay=True, path_type=Path))
+@click.option("--res", type=click.IntRange(1, 16384), default=256, help="Texture width and height in texels.")
+@click.option("--samples", default="4,8,16,32,64,128,256,512,1024", callback=_sample_list,
+              help="Comma list of samples per texel to bake.")
+@click.option("--reference-samples", type=click.IntRange(min=1), default=None,
+              help="Samples per texel of the reference bake.  [default: 4 x the largest count]", show_default=False)
+@click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Ignore occluders farther than this, in scene units.  [default: unlimited]", show_default=False)
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
+@click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores.")
+@click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where to write the CSV, JSON and plot.  [default: beside the mesh]", show_default=False)
+@click.option("--plot/--no-plot", default=True, help="Write the log-log PNG plot (needs aobake[plot]).")
+def convergence(mesh: Path, res, samples, reference_samples, max_distance, seed, threads, unwrap, out_dir, plot):
+    """Bake MESH at increasing sample counts and report error against time.
+
+    Prints samples, wall seconds, rays, measured RMSE against a high-sample reference,
+    reported (estimated) RMSE and the 95th-percentile texel error; writes the same as
+    <stem>_convergence.csv and .json, and a log-log plot <stem>_convergence.png.
+    """
+    from .convergence import convergence as run, table, write_outputs
+    from .files import check_writable_dir
+    from .settings import BakeSettings
+
+    try:
+        settings = BakeSettings(res=res, max_distance=math.inf if max_distance is None else max_distance,
+                                seed=seed, threads=threads, unwrap=unwrap)
+        target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
+        if plot:
+            _require_matplotlib()
+        with _terminate_as_interrupt():
+            report = run(mesh, samples, reference_samples=reference_samples, settings=settings,
+                         progress=lambda msg: click.echo(f"aobake convergence: {msg}", err=True))
+            paths = write_outputs(report, target, Path(mesh).stem, plot=plot)
+    except AobakeError as exc:
+        _fail(exc)
+    click.echo(table(report))
+    for path in paths.values():
+        click.echo(f"wrote {path}", err=True)
+
+
+def _require_matplotlib():
+    import importlib.util
+
+    from .errors import OutputError
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise OutputError("the convergence plot needs matplotlib: pip install 'aobake[plot]', or pass --no-plot")
 
 
 def _run_bake(mesh, settings, quiet):

@@ -193,7 +193,7 @@ def _trace(texels, scene, tracer, settings: BakeSettings, want_bent: bool, progr
     common = dict(seed=settings.seed, threads=settings.thread_count,
                   random_points=settings.sampler == "random")
     args = (texels.index, texels.face, texels.bary, scene, tracer)
-    if settings.target_error is None:
+    if not settings.adaptive:
         result = bake_texels(*args, samples=settings.samples, replicates=settings.replicate_count,
                              want_bent=want_bent, progress=progress, **common)
         return result, None
@@ -207,7 +207,9 @@ def _trace(texels, scene, tracer, settings: BakeSettings, want_bent: bool, progr
                         want_half_error=True, progress=progress and halves[0], **common)
     gamma = ad.convergence_exponent(pilot.error, pilot.half_error)
     replicates = max(2, settings.replicates)
-    fresh_samples = ad.plan(pilot.ao, pilot.error, settings.target_error, settings.max_samples, replicates,
+    planner = ad.plan if settings.target_error is not None else ad.plan_rmse
+    target = settings.target_error if settings.target_error is not None else settings.target_rmse
+    fresh_samples = planner(pilot.ao, pilot.error, target, settings.max_samples, replicates,
                             gamma, texels.index, texels.shape)
     # Replicate numbers after the pilot's: the fresh rays are independent of the plan.
     fresh = bake_texels(*args, samples=fresh_samples, replicates=replicates, stream=ad.PILOT_REPLICATES,
@@ -222,11 +224,12 @@ def _trace(texels, scene, tracer, settings: BakeSettings, want_bent: bool, progr
     fresh.timings = {key: fresh.timings[key] + pilot.timings[key] for key in fresh.timings}
     info = {
         "target_error": settings.target_error,
+        "target_rmse": settings.target_rmse,
         "max_samples": settings.max_samples,
         "pilot_samples_per_texel": pilot_rays,
         "mean_samples_per_texel": round(total_rays / k, 2) if k else 0.0,
         "texels_at_max_samples": int(np.count_nonzero(fresh_samples + pilot_rays >= settings.max_samples)),
-        "texels_below_target": int(np.count_nonzero(se <= settings.target_error)),
+        "texels_below_target": int(np.count_nonzero(se <= target)),
         "achieved_rmse": achieved,
         "variance_exponent": round(gamma, 3),
         "uniform_samples_per_texel": round(uniform_spp, 1),
@@ -274,7 +277,7 @@ def _report(data: MeshData, settings: BakeSettings, texel_count: int, result, ti
         "unwrapped": unwrapped,
         "resolution": [settings.res, settings.res],
         "texels_baked": int(texel_count),
-        "samples_per_texel": settings.samples if settings.target_error is None else None,
+        "samples_per_texel": None if settings.adaptive else settings.samples,
         "replicates": settings.replicate_count,
         "sampler": settings.sampler,
         "rays_traced": int(result.rays_traced),
@@ -299,7 +302,9 @@ def summary(report: dict) -> str:
     e = report["error"]
     adaptive = report.get("adaptive")
     if adaptive:
-        spp = f"adaptive to {adaptive['target_error']:g} ({adaptive['mean_samples_per_texel']:.1f} samples per texel on average)"
+        goal = (f"texel error {adaptive['target_error']:g}" if adaptive["target_error"] is not None
+                else f"map RMSE {adaptive['target_rmse']:g}")
+        spp = f"adaptive to {goal} ({adaptive['mean_samples_per_texel']:.1f} samples per texel on average)"
     else:
         spp = f"{report['samples_per_texel']} samples"
     lines = [

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import os
 from dataclasses import dataclass
 
@@ -46,6 +47,10 @@ class BakeSettings:
     target_error : float or None
         Adaptive sampling: give each texel rays until the standard error of its AO is
         expected below this (see ``adaptive.py``); ``samples`` is then ignored.
+    target_rmse : float or None
+        Adaptive sampling to a map-level target: share rays among texels so that the AO
+        map's expected RMSE reaches this with the fewest rays (``adaptive.plan_rmse``).
+        Exclusive with ``target_error``.
     max_samples : int
         Adaptive sampling: most rays per texel, pilot included.
     sampler : str
@@ -64,10 +69,15 @@ class BakeSettings:
     unwrap: bool = False
     replicates: int = 4
     target_error: float | None = None
+    target_rmse: float | None = None
     max_samples: int = 1024
     sampler: str = "sobol"
 
     def __post_init__(self) -> None:
+        for name in ("res", "samples", "seed", "threads", "replicates", "max_samples", "padding"):
+            value = getattr(self, name)
+            if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+                object.__setattr__(self, name, int(value))
         _check_int("res", self.res, 1, 16384)
         _check_int("samples", self.samples, 1, 1 << 20)
         _check_int("seed", self.seed, 0, (1 << 63) - 1)
@@ -83,11 +93,15 @@ class BakeSettings:
                 raise SettingsError(f"maps: unknown map {name!r}; choose from {', '.join(MAP_NAMES)}")
         # Keep the canonical order so settings compare and serialise the same way.
         object.__setattr__(self, "maps", tuple(m for m in MAP_NAMES if m in maps))
-        if self.target_error is not None:
-            e = self.target_error
+        for name in ("target_error", "target_rmse"):
+            e = getattr(self, name)
+            if e is None:
+                continue
             if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 < e < 1:
-                raise SettingsError(f"target_error: must be a standard error between 0 and 1 (e.g. 0.01), got {e!r}")
-            object.__setattr__(self, "target_error", float(e))
+                raise SettingsError(f"{name}: must be a standard error between 0 and 1 (e.g. 0.01), got {e!r}")
+            object.__setattr__(self, name, float(e))
+        if self.target_error is not None and self.target_rmse is not None:
+            raise SettingsError("target_error and target_rmse: choose one (per texel or for the whole map)")
         _check_int("max_samples", self.max_samples, 1, 1 << 20)
         if self.sampler not in SAMPLERS:
             raise SettingsError(f"sampler: unknown {self.sampler!r}; choose from {', '.join(SAMPLERS)}")
@@ -99,6 +113,10 @@ class BakeSettings:
     @property
     def thread_count(self) -> int:
         return self.threads or os.cpu_count() or 1
+
+    @property
+    def adaptive(self) -> bool:
+        return self.target_error is not None or self.target_rmse is not None
 
     @property
     def replicate_count(self) -> int:
@@ -115,7 +133,7 @@ class BakeSettings:
 
 
 def _check_int(name: str, value, lo: int, hi: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise SettingsError(f"{name}: must be an integer, got {value!r}")
     if not lo <= value <= hi:
         raise SettingsError(f"{name}: must be between {lo} and {hi}, got {value}")

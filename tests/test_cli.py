@@ -91,3 +91,36 @@ def test_bake_with_uvs_imports_neither_xatlas_nor_openexr(spot_path):
     code = f"import aobake\naobake.bake({str(spot_path)!r}, res=16, samples=2)"
     loaded = _modules_after(code)
     assert "xatlas" not in loaded and "OpenEXR" not in loaded and "embreex" in loaded
+
+
+def test_convergence_command_writes_table_csv_json_plot(tmp_path, spot_path):
+    pytest.importorskip("matplotlib")
+    r = run("convergence", spot_path, "--res", 16, "--samples", "4,16", "--reference-samples", 64, "--out-dir", tmp_path)
+    assert r.exit_code == 0, r.output
+    assert "measured RMSE" in r.stdout and "reported RMSE" in r.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spot_convergence.csv", "spot_convergence.json", "spot_convergence.png"]
+    rows = json.loads((tmp_path / "spot_convergence.json").read_text())["rows"]
+    assert [row["samples"] for row in rows] == [4, 16]
+    assert rows[1]["measured_rmse"] < rows[0]["measured_rmse"]
+    header = (tmp_path / "spot_convergence.csv").read_text().splitlines()[0]
+    assert header == "samples,wall_s,rays,measured_rmse,reported_rmse,p95_texel_error"
+
+
+def test_convergence_without_matplotlib_says_what_to_install(tmp_path, spot_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else real(name, *a))
+    r = run("convergence", spot_path, "--res", 8, "--samples", "4", "--out-dir", tmp_path)
+    assert r.exit_code == 1 and "aobake[plot]" in r.stderr
+    r = run("convergence", spot_path, "--res", 8, "--samples", "4", "--reference-samples", 8, "--no-plot", "--out-dir", tmp_path)
+    assert r.exit_code == 0
+
+
+def test_adaptive_flags(tmp_path, spot_path):
+    r = run(spot_path, "--res", 16, "--target-error", 0.05, "--out-dir", tmp_path)
+    assert r.exit_code == 0, r.output
+    report = json.loads((tmp_path / "spot_bake.json").read_text())
+    assert report["adaptive"]["target_error"] == 0.05 and "uniform bake" in r.stderr
+    assert run(spot_path, "--target-error", 0.05, "--target-rmse", 0.01).exit_code == 2
+    assert run(spot_path, "--target-error", 2).exit_code == 2

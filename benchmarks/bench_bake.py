@@ -1,0 +1,498 @@
+"""Bake throughput benchmark: where the time and memory of a bake go.
+
+For every (mesh, resolution) pair this bakes the mesh ``--repeat`` times and reports the
+median of each figure over the repeats:
+
+* wall time of every stage (``report["timings_s"]``: load, uv, raster, build, trace, pad)
+  plus the time of ``result.save()`` into a temporary directory (write), and the total
+  from load to write;
+* ray throughput of the trace stage (rays traced / trace-stage wall time, Mrays/s);
+* the fraction of the total wall time spent in the trace stage;
+* the fraction of the trace stage's thread time spent inside Embree,
+  ``thread_seconds["embree_thread_s"] / (threads * trace wall)``;
+* the raw throughput of Embree alone on rays of the same mesh, and the ratio of the
+  bake's throughput to it (see "Raw Embree throughput" below);
+* peak resident memory of the bake.
+
+Process isolation and warm-up
+    Every repeat runs in a fresh process (``multiprocessing`` with the ``spawn`` context),
+    so one bake's memory or caches never leak into the next and peak memory is per bake.
+    Numba kernels are loaded from their on-disk cache the first time a process calls
+    them, which takes about a second. To keep that out of the figures, each child first
+    does one untimed warm-up bake (a small icosphere, unwrapped, at 128², saved to a
+    temporary directory, which also imports xatlas and OpenEXR) and loads the benchmark
+    mesh once (importing the file loaders); only then does it time the real bake. No
+    repeat is discarded: all repeats are warm.
+
+Peak memory
+    After the warm-up the child resets the kernel's resident-set high-water mark (writing
+    ``5`` to ``/proc/self/clear_refs``), bakes and saves, and reads ``VmHWM`` from
+    ``/proc/self/status``. The figure is therefore the peak RSS of the whole process
+    (interpreter and libraries included; their resident size before the bake is reported
+    as ``baseline_rss_mib``) while baking and writing. Where the reset is not possible it
+    falls back to ``getrusage(RUSAGE_SELF).ru_maxrss``, which also covers the much smaller
+    warm-up; the JSON records which method was used.
+
+Raw Embree throughput
+    After the timed bake, in the same process, the benchmark rebuilds the bake's ray
+    scene from the baked mesh (after any unwrap) and collects the real rays of a few
+    chunks of texels spread evenly over the texel list: it runs the bake's own
+    ``aobake.accumulate.bake_texels`` on those texels with a tracer that records every
+    Embree call. It then times ``Tracer.occluded`` on the recorded rays alone, one call per
+    chunk as in the bake, spread over a thread pool of the same size as the bake's (Embree
+    releases the GIL). After one untimed pass, the median of seven timed passes gives
+    the raw Mrays/s (single passes vary by up to ±30% on a shared virtual machine);
+    ``bake/raw`` near 1 means the bake keeps Embree as busy as Embree alone can be.
+
+Usage::
+
+    python benchmarks/bench_bake.py                     # full run (about half an hour on 2 cores)
+    python benchmarks/bench_bake.py --quick             # smoke test, under a minute
+    python benchmarks/bench_bake.py --meshes spot,bob --res 1024 --repeat 5 --out r.json
+
+By default the run list is every mesh at 1024² and 2048², plus one extra memory run
+(``--large``, default spot at 4096², one repeat). Meshes are looked up in ``--mesh-dir``
+(default: ``$AOBAKE_MESH_DIR``, else ``shared/meshes`` beside the repository); any other
+``--meshes`` entry is taken as a path to a mesh file. A markdown table of the medians goes
+to stdout, progress to stderr, and every run's figures to the ``--out`` JSON file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import math
+import multiprocessing
+import os
+import platform
+import re
+import statistics
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: name -> (path relative to the mesh directory, force a fresh unwrap).
+MESHES = {
+    "spot": ("spot/spot.obj", False),  # clean UV atlas
+    "bob": ("bob/bob_tri.obj", False),  # UVs, genus 1
+    "beast": ("beast.obj", True),  # UVs span many tiles outside [0, 1]: re-unwrap
+    "ogre": ("ogre.obj", False),  # no UVs: unwrapped automatically
+}
+DEFAULT_MESHES = "spot,bob,beast,ogre"
+DEFAULT_RES = "1024,2048"
+DEFAULT_SAMPLES = 64
+DEFAULT_REPEAT = 3
+DEFAULT_LARGE = "spot@4096"
+
+# --quick: a smoke test of the benchmark itself, not a measurement.
+QUICK = {"meshes": "spot,bob", "res": "512", "samples": 16, "repeat": 1, "large": "none"}
+
+WARMUP_RES = 128
+RAW_CHUNKS = 8
+RAW_PASSES = 7
+
+STAGES = ("load", "uv", "raster", "build", "trace", "pad", "write")
+
+
+# --------------------------------------------------------------------------------------
+# Child process: one warm bake, measured.
+# --------------------------------------------------------------------------------------
+
+
+def measure_bake(job: dict) -> dict:
+    """Warm up, then bake, save and measure one (mesh, res); runs in a fresh process."""
+    import gc
+
+    import aobake
+
+    _warm_up(job)
+    gc.collect()
+    baseline_kib = _proc_status_kib("VmRSS")
+    peak_method = "VmHWM" if _reset_peak_rss() else "ru_maxrss"
+
+    t0 = time.perf_counter()
+    result = aobake.bake(job["path"], res=job["res"], samples=job["samples"], unwrap=job["unwrap"],
+                         threads=job["threads"])
+    t1 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="aobake-bench-") as tmp:
+        t2 = time.perf_counter()
+        result.save(tmp)
+        t3 = time.perf_counter()
+    peak_kib = _peak_rss_kib(peak_method)
+
+    rep = result.report
+    timings = {k: float(rep["timings_s"][k]) for k in STAGES}
+    threads = int(rep["threads"])
+    trace_s = timings["trace"]
+    total_s = float(rep["timings_s"]["total"]) + timings["write"]
+    thread_s = {k: float(v) for k, v in rep["thread_seconds"].items()}
+    rays = int(rep["rays_traced"])
+    bake_rate = rays / trace_s / 1e6 if trace_s > 0 else math.nan
+
+    record = {
+        "mesh": job["name"],
+        "res": job["res"],
+        "samples": job["samples"],
+        "threads": threads,
+        "triangles": int(rep["triangles"]),
+        "texels_baked": int(rep["texels_baked"]),
+        "unwrapped": bool(rep["unwrapped"]),
+        "rays_traced": rays,
+        "rays_known_without_tracing": int(rep["rays_known_without_tracing"]),
+        "timings_s": timings,
+        "total_s": total_s,
+        "wall_s": (t1 - t0) + (t3 - t2),
+        "mrays_per_s": bake_rate,
+        "trace_fraction": trace_s / total_s if total_s > 0 else math.nan,
+        "thread_fractions": {k.removesuffix("_thread_s"): v / (threads * trace_s) if trace_s > 0 else math.nan
+                             for k, v in thread_s.items()},
+        "thread_seconds": thread_s,
+        "peak_rss_mib": peak_kib / 1024,
+        "baseline_rss_mib": baseline_kib / 1024,
+        "peak_rss_method": peak_method,
+    }
+    if job["raw"]:
+        raw = raw_embree_rate(result, threads, RAW_CHUNKS, RAW_PASSES)
+        record["raw"] = raw
+        record["raw_mrays_per_s"] = raw["mrays_per_s"]
+        record["bake_to_raw"] = bake_rate / raw["mrays_per_s"] if raw["mrays_per_s"] > 0 else math.nan
+    return record
+
+
+def _warm_up(job: dict) -> None:
+    """Load numba kernels from cache and import every module the timed bake will use."""
+    import trimesh
+
+    import aobake
+    from aobake.load import load_mesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    warm = aobake.bake(sphere, res=WARMUP_RES, samples=min(job["samples"], 16), unwrap=True,
+                       threads=job["threads"])
+    with tempfile.TemporaryDirectory(prefix="aobake-bench-warm-") as tmp:
+        warm.save(tmp)
+    load_mesh(job["path"])
+
+
+class _RecordingTracer:
+    """Stands in for ``Tracer``: keeps a copy of every batch of rays, then traces it."""
+
+    def __init__(self, tracer):
+        self.tracer = tracer
+        self.batches: list[tuple] = []
+
+    def occluded(self, origins, directions, tmax):
+        self.batches.append((origins.copy(), directions.copy(), tmax))
+        return self.tracer.occluded(origins, directions, tmax)
+
+
+def raw_embree_rate(result, threads: int, chunks: int, passes: int) -> dict:
+    """Time ``Tracer.occluded`` alone on the real rays of a few chunks of ``result``'s bake.
+
+    The scene is rebuilt from the baked mesh exactly as ``pipeline.bake`` builds it. The
+    rays are the bake's own for ``chunks`` runs of about ``RAYS_PER_CHUNK`` rays' worth of
+    texels spread evenly over the texel list: ``bake_texels`` (the bake's own ray
+    generation, with the bake's settings) runs on those texels with a tracer that records
+    each Embree call's rays. A texel's rays depend only on the seed and its index, so they
+    are exactly the rays the bake traced for it. The recorded calls are then traced again
+    alone, on ``threads`` threads: one untimed pass, then ``passes`` timed ones, whose
+    median time gives the rate.
+    """
+    import numpy as np
+
+    from aobake.accumulate import RAYS_PER_CHUNK, RayScene, bake_texels
+    from aobake.geometry import face_normals, unit_or_zero
+    from aobake.raster import rasterize
+    from aobake.trace import LocalFrame, Tracer
+
+    settings, mesh = result.settings, result.mesh
+    texels = rasterize(mesh.uv, mesh.faces, (settings.res, settings.res))
+    frame = LocalFrame.fit(mesh.positions)
+    local = frame.to_local(mesh.positions)
+    fn = unit_or_zero(face_normals(local, mesh.faces))
+    tracer = Tracer(local, mesh.faces)
+    scene = RayScene(local, mesh.faces, mesh.normals, fn, local.min(axis=0), local.max(axis=0),
+                     settings.max_distance * frame.scale)
+
+    k = texels.count
+    per_chunk = max(1, RAYS_PER_CHUNK // settings.samples)
+    n_chunks = max(1, min(chunks, k // per_chunk))
+    starts = np.linspace(0, max(0, k - per_chunk), n_chunks).round().astype(np.int64)
+    subset = np.unique(np.concatenate([np.arange(s, min(k, s + per_chunk)) for s in starts]))
+
+    recorder = _RecordingTracer(tracer)
+    extra = {"random_points": True} if getattr(settings, "sampler", "sobol") == "random" else {}
+    bake_texels(texels.index[subset], texels.face[subset], texels.bary[subset], scene, recorder,
+                samples=settings.samples, replicates=settings.replicate_count, seed=settings.seed,
+                want_bent="bent" in settings.maps, threads=threads, **extra)
+    batches = [b for b in recorder.batches if len(b[0])]
+    rays = sum(len(b[0]) for b in batches)
+
+    def trace(batch):
+        return tracer.occluded(*batch)
+
+    times = []
+    with cf.ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        list(pool.map(trace, batches))  # untimed: starts the pool's threads
+        for _ in range(passes):
+            t0 = time.perf_counter()
+            list(pool.map(trace, batches))
+            times.append(time.perf_counter() - t0)
+    wall = statistics.median(times)
+    return {"calls": len(batches), "texels": int(len(subset)), "rays": rays, "pass_s": times,
+            "mrays_per_s": rays / wall / 1e6 if wall > 0 else math.nan}
+
+
+def _proc_status_kib(field: str) -> int:
+    try:
+        text = Path("/proc/self/status").read_text()
+    except OSError:
+        return 0
+    m = re.search(rf"^{field}:\s+(\d+)\s+kB", text, re.MULTILINE)
+    return int(m.group(1)) if m else 0
+
+
+def _reset_peak_rss() -> bool:
+    """Reset this process's VmHWM to its current RSS (Linux >= 4.0); False if not possible."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        return False
+    return _proc_status_kib("VmHWM") > 0
+
+
+def _peak_rss_kib(method: str) -> int:
+    if method == "VmHWM":
+        return _proc_status_kib("VmHWM")
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+
+
+# --------------------------------------------------------------------------------------
+# Parent process: run list, isolation, aggregation, output.
+# --------------------------------------------------------------------------------------
+
+
+def run_in_fresh_process(job: dict) -> dict:
+    """Run ``measure_bake(job)`` in a newly spawned interpreter and return its record."""
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        return pool.submit(measure_bake, job).result()
+
+
+def median_record(runs: list[dict]) -> dict:
+    """The median of every numeric figure (nested dicts included) over ``runs``."""
+    first = runs[0]
+    out = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            out[key] = median_record([r[key] for r in runs])
+        elif isinstance(value, list):
+            continue  # per-run detail (e.g. raw pass times): kept in "runs" only
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            out[key] = value
+        else:
+            vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
+            out[key] = statistics.median(vals) if vals else None
+    return out
+
+
+def machine_info() -> dict:
+    model = ""
+    try:
+        m = re.search(r"^model name\s*:\s*(.+)$", Path("/proc/cpuinfo").read_text(), re.MULTILINE)
+        model = m.group(1).strip() if m else ""
+    except OSError:
+        pass
+    mem_gib = None
+    try:
+        m = re.search(r"^MemTotal:\s+(\d+)\s+kB", Path("/proc/meminfo").read_text(), re.MULTILINE)
+        mem_gib = round(int(m.group(1)) / 2**20, 1) if m else None
+    except OSError:
+        pass
+    versions = {}
+    from importlib.metadata import PackageNotFoundError, version
+
+    for pkg in ("aobake", "numpy", "numba", "embreex", "trimesh", "xatlas", "openexr"):
+        try:
+            versions[pkg] = version(pkg)
+        except PackageNotFoundError:
+            versions[pkg] = None
+    return {
+        "source": _source_state(),
+        "cpu_model": model or platform.processor(),
+        "cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "memory_gib": mem_gib,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "packages": versions,
+    }
+
+
+def _source_state() -> dict:
+    """The repository's commit and whether ``aobake/`` differs from it (None outside git)."""
+    import subprocess
+
+    def git(*cmd):
+        return subprocess.run(["git", "-C", str(REPO), *cmd], capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    try:
+        return {"commit": git("rev-parse", "HEAD"),
+                "aobake_modified": bool(git("status", "--porcelain", "--", "aobake"))}
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "aobake_modified": None}
+
+
+def _fmt(value, spec: str) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "—"
+    return format(value, spec)
+
+
+def markdown_table(rows: list[dict]) -> str:
+    head = (["mesh", "res", "tris", "n"] + [f"{s} s" for s in STAGES]
+            + ["total s", "trace %", "Embree %", "Mrays/s", "raw Mrays/s", "bake/raw", "peak RSS MiB"])
+    lines = ["| " + " | ".join(head) + " |",
+             "|" + "|".join(["---", "---:", "---:", "---:"] + ["---:"] * (len(head) - 4)) + "|"]
+    for row in rows:
+        m = row["median"]
+        cells = [row["mesh"] + (" (unwrap)" if m["unwrapped"] else ""), f"{row['res']}²",
+                 f"{m['triangles']:,}", str(row["repeats"])]
+        cells += [_fmt(m["timings_s"][s], ".2f") for s in STAGES]
+        cells += [_fmt(m["total_s"], ".2f"), _fmt(100 * m["trace_fraction"], ".1f"),
+                  _fmt(100 * m["thread_fractions"]["embree"], ".1f"), _fmt(m["mrays_per_s"], ".2f"),
+                  _fmt(m.get("raw_mrays_per_s"), ".2f"), _fmt(m.get("bake_to_raw"), ".2f"),
+                  _fmt(m["peak_rss_mib"], ",.0f")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _resolve_mesh(entry: str, mesh_dir: Path) -> tuple[str, Path, bool]:
+    if entry in MESHES:
+        rel, unwrap = MESHES[entry]
+        return entry, mesh_dir / rel, unwrap
+    path = Path(entry)
+    return path.stem, path, False
+
+
+def _int_list(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    default_dir = os.environ.get("AOBAKE_MESH_DIR") or str(REPO.parent / "shared" / "meshes")
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--meshes", help=f"comma-separated names ({', '.join(MESHES)}) or mesh paths "
+                                    f"[{DEFAULT_MESHES}]")
+    p.add_argument("--res", help=f"comma-separated resolutions [{DEFAULT_RES}]")
+    p.add_argument("--samples", type=int, help=f"rays per texel [{DEFAULT_SAMPLES}]")
+    p.add_argument("--repeat", type=int, help=f"bakes per (mesh, res); medians are reported [{DEFAULT_REPEAT}]")
+    p.add_argument("--large", help=f"one extra single-repeat run MESH@RES, mainly for peak memory, "
+                                   f"or 'none' [{DEFAULT_LARGE}]")
+    p.add_argument("--threads", type=int, default=0, help="bake threads; 0 = all cores [0]")
+    p.add_argument("--mesh-dir", default=default_dir, help=f"directory of the named meshes [{default_dir}]")
+    p.add_argument("--no-raw", action="store_true", help="skip the raw Embree throughput measurement")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke test: spot and bob at 512², 16 samples, 1 repeat, no large run "
+                        "(explicit flags still win)")
+    p.add_argument("--out", default="bench_bake.json", help="JSON output path [bench_bake.json]")
+    args = p.parse_args(argv)
+    defaults = QUICK if args.quick else {"meshes": DEFAULT_MESHES, "res": DEFAULT_RES, "samples": DEFAULT_SAMPLES,
+                                         "repeat": DEFAULT_REPEAT, "large": DEFAULT_LARGE}
+    for key, value in defaults.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    if args.repeat < 1 or args.samples < 1:
+        p.error("--repeat and --samples must be >= 1")
+    return args
+
+
+def build_jobs(args) -> list[tuple[dict, int]]:
+    """(job, repeats) for every run, in order."""
+    mesh_dir = Path(args.mesh_dir)
+    common = {"samples": args.samples, "threads": args.threads, "raw": not args.no_raw}
+    jobs = []
+    for entry in [m.strip() for m in args.meshes.split(",") if m.strip()]:
+        name, path, unwrap = _resolve_mesh(entry, mesh_dir)
+        for res in _int_list(args.res):
+            jobs.append(({"name": name, "path": str(path), "unwrap": unwrap, "res": res, **common}, args.repeat))
+    if args.large.lower() != "none":
+        entry, _, res = args.large.partition("@")
+        name, path, unwrap = _resolve_mesh(entry, mesh_dir)
+        if not any(j["name"] == name and j["res"] == int(res) for j, _ in jobs):
+            jobs.append(({"name": name, "path": str(path), "unwrap": unwrap, "res": int(res), **common}, 1))
+    for job, _ in jobs:
+        if not Path(job["path"]).is_file():
+            sys.exit(f"bench_bake: mesh not found: {job['path']} (set --mesh-dir or AOBAKE_MESH_DIR)")
+    return jobs
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    jobs = build_jobs(args)
+    machine = machine_info()
+    print(f"bench_bake: {len(jobs)} configurations on {machine['cpus']} CPUs ({machine['cpu_model']})",
+          file=sys.stderr)
+    rows, errors = [], []
+    started = time.perf_counter()
+    for job, repeats in jobs:
+        runs = []
+        for i in range(repeats):
+            label = f"{job['name']} {job['res']}² repeat {i + 1}/{repeats}"
+            t0 = time.perf_counter()
+            try:
+                rec = run_in_fresh_process(job)
+            except Exception as exc:  # noqa: BLE001 - recorded and reported, the run goes on
+                tb = "".join(traceback.format_exception(exc))
+                print(f"  {label}: FAILED\n{tb}", file=sys.stderr)
+                errors.append({"mesh": job["name"], "res": job["res"], "repeat": i + 1, "traceback": tb})
+                break
+            runs.append(rec)
+            print(f"  {label}: total {rec['total_s']:.2f}s, trace {100 * rec['trace_fraction']:.1f}%, "
+                  f"{rec['mrays_per_s']:.2f} Mrays/s (raw {rec.get('raw_mrays_per_s', math.nan):.2f}), "
+                  f"peak {rec['peak_rss_mib']:,.0f} MiB  [{time.perf_counter() - t0:.0f}s]", file=sys.stderr)
+        if runs:
+            rows.append({"mesh": job["name"], "res": job["res"], "repeats": len(runs),
+                         "median": median_record(runs), "runs": runs})
+
+    table = markdown_table(rows)
+    print(table)
+    doc = {
+        "benchmark": "aobake bake throughput",
+        "command": " ".join(["python", "benchmarks/bench_bake.py", *(argv if argv is not None else sys.argv[1:])]),
+        "machine": machine,
+        "options": {"meshes": args.meshes, "res": args.res, "samples": args.samples, "repeat": args.repeat,
+                    "large": args.large, "threads": args.threads, "raw_chunks": RAW_CHUNKS,
+                    "raw_passes": RAW_PASSES, "warmup": f"icosphere bake at {WARMUP_RES}² + mesh load, per process"},
+        "elapsed_s": time.perf_counter() - started,
+        "results": rows,
+        "errors": errors,
+        "table_markdown": table,
+    }
+    Path(args.out).write_text(json.dumps(_finite(doc), indent=2, allow_nan=False) + "\n")
+    print(f"bench_bake: wrote {args.out}", file=sys.stderr)
+    return 1 if errors else 0
+
+
+def _finite(obj):
+    """``obj`` with NaN and infinities replaced by None (JSON has no such numbers)."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+if __name__ == "__main__":
+    sys.exit(main())
