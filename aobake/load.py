@@ -69,8 +69,15 @@ def _flatten(scene, path: Path, trimesh) -> MeshData:
             continue
         v = np.asarray(geom.vertices, dtype=np.float64)
         f = np.asarray(geom.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+            raise InputError(f"{path}: part {geom_name!r} is not a 3-D triangle mesh "
+                             f"(vertices {v.shape}, faces {f.shape}); re-export the mesh")
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):
+            raise InputError(f"{path}: part {geom_name!r} has faces that index missing vertices; "
+                             "the file is corrupt or truncated")
         m = np.asarray(transform, dtype=np.float64)
-        positions.append(v @ m[:3, :3].T + m[:3, 3])
+        with np.errstate(invalid="ignore", over="ignore"):  # non-finite input is reported later
+            positions.append(v @ m[:3, :3].T + m[:3, 3])
         # Normals recorded by the file sit in trimesh's cache (it would otherwise compute them
         # lazily); they transform with the inverse transpose.
         n = geom._cache.cache.get("vertex_normals") if hasattr(geom, "_cache") else None
@@ -92,15 +99,10 @@ def _flatten(scene, path: Path, trimesh) -> MeshData:
     faces = np.vstack(faces)
     warnings: dict[str, int] = {}
     if file_normals:
-        normals = np.vstack(normals)
-        unit = unit_or_zero(normals)
-        bad = ~np.any(unit != 0.0, axis=1)
-        if bad.any():
-            warnings["bad_file_normals"] = int(bad.sum())
-            unit[bad] = smooth_normals(positions, faces)[bad]
-        normals = unit
+        normals = _sanitize_normals(positions, faces, np.vstack(normals), warnings)
     else:
-        normals = smooth_normals(positions, faces)
+        with np.errstate(invalid="ignore", over="ignore"):
+            normals = smooth_normals(positions, faces)
     uv = None if any(u is None for u in uvs) else np.vstack(uvs)
     if uv is None and any(u is not None for u in uvs):
         warnings["parts_without_uv"] = sum(u is None for u in uvs)
@@ -115,6 +117,17 @@ def _flatten(scene, path: Path, trimesh) -> MeshData:
         normals_from_file=file_normals,
         warnings=warnings,
     )
+
+
+def _sanitize_normals(positions, faces, normals, warnings: dict) -> np.ndarray:
+    """Unit normals; zero-length or non-finite ones are replaced by smooth normals (counted)."""
+    unit = unit_or_zero(normals)
+    bad = ~np.any(unit != 0.0, axis=1)
+    if bad.any():
+        warnings["bad_file_normals"] = int(bad.sum())
+        with np.errstate(invalid="ignore", over="ignore"):
+            unit[bad] = smooth_normals(positions, faces)[bad]
+    return unit
 
 
 def export_mesh(mesh: MeshData, path: str | os.PathLike) -> None:

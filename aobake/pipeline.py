@@ -109,7 +109,7 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
 
     t = time.perf_counter()
     data, suffix = _as_mesh_data(mesh)
-    _check_finite(data)
+    data = _check_finite(data)
     timings["load"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -134,12 +134,14 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     from .accumulate import RayScene, bake_texels
     from .trace import LocalFrame, Tracer
 
-    frame = LocalFrame.fit(data.positions)
+    # Bounds of the vertices faces use: isolated vertices must not stretch the frame.
+    frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
     local = frame.to_local(data.positions)
     fn = unit_or_zero(face_normals(local, data.faces))
     degenerate_faces = int(np.count_nonzero(~np.any(fn != 0.0, axis=1)))
     tracer = Tracer(local, data.faces)
-    scene = RayScene(local, data.faces, data.normals, fn, local.min(axis=0), local.max(axis=0),
+    used = local[np.unique(data.faces)]
+    scene = RayScene(local, data.faces, data.normals, fn, used.min(axis=0), used.max(axis=0),
                      settings.max_distance * frame.scale)
     timings["build"] = time.perf_counter() - t
 
@@ -251,12 +253,21 @@ def _as_mesh_data(mesh) -> tuple[MeshData, str]:
     return mesh_from_trimesh(mesh), ".obj"
 
 
-def _check_finite(data: MeshData) -> None:
+def _check_finite(data: MeshData) -> MeshData:
+    """Refuse faces on non-finite vertices; drop (with a warning) unused non-finite ones."""
     bad = ~np.isfinite(data.positions).all(axis=1)
-    if bad.any():
-        used = np.isin(np.arange(len(data.positions)), data.faces[np.any(bad[data.faces], axis=1)])
-        raise InputError(f"{data.source or data.name}: {int(bad.sum())} vertices have non-finite (NaN/inf) positions "
-                         f"({int(np.count_nonzero(used & bad))} used by faces); fix or remove them in the source file")
+    if not bad.any():
+        return data
+    bad_faces = np.any(bad[data.faces], axis=1)
+    if bad_faces.any():
+        n = int(bad.sum())
+        raise InputError(f"{data.source or data.name}: {n} {'vertex has' if n == 1 else 'vertices have'} non-finite "
+                         f"(NaN/inf) positions, used by {int(bad_faces.sum())} faces; fix or remove them in the source file")
+    # Unused: harmless once they can no longer poison bounds or frames.
+    positions = data.positions.copy()
+    positions[bad] = positions[data.faces[0, 0]]
+    warnings = {**data.warnings, "non_finite_unused_vertices": int(bad.sum())}
+    return dataclasses.replace(data, positions=positions, warnings=warnings)
 
 
 def _settings_json(settings: BakeSettings) -> str:

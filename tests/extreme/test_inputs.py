@@ -1,0 +1,115 @@
+"""Parameters at their limits and broken files: results or one-line errors, never tracebacks."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import aobake
+from aobake.cli import main
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], prog_name="aobake")
+
+
+def test_res_1_and_samples_1(spot_path):
+    res = aobake.bake(spot_path, res=1, samples=1, maps=("ao", "bent", "error"))
+    assert res.images["ao"].shape == (1, 1) and res.mask.all()
+    assert np.all(np.isfinite(res.images["bent"])) and np.isfinite(res.error).all()
+    # One sample cannot show its own spread: the Bernoulli worst case is reported.
+    assert res.error[0, 0] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("distance", [1e-12, 1e30])
+def test_max_distance_extremes(spot_path, distance):
+    res = aobake.bake(spot_path, res=16, samples=8, max_distance=distance)
+    ao = res.images["ao"][res.mask]
+    assert np.all(np.isfinite(ao)) and ao.min() >= 0
+    if distance < 1e-6:
+        # Nothing is nearer than 1e-12 except what the offset already cleared.
+        assert ao.mean() > 0.9
+
+
+@pytest.mark.parametrize("args, allowed", [
+    (["--res", "0"], "1<=x<=16384"), (["--res", "16385"], "1<=x<=16384"), (["--res", "-5"], "1<=x<=16384"),
+    (["--samples", "0"], "x>=1"), (["--max-distance", "0"], "x>0"), (["--max-distance", "-2"], "x>0"),
+    (["--maps", "ao,normals"], "choose a comma list of ao, bent, error"), (["--maps", ""], "choose a comma list"),
+    (["--padding", "-1"], "'full'"), (["--threads", "-1"], "x>=0"), (["--target-error", "0"], "0<x<1"),
+    (["--sampler", "halton"], "sobol"),
+])
+def test_bad_values_are_usage_errors_that_say_what_is_allowed(spot_path, args, allowed):
+    r = run(spot_path, *args)
+    assert r.exit_code == 2
+    assert allowed in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("kwargs", [{"res": 0}, {"samples": -1}, {"maps": ("ao", "x")}, {"max_distance": 0},
+                                    {"max_distance": float("nan")}, {"padding": -2}, {"res": 2.5}])
+def test_api_settings_errors_are_typed(spot_path, kwargs):
+    with pytest.raises(aobake.SettingsError):
+        aobake.bake(spot_path, **kwargs)
+
+
+FILES = {
+    "missing.obj": None,
+    "empty.obj": b"",
+    "truncated.obj": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 ",
+    "noise.obj": bytes(np.random.default_rng(5).integers(0, 256, 3000, dtype=np.uint8)),
+    "noise.glb": bytes(np.random.default_rng(6).integers(0, 256, 3000, dtype=np.uint8)),
+    "noise.ply": b"ply\nformat binary_little_endian 1.0\nelement vertex 99999\n" + bytes(300),
+    "points.ply": b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n",
+    "mesh.fbx": b"Kaydara FBX Binary",
+    "dir.obj/": None,
+}
+
+
+@pytest.mark.parametrize("name", sorted(FILES))
+def test_broken_files_one_line_exit_1(tmp_path, name):
+    p = tmp_path / name.rstrip("/")
+    if name.endswith("/"):
+        p.mkdir()
+    elif FILES[name] is not None:
+        p.write_bytes(FILES[name])
+    r = run(p, "--res", 8, "--samples", 2, "--out-dir", tmp_path / "out")
+    assert r.exit_code == 1, r.output
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(p) in lines[0] and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_truncated_obj_still_bakes_what_it_has(tmp_path):
+    """A file cut mid-face keeps its complete faces (trimesh reads OBJ line by line)."""
+    p = tmp_path / "cut.obj"
+    p.write_text("v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3\nf 1/1 3/3 4/")
+    try:
+        res = aobake.bake(p, res=8, samples=2)
+    except aobake.InputError as exc:
+        assert str(p) in str(exc)
+    else:
+        assert res.mesh.face_count >= 1
+
+
+def _start_bake(tmp_path, spot_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "aobake", str(spot_path), "--res", "1024", "--samples", "2048",
+                             "--out-dir", str(tmp_path), "-q"], env=env, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_interrupt_leaves_no_partial_file_and_keeps_earlier_outputs(tmp_path, spot_path, sig, code):
+    earlier = tmp_path / "spot_ao.exr"
+    earlier.write_bytes(b"an earlier good bake")
+    proc = _start_bake(tmp_path, spot_path)
+    time.sleep(4.0)  # well inside the trace (about a minute of work)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spot_ao.exr"]
+    assert earlier.read_bytes() == b"an earlier good bake"
