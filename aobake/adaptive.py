@@ -33,6 +33,13 @@ PILOT_POINTS = 8
 MIN_POINTS = 4
 
 
+def convergence_exponent_from_sums(full: float, half: float) -> float:
+    """``convergence_exponent`` from the summed squared errors of both estimates."""
+    if full <= 0.0 or half <= 0.0:
+        return 1.0
+    return float(np.clip(math.log2(half / full), 1.0, 2.0))
+
+
 def convergence_exponent(pilot_error: np.ndarray, half_error: np.ndarray) -> float:
     """The rate gamma in variance ~ M^-gamma, measured on the pilot: the map's mean variance
     from the first half of every replicate's points against that from all of them.
@@ -45,6 +52,16 @@ def convergence_exponent(pilot_error: np.ndarray, half_error: np.ndarray) -> flo
     if full <= 0.0 or half <= 0.0:
         return 1.0
     return float(np.clip(math.log2(half / full), 1.0, 2.0))
+
+
+def pilot_variance_image(pilot_ao: np.ndarray, pilot_se: np.ndarray, mask: np.ndarray,
+                         conservative: bool = True) -> np.ndarray:
+    """``pilot_variance`` over whole (H, W) images; returns (H, W) float64, 0 off ``mask``."""
+    index = np.flatnonzero(mask)
+    out = np.zeros(mask.shape)
+    out.reshape(-1)[index] = pilot_variance(pilot_ao.reshape(-1)[index], pilot_se.reshape(-1)[index],
+                                            index, mask.shape, conservative)
+    return out
 
 
 def pilot_variance(pilot_ao: np.ndarray, pilot_error: np.ndarray, texel_index=None, shape=None,
@@ -66,10 +83,10 @@ def pilot_variance(pilot_ao: np.ndarray, pilot_error: np.ndarray, texel_index=No
     return v
 
 
-def plan(pilot_ao: np.ndarray, pilot_error: np.ndarray, target: float, max_samples: int,
-         replicates: int, gamma: float = 1.0, texel_index: np.ndarray | None = None,
-         shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Fresh rays per texel, (k,) int64, from the pilot's AO and standard errors (k,).
+def plan(variance: np.ndarray, target: float, max_samples: int, replicates: int,
+         gamma: float = 1.0) -> np.ndarray:
+    """Fresh rays per texel, (k,) int64, from the regularised pilot variance (k,)
+    (``pilot_variance``: per replicate, at the pilot's point count).
 
     A pilot of R_p replicates of m_p points with standard error s has per-replicate
     variance v = R_p s^2 at m_p points. With variance ~ M^-gamma, R fresh replicates of M
@@ -87,16 +104,16 @@ def plan(pilot_ao: np.ndarray, pilot_error: np.ndarray, target: float, max_sampl
     """
     m_p = PILOT_POINTS
     budget = max(replicates * MIN_POINTS, max_samples - PILOT_REPLICATES * m_p)
-    v = pilot_variance(pilot_ao, pilot_error, texel_index, shape)
+    v = variance
     points = np.ceil(m_p * (v / (replicates * target * target)) ** (1.0 / gamma))
     points = np.clip(points, MIN_POINTS, budget // replicates)
     return (points * replicates).astype(np.int64)
 
 
-def plan_rmse(pilot_ao: np.ndarray, pilot_error: np.ndarray, target_rmse: float, max_samples: int,
-              replicates: int, gamma: float = 1.0, texel_index: np.ndarray | None = None,
-              shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Fresh rays per texel, (k,) int64, for a map RMSE of ``target_rmse`` with fewest rays.
+def plan_rmse(variance: np.ndarray, target_rmse: float, max_samples: int, replicates: int,
+              gamma: float = 1.0) -> np.ndarray:
+    """Fresh rays per texel, (k,) int64, for a map RMSE of ``target_rmse`` with fewest rays,
+    from the regularised pilot variance (k,) (``pilot_variance`` with ``conservative=False``).
 
     With texel k's fresh variance c_k M_k^-gamma / R (c_k = v_k m_p^gamma), minimising the
     total points sum M_k at a fixed mean variance gives M_k proportional to
@@ -106,7 +123,7 @@ def plan_rmse(pilot_ao: np.ndarray, pilot_error: np.ndarray, target_rmse: float,
     """
     m_p = PILOT_POINTS
     budget = max(replicates * MIN_POINTS, max_samples - PILOT_REPLICATES * m_p) // replicates
-    c = pilot_variance(pilot_ao, pilot_error, texel_index, shape, conservative=False) * m_p**gamma
+    c = variance * m_p**gamma
     k = len(c)
     weight = c ** (1.0 / (gamma + 1.0))
     goal = k * target_rmse * target_rmse * replicates  # sum of c_k M_k^-gamma allowed

@@ -25,35 +25,47 @@ def pad(images: dict[str, np.ndarray], mask: np.ndarray, padding: int | None) ->
         return mask.copy()
     h, w = mask.shape
     rings = h + w if padding is None else padding
-    source = np.where(mask.reshape(-1), np.arange(h * w, dtype=np.int64), -1)
-    filled_index = _grow(source, h, w, rings)
+    flat_mask = mask.reshape(-1)
+    # int32 indices: 16384^2 texels fit, at half the memory of int64.
+    source = np.where(flat_mask, np.arange(h * w, dtype=np.int32), np.int32(-1))
+    _grow(source, h, w, rings)
+    filled_index = np.flatnonzero((source >= 0) & ~flat_mask)
     src = source[filled_index]
     for img in images.values():
         flat = img.reshape(h * w, -1)
         flat[filled_index] = flat[src]
-    out = mask.reshape(-1).copy()
-    out[filled_index] = True
+    out = source >= 0
     return out.reshape(h, w)
 
 
 @njit
 def _grow(source, h, w, rings):
-    """Breadth-first rings from the baked texels; ``source[t]`` = baked texel that t copies.
+    """Breadth-first rings from the baked texels; sets ``source[t]`` = baked texel t copies.
 
-    Returns the indices of the texels filled, in the order they were filled.
+    The first frontier is only the baked texels that touch background, and the frontier
+    buffers are allocated untouched, so the memory used follows the rings, not the image.
     """
     n = h * w
-    frontier = np.empty(n, np.int64)
+    frontier = np.empty(n, np.int32)
     nf = 0
     for t in range(n):
-        if source[t] >= 0:
+        if source[t] < 0:
+            continue
+        r, c = t // w, t % w
+        edge = False
+        for rr in range(max(r - 1, 0), min(r + 2, h)):
+            for cc in range(max(c - 1, 0), min(c + 2, w)):
+                if source[rr * w + cc] < 0:
+                    edge = True
+        if edge:
             frontier[nf] = t
             nf += 1
-    filled = np.empty(n, np.int64)
-    nfilled = 0
-    ring_of = np.full(n, -1, np.int32)
-    nxt = np.empty(n, np.int64)
+    # A tag per filled texel, 1..255 cycling with the ring (0 = baked or empty): "filled in
+    # this ring" is all that is asked, and a neighbour of ring r-1 is at ring r-2 or later.
+    ring_of = np.zeros(n, np.uint8)
+    nxt = np.empty(n, np.int32)
     for ring in range(1, rings + 1):
+        tag = np.uint8(1 + (ring - 1) % 255)
         nn = 0
         for i in range(nf):
             t = frontier[i]
@@ -71,10 +83,10 @@ def _grow(source, h, w, rings):
                     q = rr * w + cc
                     if source[q] < 0:
                         source[q] = s
-                        ring_of[q] = ring
+                        ring_of[q] = tag
                         nxt[nn] = q
                         nn += 1
-                    elif ring_of[q] == ring:
+                    elif ring_of[q] == tag:
                         # Filled earlier in this same ring: keep the nearer source.
                         o = source[q]
                         orow, ocol = o // w, o % w
@@ -82,8 +94,5 @@ def _grow(source, h, w, rings):
                             source[q] = s
         if nn == 0:
             break
-        filled[nfilled:nfilled + nn] = nxt[:nn]
-        nfilled += nn
         frontier[:nn] = nxt[:nn]
         nf = nn
-    return filled[:nfilled].copy()

@@ -35,7 +35,8 @@ class BakeResult:
     filled : (H, W) bool
         Texels holding data after padding.
     error : (H, W) float32
-        Per-texel standard error of the AO (always computed: the report needs it).
+        Per-texel standard error of the AO on the baked texels (always computed: the report
+        needs it); the same array as ``images["error"]`` when that map is asked for.
     report : dict
         Counts, timings and error estimates (also written as ``<stem>_bake.json``).
     """
@@ -95,7 +96,8 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     mesh : path, ``trimesh.Trimesh``/``trimesh.Scene``, or ``MeshData``.
     settings : a ``BakeSettings``; or pass its fields as keyword arguments
         (``res=1024, samples=128, maps=("ao",)``...).
-    progress : callable(done_texels, total_texels) or None.
+    progress : callable(done, total) or None; ``done / total`` is the fraction of the
+        tracing work done.
 
     Raises ``AobakeError`` subclasses for bad input; returns a ``BakeResult`` (nothing is
     written until ``result.save()``).
@@ -124,14 +126,15 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
         unwrapped = True
     timings["uv"] = time.perf_counter() - t
 
+    h = w = settings.res
     t = time.perf_counter()
-    from .raster import rasterize
+    from .raster import prepare
 
-    texels = rasterize(data.uv, data.faces, (settings.res, settings.res))
+    prepared = prepare(data.uv, data.faces, (h, w))
     timings["raster"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    from .accumulate import RayScene, bake_texels
+    from .accumulate import RayScene
     from .trace import LocalFrame, Tracer
 
     # Bounds of the vertices faces use: isolated vertices must not stretch the frame.
@@ -146,99 +149,171 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     timings["build"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    want_bent = "bent" in settings.maps
-    result, adaptive = _trace(texels, scene, tracer, settings, want_bent, progress)
-    timings["trace"] = time.perf_counter() - t
+    banded = _BandedBake(data, prepared, scene, tracer, settings, progress)
+    adaptive = banded.run()
+    timings["raster"] += banded.raster_s
+    timings["trace"] = time.perf_counter() - t - banded.raster_s
 
     t = time.perf_counter()
-    h = w = settings.res
-    mask = texels.mask()
-    images: dict[str, np.ndarray] = {}
-    error = np.zeros(h * w, np.float32)
-    error[texels.index] = result.error
-    error = error.reshape(h, w)
-    if "ao" in settings.maps:
-        ao = np.full(h * w, BACKGROUND_AO, np.float32)
-        ao[texels.index] = result.ao
-        images["ao"] = ao.reshape(h, w)
-    if want_bent:
-        bent = np.zeros((h * w, 3), np.float32)
-        bent[texels.index] = result.bent
-        images["bent"] = bent.reshape(h, w, 3)
-    if "error" in settings.maps:
-        images["error"] = error.copy()
     from .dilate import pad
 
-    filled = pad(images, mask, settings.padding)
+    filled = pad(banded.images, banded.mask, settings.padding)
     timings["pad"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start
 
     warnings = dict(data.warnings)
-    for key, value in (("overlapping_uv_texels", texels.overlapped),
-                       ("degenerate_uv_faces", texels.degenerate_uv_faces),
-                       ("faces_with_uv_outside_0_1", texels.outside_unit_faces),
+    for key, value in (("overlapping_uv_texels", banded.overlapped),
+                       ("degenerate_uv_faces", prepared[2]["degenerate_uv_faces"]),
+                       ("faces_with_uv_outside_0_1", prepared[2]["outside_unit_faces"]),
                        ("degenerate_faces", degenerate_faces)):
         if value:
             warnings[key] = value
-    report = _report(data, settings, texels.count, result, timings, warnings, unwrapped)
+    report = _report(data, settings, banded, timings, warnings, unwrapped)
     if adaptive is not None:
         report["adaptive"] = adaptive
-    return BakeResult(images=images, mask=mask, filled=filled, error=error, report=report,
+    return BakeResult(images=banded.images, mask=banded.mask, filled=filled, error=banded.error, report=report,
                       settings=settings, mesh=data, unwrapped=unwrapped, source_suffix=suffix,
                       timings=timings)
 
 
-def _trace(texels, scene, tracer, settings: BakeSettings, want_bent: bool, progress):
-    """Uniform: one pass of ``samples`` rays per texel. Adaptive: pilot, plan, fresh pass."""
-    from .accumulate import bake_texels
+#: Texels per band: the image is rasterised and traced in bands of rows this large, so the
+#: per-texel working set (about 100 bytes a texel) stays near 0.5 GB at any resolution.
+BAND_TEXELS = 1 << 22
 
-    common = dict(seed=settings.seed, threads=settings.thread_count,
-                  random_points=settings.sampler == "random")
-    args = (texels.index, texels.face, texels.bary, scene, tracer)
-    if not settings.adaptive:
-        result = bake_texels(*args, samples=settings.samples, replicates=settings.replicate_count,
-                             want_bent=want_bent, progress=progress, **common)
-        return result, None
 
-    from . import adaptive as ad
+class _BandedBake:
+    """Rasterise and trace the image band by band into full-size output images."""
 
-    k = texels.count
-    halves = (lambda done, total: progress(done, 2 * total), lambda done, total: progress(total + done, 2 * total))
-    pilot_rays = ad.PILOT_REPLICATES * ad.PILOT_POINTS
-    pilot = bake_texels(*args, samples=pilot_rays, replicates=ad.PILOT_REPLICATES, want_bent=False,
-                        want_half_error=True, progress=progress and halves[0], **common)
-    gamma = ad.convergence_exponent(pilot.error, pilot.half_error)
-    replicates = max(2, settings.replicates)
-    planner = ad.plan if settings.target_error is not None else ad.plan_rmse
-    target = settings.target_error if settings.target_error is not None else settings.target_rmse
-    fresh_samples = planner(pilot.ao, pilot.error, target, settings.max_samples, replicates,
-                            gamma, texels.index, texels.shape)
-    # Replicate numbers after the pilot's: the fresh rays are independent of the plan.
-    fresh = bake_texels(*args, samples=fresh_samples, replicates=replicates, stream=ad.PILOT_REPLICATES,
-                        want_bent=want_bent, progress=progress and halves[1], **common)
-    se = fresh.error.astype(np.float64)
-    achieved = math.sqrt(float(np.mean(se * se))) if k else 0.0
-    total_rays = int(fresh_samples.sum()) + pilot_rays * k
-    uniform_spp = ad.uniform_equivalent(pilot.error, pilot_rays, gamma, achieved)
-    uniform_rays = uniform_spp * k
-    fresh.rays_traced += pilot.rays_traced
-    fresh.rays_known += pilot.rays_known
-    fresh.timings = {key: fresh.timings[key] + pilot.timings[key] for key in fresh.timings}
-    info = {
-        "target_error": settings.target_error,
-        "target_rmse": settings.target_rmse,
-        "max_samples": settings.max_samples,
-        "pilot_samples_per_texel": pilot_rays,
-        "mean_samples_per_texel": round(total_rays / k, 2) if k else 0.0,
-        "texels_at_max_samples": int(np.count_nonzero(fresh_samples + pilot_rays >= settings.max_samples)),
-        "texels_below_target": int(np.count_nonzero(se <= target)),
-        "achieved_rmse": achieved,
-        "variance_exponent": round(gamma, 3),
-        "uniform_samples_per_texel": round(uniform_spp, 1),
-        "rays_saved_vs_uniform": int(round(uniform_rays - total_rays)),
-        "ray_ratio_uniform_over_adaptive": round(uniform_rays / total_rays, 3) if total_rays else None,
-    }
-    return fresh, info
+    def __init__(self, data, prepared, scene, tracer, settings: BakeSettings, progress):
+        self.data, self.prepared, self.scene, self.tracer = data, prepared, scene, tracer
+        self.settings = settings
+        self.progress = progress
+        h = w = settings.res
+        self.shape = (h, w)
+        rows = max(1, BAND_TEXELS // w)
+        self.bands = [(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
+        self.want_bent = "bent" in settings.maps
+        self.mask = np.zeros((h, w), bool)
+        self.error = np.zeros((h, w), np.float32)
+        self.images: dict[str, np.ndarray] = {}
+        if "ao" in settings.maps:
+            self.images["ao"] = np.full((h, w), BACKGROUND_AO, np.float32)
+        if self.want_bent:
+            self.images["bent"] = np.zeros((h, w, 3), np.float32)
+        if "error" in settings.maps:
+            self.images["error"] = self.error  # shares the array; padding fills it too
+        self.rays_traced = 0
+        self.rays_known = 0
+        self.thread_seconds: dict[str, float] = {}
+        self.raster_s = 0.0
+        self.overlapped = 0
+        self.passes = 2 if settings.adaptive else 1
+        self.texel_count = 0
+
+    # -- helpers -------------------------------------------------------------------------
+    def _texel_bands(self, pass_index: int):
+        from .raster import rasterize
+
+        h = self.shape[0]
+        for r0, r1 in self.bands:
+            t = time.perf_counter()
+            texels = rasterize(self.data.uv, self.data.faces, self.shape, rows=(r0, r1), prepared=self.prepared)
+            self.raster_s += time.perf_counter() - t
+            if pass_index == 0:
+                self.overlapped += texels.overlapped
+                self.texel_count += texels.count
+                self.mask.reshape(-1)[texels.index] = True
+            report = None
+            if self.progress is not None:
+                span = r1 - r0
+                base = pass_index * h + r0
+
+                def report(done, total, base=base, span=span):
+                    self.progress(int(1000 * (base + span * done / max(total, 1))), 1000 * h * self.passes)
+
+            yield texels, report
+
+    def _bake(self, texels, report, **kw):
+        from .accumulate import bake_texels
+
+        s = self.settings
+        result = bake_texels(texels.index, texels.face, texels.bary, self.scene, self.tracer, seed=s.seed,
+                             threads=s.thread_count, random_points=s.sampler == "random", progress=report, **kw)
+        self.rays_traced += result.rays_traced
+        self.rays_known += result.rays_known
+        for key, value in result.timings.items():
+            self.thread_seconds[key] = self.thread_seconds.get(key, 0.0) + value
+        return result
+
+    def _store(self, texels, result):
+        flat = texels.index
+        self.error.reshape(-1)[flat] = result.error
+        if "ao" in self.images:
+            self.images["ao"].reshape(-1)[flat] = result.ao
+        if self.want_bent:
+            self.images["bent"].reshape(-1, 3)[flat] = result.bent
+
+    # -- the passes ------------------------------------------------------------------------
+    def run(self) -> dict | None:
+        s = self.settings
+        if not s.adaptive:
+            for texels, report in self._texel_bands(0):
+                result = self._bake(texels, report, samples=s.samples, replicates=s.replicate_count,
+                                    want_bent=self.want_bent)
+                self._store(texels, result)
+            return None
+        return self._run_adaptive()
+
+    def _run_adaptive(self) -> dict:
+        """Pilot everywhere, plan from the whole pilot, then the fresh pass (adaptive.py)."""
+        from . import adaptive as ad
+
+        s = self.settings
+        h, w = self.shape
+        pilot_rays = ad.PILOT_REPLICATES * ad.PILOT_POINTS
+        pilot_ao = np.zeros((h, w), np.float32)
+        pilot_se = np.zeros((h, w), np.float32)
+        full_var = half_var = 0.0
+        for texels, report in self._texel_bands(0):
+            pilot = self._bake(texels, report, samples=pilot_rays, replicates=ad.PILOT_REPLICATES,
+                               want_bent=False, want_half_error=True)
+            pilot_ao.reshape(-1)[texels.index] = pilot.ao
+            pilot_se.reshape(-1)[texels.index] = pilot.error
+            full_var += float(np.sum(pilot.error.astype(np.float64) ** 2))
+            half_var += float(np.sum(pilot.half_error ** 2))
+        gamma = ad.convergence_exponent_from_sums(full_var, half_var)
+        replicates = max(2, s.replicates)
+        per_texel = s.target_error is not None
+        target = s.target_error if per_texel else s.target_rmse
+        variance = ad.pilot_variance_image(pilot_ao, pilot_se, self.mask, conservative=per_texel)
+        planner = ad.plan if per_texel else ad.plan_rmse
+        fresh_rays = np.zeros((h, w), np.int64)
+        fresh_rays[self.mask] = planner(variance[self.mask], target, s.max_samples, replicates, gamma)
+        for texels, report in self._texel_bands(1):
+            # Replicate numbers after the pilot's: the fresh rays are independent of the plan.
+            fresh = self._bake(texels, report, samples=fresh_rays.reshape(-1)[texels.index],
+                               replicates=replicates, stream=ad.PILOT_REPLICATES, want_bent=self.want_bent)
+            self._store(texels, fresh)
+        k = self.texel_count
+        se = self.error[self.mask].astype(np.float64)
+        achieved = math.sqrt(float(np.mean(se * se))) if k else 0.0
+        total_rays = int(fresh_rays.sum()) + pilot_rays * k
+        uniform_spp = ad.uniform_equivalent(pilot_se[self.mask], pilot_rays, gamma, achieved)
+        uniform_rays = uniform_spp * k
+        return {
+            "target_error": s.target_error,
+            "target_rmse": s.target_rmse,
+            "max_samples": s.max_samples,
+            "pilot_samples_per_texel": pilot_rays,
+            "mean_samples_per_texel": round(total_rays / k, 2) if k else 0.0,
+            "texels_at_max_samples": int(np.count_nonzero(fresh_rays[self.mask] + pilot_rays >= s.max_samples)),
+            "texels_below_target": int(np.count_nonzero(se <= target)),
+            "achieved_rmse": achieved,
+            "variance_exponent": round(gamma, 3),
+            "uniform_samples_per_texel": round(uniform_spp, 1),
+            "rays_saved_vs_uniform": int(round(uniform_rays - total_rays)),
+            "ray_ratio_uniform_over_adaptive": round(uniform_rays / total_rays, 3) if total_rays else None,
+        }
 
 
 def _as_mesh_data(mesh) -> tuple[MeshData, str]:
@@ -276,9 +351,9 @@ def _settings_json(settings: BakeSettings) -> str:
     return json.dumps(settings.to_dict(), sort_keys=True)
 
 
-def _report(data: MeshData, settings: BakeSettings, texel_count: int, result, timings: dict,
+def _report(data: MeshData, settings: BakeSettings, bake: "_BandedBake", timings: dict,
             warnings: dict, unwrapped: bool) -> dict:
-    se = result.error.astype(np.float64)
+    se = bake.error[bake.mask].astype(np.float64)
     trace_s = timings["trace"]
     return {
         "aobake_version": __version__,
@@ -287,16 +362,16 @@ def _report(data: MeshData, settings: BakeSettings, texel_count: int, result, ti
         "vertices": int(len(data.positions)),
         "unwrapped": unwrapped,
         "resolution": [settings.res, settings.res],
-        "texels_baked": int(texel_count),
+        "texels_baked": int(bake.texel_count),
         "samples_per_texel": None if settings.adaptive else settings.samples,
         "replicates": settings.replicate_count,
         "sampler": settings.sampler,
-        "rays_traced": int(result.rays_traced),
-        "rays_known_without_tracing": int(result.rays_known),
-        "mrays_per_s": round(result.rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
+        "rays_traced": int(bake.rays_traced),
+        "rays_known_without_tracing": int(bake.rays_known),
+        "mrays_per_s": round(bake.rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
         "threads": settings.thread_count,
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
-        "thread_seconds": {k: round(v, 4) for k, v in result.timings.items()},
+        "thread_seconds": {k: round(v, 4) for k, v in bake.thread_seconds.items()},
         "error": {
             "ao_mean_standard_error": float(se.mean()) if len(se) else 0.0,
             "ao_p95_standard_error": float(np.percentile(se, 95)) if len(se) else 0.0,

@@ -70,10 +70,11 @@ class TexelSet:
         return m.reshape(self.shape)
 
 
-def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int]) -> TexelSet:
-    """Find the texels covered by the UV triangles.
+def prepare(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int]):
+    """UV triangles in continuous texel coordinates, once per bake.
 
-    uv : (n, 2) float64, v up.   faces : (m, 3) int64.   shape : (H, W).
+    Returns (tri (m, 3, 2) float64, usable (m,) bool, stats dict). Unusable faces are those
+    with non-finite UVs or a UV triangle of no area.
     """
     h, w = shape
     corners = uv[faces]  # (m, 3, 2)
@@ -82,16 +83,40 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int]) -> Texe
     tri[..., 1] = (1.0 - corners[..., 1]) * h - 0.5
     finite = np.isfinite(tri).all(axis=(1, 2))
     tri[~finite] = 0.0
-    outside = int(np.count_nonzero(finite & ((corners < 0.0) | (corners > 1.0)).any(axis=(1, 2))))
-    owner = np.full(h * w, -1, dtype=np.int64)
-    overlapped, degenerate = _inside_pass(tri, finite, h, w, owner)
+    area2 = ((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+             - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
+    usable = finite & (np.abs(area2) >= _MIN_AREA2)
+    stats = {
+        "degenerate_uv_faces": int(np.count_nonzero(~usable)),
+        "outside_unit_faces": int(np.count_nonzero(finite & ((corners < 0.0) | (corners > 1.0)).any(axis=(1, 2)))),
+    }
+    return tri, usable, stats
+
+
+def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], rows: tuple[int, int] | None = None,
+              prepared=None) -> TexelSet:
+    """Find the texels covered by the UV triangles, in the band of image rows ``rows``.
+
+    uv : (n, 2) float64, v up.   faces : (m, 3) int64.   shape : (H, W).
+    rows : (r0, r1), the band [r0, r1) of rows to rasterise (default: all). Memory is
+        proportional to the band, so a bake can go band by band at any resolution.
+    prepared : the result of ``prepare`` for these arguments, to skip recomputing it.
+    """
+    h, w = shape
+    r0, r1 = rows if rows is not None else (0, h)
+    tri, usable, stats = prepared if prepared is not None else prepare(uv, faces, shape)
+    n = (r1 - r0) * w
+    owner = np.full(n, -1, dtype=np.int64)
+    overlapped = _inside_pass(tri, usable, h, w, r0, r1, owner)
     inside = owner >= 0
-    dist = np.full(h * w, np.inf, dtype=np.float64)
-    _border_pass(tri, finite, h, w, owner, dist)
-    index = np.flatnonzero(owner >= 0)
-    face = owner[index]
-    bary = _barycentrics(tri, index, face, inside[index], (h, w))
-    return TexelSet(index, face, bary, (h, w), int(overlapped), int(degenerate), outside)
+    dist = np.full(n, np.inf, dtype=np.float64)
+    _border_pass(tri, usable, h, w, r0, r1, owner, dist)
+    local = np.flatnonzero(owner >= 0)
+    face = owner[local]
+    index = local + r0 * w
+    bary = _barycentrics(tri, index, face, inside[local], (h, w))
+    return TexelSet(index, face, bary, (h, w), int(overlapped), stats["degenerate_uv_faces"],
+                    stats["outside_unit_faces"])
 
 
 @njit
@@ -101,22 +126,17 @@ def _wrap(i, n):
 
 
 @njit
-def _inside_pass(tri, finite, h, w, owner):
-    """Claim every texel whose centre is inside a triangle; first (lowest) face wins."""
+def _inside_pass(tri, usable, h, w, r0, r1, owner):
+    """Claim every texel of rows [r0, r1) whose centre is inside a triangle; first face wins."""
     overlapped = 0
-    degenerate = 0
-    strict = np.zeros(h * w, dtype=np.bool_)
+    strict = np.zeros(owner.shape[0], dtype=np.bool_)
     for f in range(tri.shape[0]):
-        if not finite[f]:
-            degenerate += 1
+        if not usable[f]:
             continue
         x0, y0 = tri[f, 0, 0], tri[f, 0, 1]
         x1, y1 = tri[f, 1, 0], tri[f, 1, 1]
         x2, y2 = tri[f, 2, 0], tri[f, 2, 1]
         area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if abs(area2) < _MIN_AREA2:
-            degenerate += 1
-            continue
         s = 1.0 if area2 > 0 else -1.0  # mirrored UVs have negative area
         c_lo = int(np.ceil(min(x0, x1, x2)))
         c_hi = int(np.floor(max(x0, x1, x2)))
@@ -126,21 +146,23 @@ def _inside_pass(tri, finite, h, w, owner):
         c_hi = min(c_hi, c_lo + 4 * w)
         r_hi = min(r_hi, r_lo + 4 * h)
         tol = 1e-12 * abs(area2)
-        for r in range(r_lo, r_hi + 1):
-            for c in range(c_lo, c_hi + 1):
-                e0 = s * ((x2 - x1) * (r - y1) - (y2 - y1) * (c - x1))
-                e1 = s * ((x0 - x2) * (r - y2) - (y0 - y2) * (c - x2))
-                e2 = s * ((x1 - x0) * (r - y0) - (y1 - y0) * (c - x0))
-                if e0 < -tol or e1 < -tol or e2 < -tol:
-                    continue
-                t = _wrap(r, h) * w + _wrap(c, w)
-                is_strict = e0 > tol and e1 > tol and e2 > tol
-                if owner[t] < 0:
-                    owner[t] = f
-                    strict[t] = is_strict
-                elif owner[t] != f and is_strict and strict[t]:
-                    overlapped += 1
-    return overlapped, degenerate
+        for copy in range(r_lo // h, r_hi // h + 1):
+            for r in range(max(r_lo, copy * h + r0), min(r_hi, copy * h + r1 - 1) + 1):
+                row = (r - copy * h - r0) * w
+                for c in range(c_lo, c_hi + 1):
+                    e0 = s * ((x2 - x1) * (r - y1) - (y2 - y1) * (c - x1))
+                    e1 = s * ((x0 - x2) * (r - y2) - (y0 - y2) * (c - x2))
+                    e2 = s * ((x1 - x0) * (r - y0) - (y1 - y0) * (c - x0))
+                    if e0 < -tol or e1 < -tol or e2 < -tol:
+                        continue
+                    t = row + _wrap(c, w)
+                    is_strict = e0 > tol and e1 > tol and e2 > tol
+                    if owner[t] < 0:
+                        owner[t] = f
+                        strict[t] = is_strict
+                    elif owner[t] != f and is_strict and strict[t]:
+                        overlapped += 1
+    return overlapped
 
 
 @njit
@@ -155,7 +177,7 @@ def _point_segment(px, py, ax, ay, bx, by):
 
 
 @njit
-def _border_pass(tri, finite, h, w, owner, dist):
+def _border_pass(tri, usable, h, w, r0, r1, owner, dist):
     """Give every still-empty texel that a triangle partly covers to the nearest triangle.
 
     Overlap of the texel square with the triangle is decided exactly with the separating
@@ -163,52 +185,50 @@ def _border_pass(tri, finite, h, w, owner, dist):
     """
     claimed = owner >= 0
     for f in range(tri.shape[0]):
-        if not finite[f]:
+        if not usable[f]:
             continue
         x0, y0 = tri[f, 0, 0], tri[f, 0, 1]
         x1, y1 = tri[f, 1, 0], tri[f, 1, 1]
         x2, y2 = tri[f, 2, 0], tri[f, 2, 1]
         area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if abs(area2) < _MIN_AREA2:
-            continue
         s = 1.0 if area2 > 0 else -1.0
-        c_lo = int(np.floor(min(x0, x1, x2) - 0.5))
-        c_hi = int(np.ceil(max(x0, x1, x2) + 0.5))
-        r_lo = int(np.floor(min(y0, y1, y2) - 0.5))
-        r_hi = int(np.ceil(max(y0, y1, y2) + 0.5))
-        c_hi = min(c_hi, c_lo + 4 * w)
-        r_hi = min(r_hi, r_lo + 4 * h)
         xmin, xmax = min(x0, x1, x2), max(x0, x1, x2)
         ymin, ymax = min(y0, y1, y2), max(y0, y1, y2)
-        for r in range(r_lo, r_hi + 1):
-            if r + 0.5 <= ymin or r - 0.5 >= ymax:
-                continue
-            for c in range(c_lo, c_hi + 1):
-                if c + 0.5 <= xmin or c - 0.5 >= xmax:
+        c_lo = int(np.floor(xmin - 0.5))
+        c_hi = min(int(np.ceil(xmax + 0.5)), c_lo + 4 * w)
+        r_lo = int(np.floor(ymin - 0.5))
+        r_hi = min(int(np.ceil(ymax + 0.5)), r_lo + 4 * h)
+        for copy in range(r_lo // h, r_hi // h + 1):
+            for r in range(max(r_lo, copy * h + r0), min(r_hi, copy * h + r1 - 1) + 1):
+                if r + 0.5 <= ymin or r - 0.5 >= ymax:
                     continue
-                t = _wrap(r, h) * w + _wrap(c, w)
-                if claimed[t]:
-                    continue
-                # Edge functions are lengths times |edge|; the square's half-extent along the
-                # edge normal is 0.5 (|nx| + |ny|) in the same units.
-                sep = False
-                for k in range(3):
-                    ax, ay = tri[f, (k + 1) % 3, 0], tri[f, (k + 1) % 3, 1]
-                    bx, by = tri[f, (k + 2) % 3, 0], tri[f, (k + 2) % 3, 1]
-                    nx, ny = -(by - ay) * s, (bx - ax) * s  # inward normal
-                    e = nx * (c - ax) + ny * (r - ay)
-                    if e + 0.5 * (abs(nx) + abs(ny)) <= 0.0:
-                        sep = True
-                        break
-                if sep:
-                    continue
-                d = np.inf
-                for k in range(3):
-                    dk, _ = _point_segment(c, r, tri[f, k, 0], tri[f, k, 1], tri[f, (k + 1) % 3, 0], tri[f, (k + 1) % 3, 1])
-                    d = min(d, dk)
-                if d < dist[t]:
-                    dist[t] = d
-                    owner[t] = f
+                row = (r - copy * h - r0) * w
+                for c in range(c_lo, c_hi + 1):
+                    if c + 0.5 <= xmin or c - 0.5 >= xmax:
+                        continue
+                    t = row + _wrap(c, w)
+                    if claimed[t]:
+                        continue
+                    # Edge functions are lengths times |edge|; the square's half-extent along
+                    # the edge normal is 0.5 (|nx| + |ny|) in the same units.
+                    sep = False
+                    for k in range(3):
+                        ax, ay = tri[f, (k + 1) % 3, 0], tri[f, (k + 1) % 3, 1]
+                        bx, by = tri[f, (k + 2) % 3, 0], tri[f, (k + 2) % 3, 1]
+                        nx, ny = -(by - ay) * s, (bx - ax) * s  # inward normal
+                        e = nx * (c - ax) + ny * (r - ay)
+                        if e + 0.5 * (abs(nx) + abs(ny)) <= 0.0:
+                            sep = True
+                            break
+                    if sep:
+                        continue
+                    d = np.inf
+                    for k in range(3):
+                        dk, _ = _point_segment(c, r, tri[f, k, 0], tri[f, k, 1], tri[f, (k + 1) % 3, 0], tri[f, (k + 1) % 3, 1])
+                        d = min(d, dk)
+                    if d < dist[t]:
+                        dist[t] = d
+                        owner[t] = f
 
 
 def _barycentrics(tri, index, face, inside, shape):

@@ -95,14 +95,15 @@ def test_adaptive_plans_rays_where_the_pilot_varies():
 
     pilot_ao = np.array([1.0, 0.0, 0.5, 0.5, 0.9])
     pilot_se = np.array([0.0, 0.0, 0.0, 0.05, 0.02])
-    rays = adaptive.plan(pilot_ao, pilot_se, 0.01, 1024, 4)
+    variance = adaptive.pilot_variance(pilot_ao, pilot_se)
+    rays = adaptive.plan(variance, 0.01, 1024, 4)
     # Clearly open and clearly closed texels stop early; the contact shadow gets the most.
     assert rays[0] == rays[1] < rays[4] < rays[3]
     assert rays[3] >= 5 * rays[0]
     assert rays[2] > rays[0]  # no spread, but half occluded: the prior keeps it honest
     assert rays.max() <= 1024 - adaptive.PILOT_REPLICATES * adaptive.PILOT_POINTS
     # For a map target, rays go where they reduce the map's error most, and fewer in all.
-    rmse = adaptive.plan_rmse(pilot_ao, pilot_se, 0.01, 1024, 4)
+    rmse = adaptive.plan_rmse(adaptive.pilot_variance(pilot_ao, pilot_se, conservative=False), 0.01, 1024, 4)
     assert rmse[3] == rmse.max() and rmse[0] == rmse.min()
 
 

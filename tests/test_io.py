@@ -110,3 +110,29 @@ def test_padding_fills_around_charts():
     # Padded texels copy a baked neighbour: every padded value occurs among baked values.
     baked = set(np.unique(some.images["ao"][some.mask]))
     assert set(np.unique(some.images["ao"][some.filled & ~some.mask])) <= baked
+
+
+@pytest.mark.parametrize("kw", [{"samples": 16}, {"target_error": 0.05}])
+def test_banding_does_not_change_the_result(monkeypatch, kw):
+    import aobake.pipeline as pipeline
+
+    mesh = plane_under_sphere(subdivisions=3)
+    ref = aobake.bake(mesh, res=24, seed=1, **kw)
+    monkeypatch.setattr(pipeline, "BAND_TEXELS", 24 * 5)  # bands of 5 rows
+    other = aobake.bake(mesh, res=24, seed=1, **kw)
+    for name in ref.images:
+        assert np.array_equal(ref.images[name], other.images[name])
+
+
+def test_full_padding_over_many_rings_never_overwrites_baked_texels():
+    from aobake.dilate import pad
+
+    mask = np.zeros((300, 300), bool)
+    mask[0, 0] = mask[299, 150] = True
+    img = {"a": np.where(mask, [[1.0]], 0.0) * np.arange(1, 300 * 300 + 1).reshape(300, 300)}
+    filled = pad(img, mask, None)
+    assert filled.all()
+    assert img["a"][0, 0] == 1.0 and img["a"][299, 150] == 299 * 300 + 151
+    assert set(np.unique(img["a"])) == {1.0, 299 * 300 + 151.0}
+    # Nearest source: the far corner takes the nearer of the two.
+    assert img["a"][299, 299] == 299 * 300 + 151 and img["a"][0, 299] == 1.0

@@ -87,3 +87,16 @@ def test_uvs_outside_unit_square_wrap():
     m = ts.mask()
     assert m[:, :4].all() and not m[:, 5:].any()
     assert ts.outside_unit_faces == 2
+
+
+def test_bands_partition_the_image():
+    """Rasterising band by band gives exactly the texels (and barycentrics) of one pass."""
+    rng = np.random.default_rng(4)
+    uv = rng.random((30, 2)) * 1.4 - 0.2  # some outside [0, 1]: wrapping must agree too
+    f = rng.integers(0, 30, size=(20, 3))
+    whole = rasterize(uv, f, (37, 29))
+    parts = [rasterize(uv, f, (37, 29), rows=(r0, min(37, r0 + 5))) for r0 in range(0, 37, 5)]
+    assert np.array_equal(np.concatenate([p.index for p in parts]), whole.index)
+    assert np.array_equal(np.concatenate([p.face for p in parts]), whole.face)
+    assert np.allclose(np.concatenate([p.bary for p in parts]), whole.bary)
+    assert sum(p.overlapped for p in parts) == whole.overlapped
