@@ -1,0 +1,502 @@
+"""From baked vectors and values to texture files: tangent frames, tangent space, unorm codes,
+linear PNG, and channel packing for the engines (``/work/shared/docs/conventions.md`` (a), (b)).
+
+Conventions used throughout:
+
+* Images are (H, W) or (H, W, C) with row 0 the top of the image; texel (row r, col c) has its
+  centre at u = (c + 0.5) / W, v = 1 - (r + 0.5) / H (v up, as in ``aobake.raster``).
+* Tangent space is MikkTSpace's: X along the tangent (+u), Y along the bitangent
+  sign * cross(N, T) (+v), Z along the normal. "opengl" stores +Y (glTF, Blender, Unity);
+  "directx" stores -Y (Unreal, Substance's default). Nothing else differs.
+* Every file is linear: no sRGB transfer, and no gAMA, sRGB, iCCP or cHRM chunk, because glTF
+  and the engines read occlusion, normal and mask maps as linear data (conventions.md (a)).
+
+PIL is imported only inside the PNG functions, and numba only when a 16-bit colour PNG is
+read, so importing this module stays cheap.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+
+import numpy as np
+
+from .files import atomic_path
+
+CONVENTIONS = ("opengl", "directx")
+PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")
+
+# A tangent whose component orthogonal to N is shorter than this (for a unit tangent: closer
+# than 1e-8 rad to +-N) has no reliable direction left; the frame then comes from N alone.
+_PARALLEL_EPS = 1e-8
+# Vectors within this angle of N encode as exactly (0, 0, 1). A float32 copy of a float64
+# unit vector is off by at most ~1e-7 rad, and 1e-6 rad is 30 times below a 16-bit code step
+# (2 / 65535 ~ 3e-5), so the snap changes no code that a real direction would get, while
+# keeping the flat texel off the rounding tie at 127.5 / 32767.5 (see ``to_tangent_space``).
+FLAT_SNAP_RAD = 1e-6
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# Chunks that would tell a viewer to apply a transfer function or colour profile.
+COLOUR_CHUNKS = (b"gAMA", b"sRGB", b"iCCP", b"cHRM")
+
+
+# ---------------------------------------------------------------------------------------------
+# Tangent frames and tangent space
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised ``aobake.sample.orthonormal_basis`` (Duff et al. 2017, JCGT 6(1)).
+
+    n : (k, 3) float64 unit vectors. Returns t, b (k, 3) float64 with (t, b, n) right-handed
+    and orthonormal. Branchless except for the sign; exact at n = (0, 0, +-1).
+    """
+    n = np.asarray(n, dtype=np.float64)
+    nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+    sign = np.copysign(1.0, nz)
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    t = np.stack([1.0 + sign * nx * nx * a, sign * b, -sign * nx], axis=1)
+    bt = np.stack([b, sign + ny * ny * a, -ny], axis=1)
+    return t, bt
+
+
+def _unit_or(v: np.ndarray, fallback: np.ndarray, eps: float = 1e-300) -> tuple[np.ndarray, np.ndarray]:
+    """Normalise the rows of v (k,3); rows with no usable length take ``fallback``'s rows.
+    Returns (unit (k,3), ok (k,) bool: True where v itself was used)."""
+    length = np.sqrt(_dot(v, v))
+    ok = np.isfinite(length) & (length > eps)
+    safe = np.where(ok, length, 1.0)
+    return np.where(ok[:, None], v / safe[:, None], fallback), ok
+
+
+def texel_frames(tangents: np.ndarray, signs: np.ndarray, normals_corner: np.ndarray, face: np.ndarray,
+                 bary: np.ndarray, *, face_normals: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-texel MikkTSpace frame, as a per-pixel MikkTSpace shader builds it.
+
+    Parameters
+    ----------
+    tangents : (m, 3, 3) float64, per corner (``aobake.tangents.mikktspace``).
+    signs : (m, 3) float64 in {-1, +1}, per corner.
+    normals_corner : (m, 3, 3) float64, the corner normals (``normals[faces]``), the same ones
+        MikkTSpace was given.
+    face : (k,) int, the face of each texel.   bary : (k, 3) float, its barycentrics.
+    face_normals : optional (m, 3) float64 geometric normals, the first fallback for a texel
+        whose interpolated normal vanishes (as the baker's shading normal does).
+
+    Returns
+    -------
+    T, B, N : (k, 3) float64, orthonormal. N = normalize(bary-weighted normal);
+    T = normalize(t - (t.N) N) (Gram-Schmidt of the bary-weighted tangent);
+    B = sign * cross(N, T), with the sign of the corner of largest barycentric weight (all
+    corners of a triangle share the sign in a well-formed mesh; this picks one when not).
+
+    Degenerate cases: a normal of zero length falls back to ``face_normals`` (if given), then
+    to the normal of the corner of largest weight, then to +Z. A tangent that is zero or
+    parallel to N (MikkTSpace leaves (1, 0, 0) on corners it cannot reach) is replaced by the
+    tangent of the branchless basis of N (``orthonormal_basis``), so the frame is always finite.
+    """
+    tangents = np.asarray(tangents, dtype=np.float64)
+    signs = np.asarray(signs, dtype=np.float64)
+    normals_corner = np.asarray(normals_corner, dtype=np.float64)
+    face = np.asarray(face, dtype=np.int64)
+    bary = np.asarray(bary, dtype=np.float64)
+    m = tangents.shape[0]
+    if tangents.shape != (m, 3, 3) or normals_corner.shape != (m, 3, 3) or signs.shape != (m, 3):
+        raise ValueError(f"tangents and normals_corner must be (m, 3, 3) and signs (m, 3); got "
+                         f"{tangents.shape}, {normals_corner.shape}, {signs.shape}")
+    k = face.shape[0]
+    if face.ndim != 1 or bary.shape != (k, 3):
+        raise ValueError(f"face must be (k,) and bary (k, 3); got {face.shape}, {bary.shape}")
+    if k and (face.min() < 0 or face.max() >= m):
+        raise ValueError("face index outside the faces of the tangent data")
+
+    t = np.einsum("kc,kcj->kj", bary, tangents[face])
+    n = np.einsum("kc,kcj->kj", bary, normals_corner[face])
+    corner = np.argmax(bary, axis=1)
+
+    # Normal, with the fallbacks in order (each only where the previous one failed).
+    up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (k, 3))
+    fallback, _ = _unit_or(normals_corner[face, corner], up)
+    if face_normals is not None:
+        fallback, _ = _unit_or(np.asarray(face_normals, dtype=np.float64)[face], fallback)
+    N, _ = _unit_or(n, fallback)
+
+    # Tangent: Gram-Schmidt against N; zero or parallel tangents take the basis of N.
+    onb_t, _ = orthonormal_basis(N)
+    t_unit, t_ok = _unit_or(t, onb_t)
+    t_perp = t_unit - _dot(t_unit, N)[:, None] * N
+    T, _ = _unit_or(t_perp, onb_t, eps=_PARALLEL_EPS)
+    sign = np.where(signs[face, corner] < 0.0, -1.0, 1.0)
+    B = sign[:, None] * np.cross(N, T)
+    return T, B, N
+
+
+def _check_convention(convention: str) -> None:
+    if convention not in CONVENTIONS:
+        raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
+
+
+def to_tangent_space(vectors: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.ndarray,
+                     convention: str = "opengl") -> np.ndarray:
+    """Express world/object-space vectors in a tangent frame, as a normal map stores them.
+
+    vectors, T, B, N : (k, 3) float. Returns (k, 3) float64 unit vectors
+    (v.T, +-v.B, v.N) / |...|, with Y negated for ``convention="directx"``.
+
+    A vector within ``FLAT_SNAP_RAD`` of N (e.g. the bent normal of an unoccluded texel, which
+    the baker sets to the shading normal and stores in float32) gives exactly (0, 0, 1). This
+    matters: 0 encodes to 127.5 before rounding, exactly on a tie, so a component of -1e-17 from
+    rounding would give code 127 instead of 128 in a flat area. A zero vector also gives
+    (0, 0, 1) (no direction: the flat normal). Non-finite input raises ValueError.
+    """
+    _check_convention(convention)
+    v = np.asarray(vectors, dtype=np.float64)
+    T, B, N = (np.asarray(a, dtype=np.float64) for a in (T, B, N))
+    if v.ndim != 2 or v.shape[1] != 3 or not (T.shape == B.shape == N.shape == v.shape):
+        raise ValueError(f"vectors, T, B, N must all be (k, 3); got {v.shape}, {T.shape}, {B.shape}, {N.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError("to_tangent_space: vectors contain NaN or infinity")
+    out = np.stack([_dot(v, T), _dot(v, B), _dot(v, N)], axis=1)
+    length = np.sqrt(_dot(out, out))
+    lateral = np.hypot(out[:, 0], out[:, 1])
+    flat = (length == 0.0) | ((out[:, 2] > 0.0) & (lateral <= FLAT_SNAP_RAD * length))
+    out /= np.where(flat, 1.0, length)[:, None]
+    out[flat] = (0.0, 0.0, 1.0)
+    if convention == "directx":
+        out[:, 1] = -out[:, 1]
+        out[flat, 1] = 0.0  # +0, not -0: the same bits as OpenGL's flat texel
+    return out
+
+
+def flip_green(codes: np.ndarray) -> np.ndarray:
+    """OpenGL <-> DirectX on encoded normal-map codes: G' = max - G (uint8 or uint16, (..., 3|4)).
+
+    This equals negating Y before encoding for every Y except the tie Y = 0 exactly (flat):
+    encoding gives 128 (8-bit) in both conventions there, while 255 - 128 = 127 (no unorm code
+    is its own mirror, since 255 is odd). Re-encode from vectors where flat texels matter.
+    """
+    codes = np.array(codes)
+    if codes.dtype not in (np.uint8, np.uint16) or codes.ndim < 1 or codes.shape[-1] not in (3, 4):
+        raise ValueError("flip_green expects uint8/uint16 codes of shape (..., 3|4)")
+    codes[..., 1] = np.iinfo(codes.dtype).max - codes[..., 1]
+    return codes
+
+
+# ---------------------------------------------------------------------------------------------
+# Unorm encoding
+
+
+def _max_code(bits: int) -> int:
+    if bits not in (8, 16):
+        raise ValueError(f"bits must be 8 or 16, got {bits!r}")
+    return (1 << bits) - 1
+
+
+def encode_unorm(x: np.ndarray, bits: int = 8, *, signed: bool) -> np.ndarray:
+    """Quantise to unsigned normalised integers: uint8 (bits=8) or uint16 (bits=16).
+
+    x : any shape, float. ``signed=True`` for vectors in [-1, 1] (code = x * 0.5 + 0.5 scaled,
+    the glTF normal-map mapping); ``signed=False`` for values in [0, 1] (AO, roughness...).
+    Round to nearest (ties to even, numpy's rint), then clip to [0, max]. Keyword-only because
+    a wrong guess between the two is silent. Non-finite input raises ValueError.
+    """
+    maxv = _max_code(bits)
+    x = np.asarray(x, dtype=np.float64)
+    if not np.isfinite(x).all():
+        raise ValueError("encode_unorm: input contains NaN or infinity")
+    unit = x * 0.5 + 0.5 if signed else x
+    codes = np.clip(np.rint(unit * maxv), 0, maxv)
+    return codes.astype(np.uint8 if bits == 8 else np.uint16)
+
+
+def decode_unorm(codes: np.ndarray, *, signed: bool) -> np.ndarray:
+    """Inverse of ``encode_unorm``: uint8/uint16 codes -> float64 in [0, 1] (or [-1, 1] when
+    ``signed``). The bit depth comes from the dtype. Vectors are not renormalised."""
+    codes = np.asarray(codes)
+    if codes.dtype == np.uint8:
+        maxv = 255.0
+    elif codes.dtype == np.uint16:
+        maxv = 65535.0
+    else:
+        raise ValueError(f"decode_unorm expects uint8 or uint16 codes, got {codes.dtype}")
+    unit = codes.astype(np.float64) / maxv
+    return unit * 2.0 - 1.0 if signed else unit
+
+
+# ---------------------------------------------------------------------------------------------
+# PNG
+
+
+def _png_codes(array: np.ndarray, bits: int | None) -> tuple[np.ndarray, int]:
+    """Validate an image for ``write_png`` and return (codes (H,W[,C]) uint8|uint16, bits)."""
+    a = np.asarray(array)
+    if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))):
+        raise ValueError(f"write_png: image must be (H, W), (H, W, 3) or (H, W, 4), got {a.shape}")
+    if a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"write_png: empty image {a.shape}")
+    if a.dtype in (np.uint8, np.uint16):
+        own = 8 if a.dtype == np.uint8 else 16
+        if bits not in (None, own):
+            raise ValueError(f"write_png: {a.dtype} codes cannot be written as {bits}-bit; "
+                             "pass float values in [0, 1] to requantise")
+        return np.ascontiguousarray(a), own
+    if not np.issubdtype(a.dtype, np.floating):
+        raise ValueError(f"write_png: expected float values in [0, 1] or uint8/uint16 codes, got {a.dtype}")
+    bits = 8 if bits is None else bits
+    return np.ascontiguousarray(encode_unorm(a, bits, signed=False)), bits
+
+
+def write_png(path: str | os.PathLike, array: np.ndarray, bits: int | None = None) -> None:
+    """Write a linear PNG: grey (H, W), RGB (H, W, 3) or RGBA (H, W, 4); row 0 = top.
+
+    array : float values in [0, 1] (quantised with ``encode_unorm(signed=False)``; ``bits``
+        8 or 16, default 8), or uint8 / uint16 codes written as they are (``bits`` must then
+        be None or match). Normal maps: pass ``encode_unorm(n, bits, signed=True)``.
+
+    No gAMA, sRGB, iCCP or cHRM chunk is written: the data are linear and glTF says to ignore
+    such metadata anyway (conventions.md (a)); a chunk could only mislead viewers. Written to a
+    temporary name and renamed (``files.atomic_path``).
+
+    Pillow (13.0) writes 8-bit L/RGB/RGBA and 16-bit grey (mode "I;16"), but has no 16-bit
+    multi-channel mode: ``Image.fromarray`` rejects (H, W, 3) uint16 ("Cannot handle this data
+    type") and "RGB;16" is not a mode. 16-bit RGB/RGBA is therefore encoded here with zlib and
+    struct (IHDR, IDAT, IEND; bit depth 16, colour type 2 or 6).
+    """
+    codes, bits = _png_codes(array, bits)
+    with atomic_path(path) as tmp:
+        if bits == 16 and codes.ndim == 3:
+            with open(tmp, "wb") as fh:
+                _write_png16(fh, codes)
+        else:
+            from PIL import Image
+
+            # fromarray picks L / RGB / RGBA for uint8 and I;16 for 2-D uint16; a new image has
+            # no info dict, so Pillow writes no colour chunk.
+            Image.fromarray(codes).save(tmp, format="PNG")
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def _filter_rows(raw: np.ndarray, prev: np.ndarray, bpp: int) -> np.ndarray:
+    """PNG filtering of a block of rows with the per-row filter of least sum |signed byte| (the
+    libpng heuristic). raw (h, R) uint8; prev (R,) uint8, the row above the block (zeros at the
+    top). Returns (h, 1 + R) uint8: filter type then filtered bytes. Forward filtering only
+    uses known bytes, so all five filters vectorise."""
+    x = raw.astype(np.int16)
+    up = np.vstack([prev[None].astype(np.int16), x[:-1]])
+    left = np.zeros_like(x)
+    left[:, bpp:] = x[:, :-bpp]
+    upleft = np.zeros_like(x)
+    upleft[:, bpp:] = up[:, :-bpp]
+    p = left + up - upleft
+    pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - upleft)
+    paeth = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
+    cands = np.stack([x, x - left, x - up, x - (left + up) // 2, x - paeth]) & 0xFF  # (5, h, R)
+    cost = np.abs(cands.astype(np.uint8).view(np.int8).astype(np.int64)).sum(axis=2)  # (5, h)
+    best = np.argmin(cost, axis=0)
+    out = np.empty((x.shape[0], x.shape[1] + 1), np.uint8)
+    out[:, 0] = best
+    out[:, 1:] = np.take_along_axis(cands, best[None, :, None], axis=0)[0]
+    return out
+
+
+def _write_png16(fh, codes: np.ndarray) -> None:
+    """Write (H, W, 3|4) uint16 as a 16-bit RGB/RGBA PNG (see ``write_png`` for why)."""
+    h, w, c = codes.shape
+    colour_type = 2 if c == 3 else 6
+    raw = codes.astype(">u2").reshape(h, w * c).view(np.uint8)  # big-endian samples, (H, 2*W*C)
+    bpp = 2 * c
+    fh.write(_PNG_SIGNATURE)
+    fh.write(_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, colour_type, 0, 0, 0)))
+    z = zlib.compressobj(6)
+    block = max(1, (1 << 22) // raw.shape[1])  # rows per block: bounded temporary memory
+    prev = np.zeros(raw.shape[1], np.uint8)
+    for r0 in range(0, h, block):
+        rows = raw[r0:r0 + block]
+        data = z.compress(_filter_rows(rows, prev, bpp).tobytes())
+        prev = rows[-1]
+        if data:
+            fh.write(_chunk(b"IDAT", data))
+    fh.write(_chunk(b"IDAT", z.flush()))
+    fh.write(_chunk(b"IEND", b""))
+
+
+def png_chunks(path: str | os.PathLike) -> list[tuple[bytes, bytes]]:
+    """The (type, data) chunks of a PNG file, checking the signature and every CRC."""
+    with open(path, "rb") as fh:
+        blob = fh.read()
+    if not blob.startswith(_PNG_SIGNATURE):
+        raise ValueError(f"{path}: not a PNG file")
+    chunks, i = [], len(_PNG_SIGNATURE)
+    while i + 12 <= len(blob):
+        (length,) = struct.unpack(">I", blob[i:i + 4])
+        kind, data = blob[i + 4:i + 8], blob[i + 8:i + 8 + length]
+        (crc,) = struct.unpack(">I", blob[i + 8 + length:i + 12 + length] or b"\0\0\0\0")
+        if len(data) != length or zlib.crc32(kind + data) & 0xFFFFFFFF != crc:
+            raise ValueError(f"{path}: PNG chunk {kind!r} is truncated or corrupt")
+        chunks.append((kind, data))
+        i += 12 + length
+        if kind == b"IEND":
+            break
+    if not chunks or chunks[0][0] != b"IHDR":
+        raise ValueError(f"{path}: PNG has no IHDR chunk")
+    return chunks
+
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """Read a PNG as float32 in [0, 1]: (H, W) grey, (H, W, 2) grey+alpha, (H, W, 3) RGB or
+    (H, W, 4) RGBA (palette images expand to RGB/RGBA); row 0 = top. Codes are divided by
+    255 or 65535, so ``encode_unorm(read_png(p), bits, signed=False)`` returns the stored codes
+    exactly. Colour metadata is ignored (the data are taken as linear, as glTF requires).
+
+    Pillow reads 8-bit images and 16-bit grey, but reduces 16-bit RGB(A) to 8 bits, so 16-bit
+    colour (and grey+alpha) PNGs are decoded here; these must not be Adam7-interlaced.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(33)
+    if len(head) < 33 or not head.startswith(_PNG_SIGNATURE) or head[12:16] != b"IHDR":
+        raise ValueError(f"{path}: not a PNG file")
+    bit_depth, colour_type, interlace = head[24], head[25], head[28]
+    if bit_depth == 16 and colour_type in (2, 4, 6):
+        if interlace:
+            raise ValueError(f"{path}: interlaced 16-bit colour PNGs are not supported; save it without interlacing")
+        return (_read_png16(path) / np.float32(65535.0)).astype(np.float32)
+
+    from PIL import Image
+
+    with Image.open(path) as im:
+        im.load()
+        if im.mode == "P":
+            im = im.convert("RGBA" if "transparency" in im.info else "RGB")
+        elif im.mode == "1":
+            im = im.convert("L")
+        a = np.asarray(im)
+    maxv = 65535.0 if bit_depth == 16 else 255.0  # 16-bit grey: mode I;16 (or I), codes as stored
+    return (a.astype(np.float64) / maxv).astype(np.float32)
+
+
+def _read_png16(path) -> np.ndarray:
+    """Decode a non-interlaced 16-bit grey/grey+alpha/RGB/RGBA PNG to (H, W[, C]) uint16."""
+    chunks = png_chunks(path)
+    w, h, _, colour_type, _, _, _ = struct.unpack(">IIBBBBB", chunks[0][1])
+    c = {0: 1, 2: 3, 4: 2, 6: 4}[colour_type]
+    row = 2 * c * w
+    try:
+        data = zlib.decompress(b"".join(d for k, d in chunks if k == b"IDAT"))
+    except zlib.error as exc:
+        raise ValueError(f"{path}: corrupt PNG image data ({exc})") from exc
+    if len(data) < h * (row + 1):
+        raise ValueError(f"{path}: PNG image data is truncated")
+    filtered = np.frombuffer(data, np.uint8, count=h * (row + 1)).reshape(h, row + 1)
+    out = np.empty((h, row), np.uint8)
+    bad = _unfilter_kernel()(filtered, 2 * c, out)
+    if bad >= 0:
+        raise ValueError(f"{path}: PNG row {bad} has an unknown filter type")
+    codes = out.view(">u2").astype(np.uint16).reshape(h, w, c)
+    return codes[:, :, 0] if c == 1 else codes
+
+
+def _unfilter_rows(filtered, bpp, out):
+    """Undo PNG filtering: filtered (h, 1 + R) uint8, out (h, R) uint8. Returns -1, or the first
+    row with an unknown filter type. Sequential along each row (Sub, Average and Paeth use the
+    reconstructed left byte), hence compiled."""
+    h, r = out.shape
+    for y in range(h):
+        kind = filtered[y, 0]
+        if kind > 4:
+            return y
+        for x in range(r):
+            a = np.int32(out[y, x - bpp]) if x >= bpp else np.int32(0)
+            b = np.int32(out[y - 1, x]) if y > 0 else np.int32(0)
+            cc = np.int32(out[y - 1, x - bpp]) if (x >= bpp and y > 0) else np.int32(0)
+            if kind == 0:
+                pred = np.int32(0)
+            elif kind == 1:
+                pred = a
+            elif kind == 2:
+                pred = b
+            elif kind == 3:
+                pred = (a + b) // 2
+            else:
+                p = a + b - cc
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - cc)
+                pred = a if (pa <= pb and pa <= pc) else (b if pb <= pc else cc)
+            out[y, x] = (np.int32(filtered[y, x + 1]) + pred) & 0xFF
+    return -1
+
+
+_UNFILTER = None
+
+
+def _unfilter_kernel():
+    # numba loads only when a 16-bit colour PNG is read (importing aobake.encode stays cheap).
+    global _UNFILTER
+    if _UNFILTER is None:
+        from ._jit import njit
+
+        _UNFILTER = njit(_unfilter_rows)
+    return _UNFILTER
+
+
+# ---------------------------------------------------------------------------------------------
+# Channel packing
+
+
+def _channel(value, shape, name: str, default: float) -> np.ndarray:
+    """A (H, W) float32 channel from None (-> default), a scalar or an (H, W) array in [0, 1]."""
+    a = np.full(shape, default, np.float32) if value is None else np.asarray(value, dtype=np.float32)
+    if a.ndim == 0:
+        a = np.full(shape, a, np.float32)
+    if a.shape != shape:
+        raise ValueError(f"pack: {name} must be a scalar or {shape}, got {a.shape}")
+    if not (np.isfinite(a).all() and a.min() >= 0.0 and a.max() <= 1.0):
+        raise ValueError(f"pack: {name} must be finite and in [0, 1]")
+    return a
+
+
+def pack(ao: np.ndarray, target: str, roughness=None, metallic=None, *, detail_mask=None) -> np.ndarray:
+    """Channel-pack AO with the other material masks for an engine (conventions.md (a)).
+
+    ao : (H, W) float in [0, 1] (1 = unoccluded). roughness, metallic, detail_mask : None, a
+    scalar or (H, W) float in [0, 1]; roughness is glTF's perceptual roughness.
+
+    Returns (H, W, 3) float32 for "gltf-orm" / "unreal-orm" (R = AO, G = roughness,
+    B = metallic: glTF reads occlusion from R and roughness/metalness from G/B, Unreal's
+    OcclusionRoughnessMetallic packing is the same), and (H, W, 4) float32 for
+    "unity-urp" (R = metallic, G = occlusion, B = 0 (unused), A = smoothness) and
+    "hdrp-mask" (R = metallic, G = AO, B = detail mask, A = smoothness). All channels are
+    linear: write them without sRGB (``write_png`` does) and import with sRGB off.
+
+    Defaults for maps not given, and why:
+
+    * roughness 1.0 (so smoothness 0.0): glTF's default roughnessFactor is 1 and the texture
+      multiplies it, so G = 1 leaves the material's factor in charge; for Unity,
+      smoothness = 1 - perceptual roughness, so 0 is the same fully rough surface.
+    * metallic 0.0: a dielectric, the common case; pass ``metallic`` for metals.
+    * detail mask 1.0 (HDRP only): the detail map, if any, applies everywhere, i.e. no mask.
+    """
+    if target not in PACK_TARGETS:
+        raise ValueError(f"pack target must be one of {PACK_TARGETS}, got {target!r}")
+    ao = np.asarray(ao, dtype=np.float32)
+    if ao.ndim != 2:
+        raise ValueError(f"pack: ao must be (H, W), got {ao.shape}")
+    shape = ao.shape
+    ao = _channel(ao, shape, "ao", 1.0)
+    rough = _channel(roughness, shape, "roughness", 1.0)
+    metal = _channel(metallic, shape, "metallic", 0.0)
+    if target in ("gltf-orm", "unreal-orm"):
+        return np.stack([ao, rough, metal], axis=-1)
+    smooth = 1.0 - rough
+    if target == "unity-urp":
+        return np.stack([metal, ao, np.zeros(shape, np.float32), smooth], axis=-1)
+    mask = _channel(detail_mask, shape, "detail_mask", 1.0)
+    return np.stack([metal, ao, mask, smooth], axis=-1)
