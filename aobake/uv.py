@@ -21,55 +21,62 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     """Return a copy of ``mesh`` with a fresh xatlas layout for a ``res`` x ``res`` texture.
 
     ``PackOptions.resolution`` alone does not bound the atlas size in xatlas; it is exact only
-    when ``texels_per_unit`` is set as well, and then charts may spill into several atlases.
-    So a first pass estimates the density, and later passes shrink it until every chart fits
-    one atlas (docs/conventions.md, xatlas). Charts are ``padding`` texels apart so the
-    bake's padding has room (less when the texture is too small for that; the padding
-    used is in ``warnings["unwrap_padding"]`` then). Face order is preserved; seam vertices
-    are duplicated.
+    when ``texels_per_unit`` is set as well, and then charts may spill into several atlases
+    (docs/conventions.md, xatlas). Computing the charts is the slow part (tens of seconds for
+    60k triangles), and the Python binding cannot re-pack charts it computed, so the charts
+    are computed once and then re-packed as a UV mesh (``add_uv_mesh``, about a second),
+    shrinking their scale until they fit one ``res`` x ``res`` atlas. Charts are
+    ``padding`` texels apart so the bake's padding has room (less when the texture is too
+    small for that; the padding used is in ``warnings["unwrap_padding"]`` then). Face order
+    is preserved; seam vertices are duplicated.
     """
     import xatlas
 
-    def generate(texels_per_unit: float, pad: int):
+    def options(pad: int, texels_per_unit: float):
         pack = xatlas.PackOptions()
         pack.resolution = res
         pack.padding = pad
         pack.bilinear = True
         pack.texels_per_unit = texels_per_unit
-        atlas = xatlas.Atlas()
-        atlas.add_mesh(mesh.positions.astype(np.float32), mesh.faces.astype(np.uint32), mesh.normals.astype(np.float32))
-        atlas.generate(pack_options=pack)
-        return atlas
-
-    def fit(pad: int):
-        atlas = generate(0.0, pad)
-        tpu = atlas.texels_per_unit * min(res / max(atlas.width, 1), res / max(atlas.height, 1))
-        for _ in range(10):
-            atlas = generate(tpu, pad)
-            if atlas.atlas_count == 1 and atlas.width <= res and atlas.height <= res:
-                return atlas
-            tpu *= 0.85
-        return None
+        return pack
 
     try:
-        # Small textures cannot afford wide gutters: halve the padding until the charts fit.
+        charts = xatlas.Atlas()
+        charts.add_mesh(mesh.positions.astype(np.float32), mesh.faces.astype(np.uint32),
+                        mesh.normals.astype(np.float32))
+        charts.generate(pack_options=options(padding, 0.0))
+        vmap1, faces1, uv1 = charts[0] if charts.atlas_count == 1 else _merge_atlases(charts)
+        # Chart UVs in texels of that first, unconstrained layout.
+        uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
+        scale = min(res / max(charts.width, 1), res / max(charts.height, 1))
         pad = padding
-        while (atlas := fit(pad)) is None:
-            if pad <= 1:
-                raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} atlas; raise --res")
-            pad //= 2
-        vmapping, indices, uvs = atlas[0]
+        while True:
+            for _ in range(24):
+                atlas = xatlas.Atlas()
+                atlas.add_uv_mesh((uv_texels * scale).astype(np.float32), np.asarray(faces1, np.uint32))
+                atlas.generate(pack_options=options(pad, 1.0))
+                if atlas.atlas_count == 1 and atlas.width <= res and atlas.height <= res:
+                    break
+                scale *= 0.95
+            else:
+                if pad <= 1:
+                    raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} atlas; raise --res")
+                # Small textures cannot afford wide gutters: halve the padding.
+                pad //= 2
+                scale = min(res / max(charts.width, 1), res / max(charts.height, 1))
+                continue
+            break
+        vmap2, indices, uvs = atlas[0]
     except (RuntimeError, ValueError) as exc:
         raise UVError(f"{mesh.source or mesh.name}: xatlas could not unwrap the mesh ({exc})") from exc
 
-    # xatlas normalises UVs by its atlas size, which with texels_per_unit set is res x res
-    # (or smaller); rescale so one UV unit is exactly the requested texture.
+    # The packed atlas is at most res x res; rescale so one UV unit is exactly the texture.
     uv = np.asarray(uvs, dtype=np.float64)
     uv[:, 0] *= atlas.width / res
     uv[:, 1] *= atlas.height / res
     # xatlas's v runs down the image; MeshData's runs up.
     uv[:, 1] = 1.0 - uv[:, 1]
-    vmapping = np.asarray(vmapping, dtype=np.int64)
+    vmapping = np.asarray(vmap1, dtype=np.int64)[np.asarray(vmap2, dtype=np.int64)]
     warnings = dict(mesh.warnings)
     if pad != padding:
         warnings["unwrap_padding"] = pad
@@ -81,3 +88,16 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
         faces=np.asarray(indices, dtype=np.int64),
         uv=uv,
     )
+
+
+def _merge_atlases(atlas):
+    """One (vmapping, indices, uvs) for a mesh xatlas spread over several atlases.
+
+    The UVs of each atlas are normalised on their own; placing atlas i at u offset i keeps
+    charts apart for the re-pack, which only needs their shapes.
+    """
+    vmapping, indices, uvs = atlas[0]
+    which, _ = atlas.get_mesh_vertex_assignment(0)
+    uvs = np.asarray(uvs, dtype=np.float64).copy()
+    uvs[:, 0] += np.asarray(which, dtype=np.float64)
+    return vmapping, indices, uvs
