@@ -87,7 +87,8 @@ class RayScene:
 
 def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *, samples,
                 replicates: int, seed: int, want_bent: bool, threads: int, stream: int = 0,
-                random_points: bool = False, want_half_error: bool = False, progress=None) -> TexelBake:
+                random_points: bool = False, want_half_error: bool = False, shading=None,
+                progress=None) -> TexelBake:
     """Bake AO, its standard error and (optionally) the bent normal of every texel.
 
     texel_index : (k,) int64 linear texel index (drives the per-texel scrambling).
@@ -98,10 +99,14 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     random_points : independent uniform points instead of scrambled Sobol' sets (for
         comparisons only; same estimator).
     want_half_error : also return ``half_error``.
+    shading : (k, 3) float64 unit normals to distribute the rays around (a normal map's),
+        or None for the interpolated vertex normals. The geometric surface still bounds
+        the rays: directions below it count as blocked.
     progress : callable(done, total) or None, called from this thread.
     """
     k = len(texel_index)
     samples = np.broadcast_to(np.asarray(samples, dtype=np.int64), (k,))
+    shading_in = np.zeros((0, 3)) if shading is None else np.ascontiguousarray(shading, dtype=np.float64)
     ao = np.empty(k, np.float32)
     err = np.empty(k, np.float32)
     bent = np.empty((k, 3), np.float32) if want_bent else None
@@ -123,16 +128,16 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         open_rep = np.zeros((c, 2 * replicates), np.int32)
         open_dir = np.zeros((c, 3), np.float64)
         occ_dir = np.zeros((c, 3), np.float64)
-        shading = np.empty((c, 3), np.float64)
+        shading_out = np.empty((c, 3), np.float64)
         n = _generate(texel_index[lo:hi], texel_face[lo:hi], texel_bary[lo:hi], scene.positions, scene.faces,
                       scene.normals, scene.face_normals, box, samples[lo:hi], replicates, stream, seed32,
-                      random_points, want_bent, origins, dirs, ray_tex, ray_rep, n_rep, open_rep, open_dir,
-                      occ_dir, shading)
+                      random_points, want_bent, shading_in[lo:hi] if len(shading_in) else shading_in,
+                      origins, dirs, ray_tex, ray_rep, n_rep, open_rep, open_dir, occ_dir, shading_out)
         t1 = time.perf_counter()
         occluded = tracer.occluded(origins[:n], dirs[:n], scene.tmax) if n else np.zeros(0, bool)
         t2 = time.perf_counter()
         _accumulate(occluded, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir)
-        _finalize(n_rep, open_rep[:, :replicates], open_dir, occ_dir, shading, want_bent, ao[lo:hi], err[lo:hi],
+        _finalize(n_rep, open_rep[:, :replicates], open_dir, occ_dir, shading_out, want_bent, ao[lo:hi], err[lo:hi],
                   bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
         if half_err is not None:
             half_err[lo:hi] = _replicate_error(open_rep[:, replicates:], n_rep // 2)
@@ -184,8 +189,8 @@ def _chunks(samples: np.ndarray) -> list[tuple[int, int]]:
 
 @njit
 def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, face_normals, box,
-              samples, replicates, stream, seed32, random_points, want_bent, origins, dirs, ray_tex,
-              ray_rep, n_rep, open_rep, open_dir, occ_dir, shading):
+              samples, replicates, stream, seed32, random_points, want_bent, shading_in, origins, dirs,
+              ray_tex, ray_rep, n_rep, open_rep, open_dir, occ_dir, shading):
     """Write the rays that must be traced; count the ones whose answer is known.
 
     Returns the number of rays written to ``origins``/``dirs``.
@@ -217,6 +222,9 @@ def _generate(texel_index, texel_face, texel_bary, positions, faces, normals, fa
         elif gx * sx + gy * sy + gz * sz < 0.0:
             # Winding disagrees with the normals: the side the normals face is the outside.
             gx, gy, gz = -gx, -gy, -gz
+        if shading_in.shape[0] > 0:
+            # A normal map tilts the hemisphere; the side of the surface stays the mesh's.
+            sx, sy, sz = shading_in[k, 0], shading_in[k, 1], shading_in[k, 2]
         shading[k, 0], shading[k, 1], shading[k, 2] = sx, sy, sz
 
         # Nothing above the geometric plane => every ray that leaves the surface is open.

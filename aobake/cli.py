@@ -89,14 +89,43 @@ def main():
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
 @click.option("--padding", default="8", callback=_padding, help="Texels of padding around charts, or 'full' to fill the background.")
+@click.option("--bent-space", type=click.Choice(["tangent", "object"]), default="tangent",
+              help="Bent normals in MikkTSpace tangent space (X = +u, Y = bitangent, Z = normal) or object space.")
+@click.option("--normal-convention", type=click.Choice(["opengl", "directx"]), default="opengl",
+              help="Green channel of tangent-space outputs: OpenGL Y+ or DirectX Y-.")
+@click.option("--bent-cone", is_flag=True, help="Also store the bent cone aperture (sin^2 a = AO) as alpha / (pi/2).")
+@click.option("--normal-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Tangent-space normal map (PNG, EXR, TGA) tilting each texel's hemisphere.")
+@click.option("--normal-map-convention", type=click.Choice(["opengl", "directx"]), default="opengl",
+              help="Green channel of the input normal maps.")
+@click.option("--detail-normal-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="A second, tiled normal map applied on top of --normal-map.")
+@click.option("--detail-tiling", type=click.FloatRange(min=0, min_open=True), default=1.0, help="UV repeat of the detail map.")
+@click.option("--detail-blend", type=click.Choice(["basis", "rnm"]), default="basis",
+              help="Re-orthonormalised second perturbation, or reoriented normal mapping.")
+@click.option("--format", "fmt", type=click.Choice(["exr", "png16", "png8"]), default="exr",
+              help="Map file format; PNGs are linear, vectors encoded n*0.5+0.5.")
+@click.option("--pack", type=click.Choice(["gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask"]), default=None,
+              help="Also write AO packed into the channel layout an engine expects.", show_default=False)
+@click.option("--roughness-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Roughness to merge into --pack (else 1.0).", show_default=False)
+@click.option("--metallic-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Metallic to merge into --pack (else 0.0).", show_default=False)
+@click.option("--gltf", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write this GLB: the mesh, its UVs and the AO bound as occlusionTexture.", show_default=False)
 @click.option("--float32", is_flag=True, help="Write full-float EXRs instead of half floats.")
 @click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
 @click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Where to write the outputs.  [default: beside the mesh]", show_default=False)
 @click.option("-q", "--quiet", is_flag=True, help="No summary and no progress bar.")
 def bake(mesh: Path, res, samples, maps, max_distance, target_error, target_rmse, max_samples, sampler, seed,
-         threads, padding, float32, unwrap, out_dir, quiet):
+         threads, padding, bent_space, normal_convention, bent_cone, normal_map, normal_map_convention,
+         detail_normal_map, detail_tiling, detail_blend, fmt, pack, roughness_map, metallic_map, gltf,
+         float32, unwrap, out_dir, quiet):
     """Bake MESH (OBJ, glTF/GLB, PLY, STL, OFF) into <stem>_ao.exr and <stem>_bent.exr.
+
+    Bent normals are in MikkTSpace tangent space by default (--bent-space object for object
+    space).
 
     Also writes <stem>_bake.json (counts, timings, estimated error) and, when the mesh is
     unwrapped, <stem>_unwrapped.obj (or .glb) whose UVs the maps follow.
@@ -111,7 +140,11 @@ def bake(mesh: Path, res, samples, maps, max_distance, target_error, target_rmse
                                 max_distance=math.inf if max_distance is None else max_distance,
                                 target_error=target_error, target_rmse=target_rmse, max_samples=max_samples,
                                 sampler=sampler, seed=seed, threads=threads, padding=padding, float32=float32,
-                                unwrap=unwrap)
+                                unwrap=unwrap, bent_space=bent_space, normal_convention=normal_convention,
+                                bent_cone=bent_cone, normal_map=normal_map, normal_map_convention=normal_map_convention,
+                                detail_normal_map=detail_normal_map, detail_tiling=detail_tiling,
+                                detail_blend=detail_blend, format=fmt, pack=pack, roughness_map=roughness_map,
+                                metallic_map=metallic_map, gltf=gltf)
         target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
         with _terminate_as_interrupt():
             result = _run_bake(mesh, settings, quiet)
@@ -175,6 +208,47 @@ def convergence(mesh: Path, res, samples, reference_samples, max_distance, seed,
     click.echo(table(report))
     for path in paths.values():
         click.echo(f"wrote {path}", err=True)
+
+
+@main.command("compose-normals", context_settings={"show_default": True})
+@click.argument("base", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("detail", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--tiling", type=click.FloatRange(min=0, min_open=True), default=1.0, help="UV repeat of DETAIL over BASE.")
+@click.option("--method", type=click.Choice(["basis", "rnm"]), default="basis",
+              help="Re-orthonormalised second perturbation, or reoriented normal mapping.")
+@click.option("--convention", type=click.Choice(["opengl", "directx"]), default="opengl", help="Green channel of all maps.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Combined map: .png (16-bit) or .exr.")
+def compose_normals(base: Path, detail: Path, tiling, method, convention, output: Path):
+    """Combine a BASE and a tiled DETAIL tangent-space normal map into one map."""
+    import numpy as np
+
+    from .normalmap import compose_normal_maps
+    from .shading import read_normal_image
+
+    try:
+        if output.suffix.lower() not in (".png", ".exr"):
+            raise click.UsageError(f"{output}: the output must be .png or .exr")
+        from .files import check_writable_dir
+
+        check_writable_dir(output.parent if str(output.parent) else Path("."))
+        b, b_signed = read_normal_image(base)
+        d, d_signed = read_normal_image(detail)
+        # compose_normal_maps works on [0, 1] encodings.
+        b = b * 0.5 + 0.5 if b_signed else b
+        d = d * 0.5 + 0.5 if d_signed else d
+        out = compose_normal_maps(b, d, tiling, method, convention)
+        if output.suffix.lower() == ".png":
+            from .encode import write_png
+
+            write_png(output, out, bits=16)
+        else:
+            from .write import write_exr
+
+            write_exr(output, {"RGB": np.asarray(out, np.float32) * 2 - 1}, {"aobake:method": method}, half=False)
+    except AobakeError as exc:
+        _fail(exc)
+    click.echo(f"wrote {output}", err=True)
 
 
 def _require_matplotlib():

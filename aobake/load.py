@@ -144,3 +144,26 @@ def export_mesh(mesh: MeshData, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             fh.write(data.encode() if isinstance(data, str) else data)
+
+
+def export_gltf_with_occlusion(mesh: MeshData, ao8: np.ndarray, path: str | os.PathLike) -> None:
+    """Write a GLB of ``mesh`` whose material binds ``ao8`` (H, W) uint8 as occlusionTexture.
+
+    glTF samples the occlusion from the R channel, linearly (conventions.md, glTF); its UV
+    origin is the top left, and trimesh's exporter flips MeshData's v-up UVs to match.
+    """
+    import trimesh
+    from PIL import Image
+
+    from .files import atomic_path
+
+    image = Image.fromarray(np.stack([ao8] * 3, axis=-1), mode="RGB")
+    material = trimesh.visual.material.PBRMaterial(name="aobake", baseColorFactor=[1.0, 1.0, 1.0, 1.0],
+                                                   metallicFactor=0.0, roughnessFactor=1.0,
+                                                   occlusionTexture=image)
+    visual = trimesh.visual.TextureVisuals(uv=mesh.uv, material=material)
+    tm = trimesh.Trimesh(mesh.positions, mesh.faces, vertex_normals=mesh.normals, visual=visual, process=False)
+    data = tm.export(file_type="glb")
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)

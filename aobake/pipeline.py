@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import InputError
+from .errors import InputError, OutputError
 from .geometry import MeshData, face_normals, unit_or_zero
 from .settings import BakeSettings
 
@@ -67,13 +67,24 @@ class BakeResult:
         stem = stem or self.mesh.name
         t0 = time.perf_counter()
         attrs = {"aobake:version": __version__, "aobake:settings": _settings_json(self.settings)}
-        half = not self.settings.float32
+        s = self.settings
         paths: dict[str, Path] = {}
         for name, img in self.images.items():
-            path = out_dir / f"{stem}_{name}.exr"
-            key = "RGB" if img.ndim == 3 else "Y"
-            write_exr(path, {key: img}, {**attrs, "aobake:map": name}, half=half)
+            if s.format == "exr":
+                path = out_dir / f"{stem}_{name}.exr"
+                key = "Y" if img.ndim == 2 else ("RGBA" if img.shape[2] == 4 else "RGB")
+                extra = {"aobake:map": name}
+                if name == "bent":
+                    extra.update({"aobake:space": s.bent_space, "aobake:convention": s.normal_convention})
+                write_exr(path, {key: img}, {**attrs, **extra}, half=not s.float32)
+            else:
+                from .encode import write_png
+
+                path = out_dir / f"{stem}_{name}.png"
+                write_png(path, _png_values(name, img), bits=16 if s.format == "png16" else 8)
             paths[name] = path
+        if s.pack is not None:
+            paths["pack"] = self._save_pack(out_dir, stem)
         if self.unwrapped:
             from .load import export_mesh
 
@@ -81,6 +92,8 @@ class BakeResult:
             path = out_dir / f"{stem}_unwrapped{suffix}"
             export_mesh(self.mesh, path)
             paths["mesh"] = path
+        if s.gltf is not None:
+            paths["gltf"] = self._save_gltf(Path(s.gltf))
         self.timings["write"] = time.perf_counter() - t0
         self.report["timings_s"]["write"] = round(self.timings["write"], 4)
         self.report["outputs"] = {k: str(v) for k, v in paths.items()}
@@ -88,6 +101,58 @@ class BakeResult:
         write_json(path, self.report)
         paths["report"] = path
         return paths
+
+
+    def _ao_for_export(self) -> np.ndarray:
+        if "ao" in self.images:
+            return self.images["ao"]
+        raise OutputError("--pack and --gltf need the AO map: include ao in --maps")
+
+    def _save_pack(self, out_dir: Path, stem: str) -> Path:
+        from .encode import pack, read_png, write_png
+
+        s = self.settings
+        extra = {}
+        for key, source in (("roughness", s.roughness_map), ("metallic", s.metallic_map)):
+            if source is not None:
+                img = read_png(source) if str(source).lower().endswith(".png") else _read_grey(source)
+                img = img if img.ndim == 2 else img[..., 0]
+                if img.shape != self.mask.shape:
+                    raise InputError(f"{source}: {key} map is {img.shape[1]}x{img.shape[0]}, the bake is "
+                                     f"{self.mask.shape[1]}x{self.mask.shape[0]}; resize it or change --res")
+                extra[key] = img
+        packed = pack(self._ao_for_export(), s.pack, **extra)
+        path = out_dir / f"{stem}_{s.pack}.png"
+        write_png(path, np.clip(packed, 0.0, 1.0), bits=16 if s.format == "png16" else 8)
+        return path
+
+    def _save_gltf(self, path: Path) -> Path:
+        from .files import check_writable_dir
+        from .load import export_gltf_with_occlusion
+
+        check_writable_dir(path.parent)
+        ao8 = np.clip(np.rint(self._ao_for_export() * 255.0), 0, 255).astype(np.uint8)
+        export_gltf_with_occlusion(self.mesh, ao8, path)
+        return path
+
+
+def _png_values(name: str, img: np.ndarray) -> np.ndarray:
+    """Map values to [0, 1] for PNG: AO and error as they are, vectors as n * 0.5 + 0.5."""
+    if name == "bent":
+        out = img.astype(np.float64).copy()
+        out[..., :3] = out[..., :3] * 0.5 + 0.5
+        return np.clip(out, 0.0, 1.0)
+    return np.clip(img.astype(np.float64), 0.0, 1.0)
+
+
+def _read_grey(path) -> np.ndarray:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("L"), dtype=np.float64) / 255.0
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read the map ({exc}); use PNG or TGA") from exc
 
 
 def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs) -> BakeResult:
@@ -148,8 +213,17 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
                      settings.max_distance * frame.scale)
     timings["build"] = time.perf_counter() - t
 
+    surface = None
+    if settings.needs_tangents:
+        t = time.perf_counter()
+        from .shading import Surface
+
+        # MikkTSpace works in float32: give it the re-centred, rescaled positions too.
+        surface = Surface(data, settings, local)
+        timings["tangents"] = time.perf_counter() - t
+
     t = time.perf_counter()
-    banded = _BandedBake(data, prepared, scene, tracer, settings, progress)
+    banded = _BandedBake(data, prepared, scene, tracer, settings, progress, surface)
     adaptive = banded.run()
     timings["raster"] += banded.raster_s
     timings["trace"] = time.perf_counter() - t - banded.raster_s
@@ -184,8 +258,9 @@ BAND_TEXELS = 1 << 22
 class _BandedBake:
     """Rasterise and trace the image band by band into full-size output images."""
 
-    def __init__(self, data, prepared, scene, tracer, settings: BakeSettings, progress):
+    def __init__(self, data, prepared, scene, tracer, settings: BakeSettings, progress, surface=None):
         self.data, self.prepared, self.scene, self.tracer = data, prepared, scene, tracer
+        self.surface = surface
         self.settings = settings
         self.progress = progress
         h = w = settings.res
@@ -199,7 +274,7 @@ class _BandedBake:
         if "ao" in settings.maps:
             self.images["ao"] = np.full((h, w), BACKGROUND_AO, np.float32)
         if self.want_bent:
-            self.images["bent"] = np.zeros((h, w, 3), np.float32)
+            self.images["bent"] = np.zeros((h, w, 4 if settings.bent_cone else 3), np.float32)
         if "error" in settings.maps:
             self.images["error"] = self.error  # shares the array; padding fills it too
         self.rays_traced = 0
@@ -237,8 +312,14 @@ class _BandedBake:
         from .accumulate import bake_texels
 
         s = self.settings
+        shading = None
+        self._frames = None
+        if self.surface is not None:
+            self._frames = self.surface.frames(texels.face, texels.bary)
+            shading = self.surface.shading_normals(texels.face, texels.bary, self._frames)
         result = bake_texels(texels.index, texels.face, texels.bary, self.scene, self.tracer, seed=s.seed,
-                             threads=s.thread_count, random_points=s.sampler == "random", progress=report, **kw)
+                             threads=s.thread_count, random_points=s.sampler == "random", shading=shading,
+                             progress=report, **kw)
         self.rays_traced += result.rays_traced
         self.rays_known += result.rays_known
         for key, value in result.timings.items():
@@ -251,7 +332,13 @@ class _BandedBake:
         if "ao" in self.images:
             self.images["ao"].reshape(-1)[flat] = result.ao
         if self.want_bent:
-            self.images["bent"].reshape(-1, 3)[flat] = result.bent
+            bent = self.images["bent"].reshape(self.shape[0] * self.shape[1], -1)
+            vectors = result.bent if self.surface is None else self.surface.bent_output(result.bent, self._frames)
+            bent[flat, :3] = vectors
+            if self.settings.bent_cone:
+                from .shading import cone_aperture
+
+                bent[flat, 3] = cone_aperture(result.ao)
 
     # -- the passes ------------------------------------------------------------------------
     def run(self) -> dict | None:

@@ -17,6 +17,11 @@ from .errors import SettingsError
 #: Maps the bake can write. ``error`` is the per-texel standard error of the AO.
 MAP_NAMES = ("ao", "bent", "error")
 SAMPLERS = ("sobol", "random")
+BENT_SPACES = ("tangent", "object")
+CONVENTIONS = ("opengl", "directx")
+DETAIL_BLENDS = ("basis", "rnm")
+FORMATS = ("exr", "png16", "png8")
+PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,29 @@ class BakeSettings:
     sampler : str
         ``"sobol"`` (Owen-scrambled Sobol' sets, the default) or ``"random"`` (independent
         uniform points, for comparisons).
+    bent_space : str
+        ``"tangent"`` (MikkTSpace: X = +u tangent, Y = bitangent, Z = normal) or ``"object"``.
+    normal_convention : str
+        Green channel of tangent-space outputs: ``"opengl"`` (Y+) or ``"directx"`` (Y-).
+    bent_cone : bool
+        Also store the bent cone's aperture (sin^2 alpha = AO, Klehm et al. 2011) as alpha
+        of the bent map, as alpha / (pi / 2) in [0, 1].
+    normal_map, detail_normal_map : str or None
+        Tangent-space normal maps (PNG, EXR, TGA) that tilt the hemisphere of every texel.
+    normal_map_convention : str
+        Green channel of the input normal maps: ``"opengl"`` or ``"directx"``.
+    detail_tiling : float
+        UV repeat of the detail normal map.
+    detail_blend : str
+        ``"basis"`` (re-orthonormalised second perturbation) or ``"rnm"`` (reoriented
+        normal mapping, Barre-Brisebois and Hill 2012).
+    format : str
+        ``"exr"``, ``"png16"`` or ``"png8"`` (linear, no sRGB).
+    pack : str or None
+        Also write an engine-packed texture: ``gltf-orm``, ``unreal-orm``, ``unity-urp``,
+        ``hdrp-mask``, with ``roughness_map`` / ``metallic_map`` merged in (else defaults).
+    gltf : str or None
+        Also write this GLB: the mesh with its (baked) UVs and the AO as occlusionTexture.
     """
 
     res: int = 2048
@@ -72,6 +100,19 @@ class BakeSettings:
     target_rmse: float | None = None
     max_samples: int = 1024
     sampler: str = "sobol"
+    bent_space: str = "tangent"
+    normal_convention: str = "opengl"
+    bent_cone: bool = False
+    normal_map: str | None = None
+    detail_normal_map: str | None = None
+    normal_map_convention: str = "opengl"
+    detail_tiling: float = 1.0
+    detail_blend: str = "basis"
+    format: str = "exr"
+    pack: str | None = None
+    roughness_map: str | None = None
+    metallic_map: str | None = None
+    gltf: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("res", "samples", "seed", "threads", "replicates", "max_samples", "padding"):
@@ -103,8 +144,23 @@ class BakeSettings:
         if self.target_error is not None and self.target_rmse is not None:
             raise SettingsError("target_error and target_rmse: choose one (per texel or for the whole map)")
         _check_int("max_samples", self.max_samples, 1, 1 << 20)
-        if self.sampler not in SAMPLERS:
-            raise SettingsError(f"sampler: unknown {self.sampler!r}; choose from {', '.join(SAMPLERS)}")
+        for name, allowed in (("sampler", SAMPLERS), ("bent_space", BENT_SPACES), ("normal_convention", CONVENTIONS),
+                              ("normal_map_convention", CONVENTIONS), ("detail_blend", DETAIL_BLENDS),
+                              ("format", FORMATS)):
+            if getattr(self, name) not in allowed:
+                raise SettingsError(f"{name}: unknown {getattr(self, name)!r}; choose from {', '.join(allowed)}")
+        if self.pack is not None and self.pack not in PACK_TARGETS:
+            raise SettingsError(f"pack: unknown {self.pack!r}; choose from {', '.join(PACK_TARGETS)}")
+        t = self.detail_tiling
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not (math.isfinite(t) and t > 0):
+            raise SettingsError(f"detail_tiling: must be a positive number, got {t!r}")
+        object.__setattr__(self, "detail_tiling", float(t))
+        if self.detail_normal_map is not None and self.normal_map is None:
+            raise SettingsError("detail_normal_map: needs a base normal_map as well")
+        for name in ("normal_map", "detail_normal_map", "roughness_map", "metallic_map", "gltf"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, os.fspath(value))
         d = self.max_distance
         if not isinstance(d, (int, float)) or math.isnan(d) or d <= 0:
             raise SettingsError(f"max_distance: must be a positive number of scene units or inf, got {d!r}")
@@ -113,6 +169,10 @@ class BakeSettings:
     @property
     def thread_count(self) -> int:
         return self.threads or os.cpu_count() or 1
+
+    @property
+    def needs_tangents(self) -> bool:
+        return self.normal_map is not None or ("bent" in self.maps and self.bent_space == "tangent")
 
     @property
     def adaptive(self) -> bool:

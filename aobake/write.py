@@ -16,8 +16,8 @@ from .files import atomic_path
 def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attributes: dict, *, half: bool) -> None:
     """Write a scanline, ZIP-compressed EXR.
 
-    channels : name -> (H, W) array (one channel, e.g. ``"Y"``) or (H, W, 3) under ``"RGB"``
-        (bare R, G, B channels). Row 0 is the top of the image.
+    channels : name -> (H, W) array (one channel, e.g. ``"Y"``), or (H, W, 3) under ``"RGB"`` /
+        (H, W, 4) under ``"RGBA"`` (bare R, G, B(, A) channels). Row 0 is the top of the image.
     attributes : extra header attributes (str or int values), e.g. settings and version.
     """
     import OpenEXR
@@ -27,8 +27,8 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attribut
     # array is made contiguous in the target dtype first.
     data = {name: np.ascontiguousarray(a, dtype=dtype) for name, a in channels.items()}
     for name, a in data.items():
-        if a.ndim == 3 and (a.shape[2] != 3 or name != "RGB"):
-            raise ValueError(f"EXR channel {name!r}: 3-D data must be (H, W, 3) under 'RGB'")
+        if a.ndim == 3 and not ((a.shape[2] == 3 and name == "RGB") or (a.shape[2] == 4 and name == "RGBA")):
+            raise ValueError(f"EXR channel {name!r}: 3-D data must be (H, W, 3) under 'RGB' or (H, W, 4) under 'RGBA'")
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **attributes}
     with atomic_path(path) as tmp:
         with OpenEXR.File(header, data) as exr:

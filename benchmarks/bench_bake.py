@@ -44,11 +44,23 @@ Raw Embree throughput
     the raw Mrays/s (single passes vary by up to ±30% on a shared virtual machine);
     ``bake/raw`` near 1 means the bake keeps Embree as busy as Embree alone can be.
 
+Other load
+    On a shared machine other processes steal CPU from the bake. Before each bake the
+    benchmark waits (up to ``--wait-idle`` seconds) for the machine to be idle, and each
+    child records the CPU time the rest of the machine used while it baked, as a fraction
+    of all CPU time then (``other_cpu_fraction``, the table's ``other CPU %``), and the
+    same for the timed passes of the raw trace (``raw.other_cpu_fraction``). A bake
+    disturbed in either by more than ``--max-other-cpu`` (default 5%) is run again, up to
+    ``--retries`` times, and the least disturbed attempt is kept (the others stay in the
+    JSON under ``discarded_attempts``). Figures with more than a few per cent of other CPU
+    left in the table are disturbed.
+
 Usage::
 
-    python benchmarks/bench_bake.py                     # full run (about half an hour on 2 cores)
+    python benchmarks/bench_bake.py                     # full run (about 20 minutes on 2 cores)
     python benchmarks/bench_bake.py --quick             # smoke test, under a minute
     python benchmarks/bench_bake.py --meshes spot,bob --res 1024 --repeat 5 --out r.json
+    python benchmarks/bench_bake.py --from-json r.json  # print the table of an earlier run
 
 By default the run list is every mesh at 1024² and 2048², plus one extra memory run
 (``--large``, default spot at 4096², one repeat). Meshes are looked up in ``--mesh-dir``
@@ -96,6 +108,9 @@ WARMUP_RES = 128
 RAW_CHUNKS = 8
 RAW_PASSES = 7
 
+# Busy fraction of the machine (all CPUs) below which it counts as idle before a bake.
+IDLE_BELOW = 0.10
+
 STAGES = ("load", "uv", "raster", "build", "trace", "pad", "write")
 
 
@@ -115,6 +130,7 @@ def measure_bake(job: dict) -> dict:
     baseline_kib = _proc_status_kib("VmRSS")
     peak_method = "VmHWM" if _reset_peak_rss() else "ru_maxrss"
 
+    cpu0 = _cpu_counters()
     t0 = time.perf_counter()
     result = aobake.bake(job["path"], res=job["res"], samples=job["samples"], unwrap=job["unwrap"],
                          threads=job["threads"])
@@ -124,6 +140,7 @@ def measure_bake(job: dict) -> dict:
         result.save(tmp)
         t3 = time.perf_counter()
     peak_kib = _peak_rss_kib(peak_method)
+    contention = _contention(cpu0, _cpu_counters(), time.perf_counter() - t0)
 
     rep = result.report
     timings = {k: float(rep["timings_s"][k]) for k in STAGES}
@@ -155,6 +172,8 @@ def measure_bake(job: dict) -> dict:
         "peak_rss_mib": peak_kib / 1024,
         "baseline_rss_mib": baseline_kib / 1024,
         "peak_rss_method": peak_method,
+        "other_cpu_fraction": contention["other"],
+        "steal_fraction": contention["steal"],
     }
     if job["raw"]:
         raw = raw_embree_rate(result, threads, RAW_CHUNKS, RAW_PASSES)
@@ -212,11 +231,12 @@ def raw_embree_rate(result, threads: int, chunks: int, passes: int) -> dict:
 
     settings, mesh = result.settings, result.mesh
     texels = rasterize(mesh.uv, mesh.faces, (settings.res, settings.res))
-    frame = LocalFrame.fit(mesh.positions)
+    used = np.unique(mesh.faces)
+    frame = LocalFrame.fit(mesh.positions[used])
     local = frame.to_local(mesh.positions)
     fn = unit_or_zero(face_normals(local, mesh.faces))
     tracer = Tracer(local, mesh.faces)
-    scene = RayScene(local, mesh.faces, mesh.normals, fn, local.min(axis=0), local.max(axis=0),
+    scene = RayScene(local, mesh.faces, mesh.normals, fn, local[used].min(axis=0), local[used].max(axis=0),
                      settings.max_distance * frame.scale)
 
     k = texels.count
@@ -239,13 +259,43 @@ def raw_embree_rate(result, threads: int, chunks: int, passes: int) -> dict:
     times = []
     with cf.ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
         list(pool.map(trace, batches))  # untimed: starts the pool's threads
+        cpu0 = _cpu_counters()
+        start = time.perf_counter()
         for _ in range(passes):
             t0 = time.perf_counter()
             list(pool.map(trace, batches))
             times.append(time.perf_counter() - t0)
+        contention = _contention(cpu0, _cpu_counters(), time.perf_counter() - start)
     wall = statistics.median(times)
     return {"calls": len(batches), "texels": int(len(subset)), "rays": rays, "pass_s": times,
-            "mrays_per_s": rays / wall / 1e6 if wall > 0 else math.nan}
+            "mrays_per_s": rays / wall / 1e6 if wall > 0 else math.nan,
+            "other_cpu_fraction": contention["other"]}
+
+
+def _cpu_counters() -> tuple[float, float, float]:
+    """(busy CPU seconds of the whole machine, of which stolen by the hypervisor, of this process)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    own_s = own.ru_utime + own.ru_stime
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return math.nan, math.nan, own_s
+    hz = os.sysconf("SC_CLK_TCK")
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq) / hz, steal / hz, own_s
+
+
+def _contention(before, after, wall: float) -> dict:
+    """CPU time other processes (and the hypervisor) took while the bake ran, as a fraction
+    of all the machine's CPU time then. Well above zero means the figures are disturbed."""
+    cpus = os.cpu_count() or 1
+    busy, steal, own = (a - b for a, b in zip(after, before))
+    capacity = cpus * wall
+    if not capacity > 0:
+        return {"other": math.nan, "steal": math.nan}
+    return {"other": max(0.0, busy - own) / capacity, "steal": steal / capacity}
 
 
 def _proc_status_kib(field: str) -> int:
@@ -278,6 +328,30 @@ def _peak_rss_kib(method: str) -> int:
 # --------------------------------------------------------------------------------------
 # Parent process: run list, isolation, aggregation, output.
 # --------------------------------------------------------------------------------------
+
+
+def machine_busy_fraction(seconds: float = 1.0) -> float:
+    """Fraction of all CPUs busy (any process) over ``seconds``."""
+    before = _cpu_counters()
+    t0 = time.perf_counter()
+    time.sleep(seconds)
+    after = _cpu_counters()
+    capacity = (os.cpu_count() or 1) * (time.perf_counter() - t0)
+    return (after[0] - before[0]) / capacity
+
+
+def wait_for_idle(limit_s: float) -> float:
+    """Wait up to ``limit_s`` for the machine to be idle (< ``IDLE_BELOW`` busy); return the last reading."""
+    deadline = time.monotonic() + limit_s
+    busy = machine_busy_fraction()
+    while busy >= IDLE_BELOW and time.monotonic() < deadline:
+        busy = machine_busy_fraction(2.0)
+    return busy
+
+
+def _disturbance(rec: dict) -> float:
+    """The larger share of CPU time other processes took during the bake or the raw trace."""
+    return max(rec["other_cpu_fraction"], rec.get("raw", {}).get("other_cpu_fraction", 0.0))
 
 
 def run_in_fresh_process(job: dict) -> dict:
@@ -358,21 +432,28 @@ def _fmt(value, spec: str) -> str:
 
 
 def markdown_table(rows: list[dict]) -> str:
-    head = (["mesh", "res", "tris", "n"] + [f"{s} s" for s in STAGES]
-            + ["total s", "trace %", "Embree %", "Mrays/s", "raw Mrays/s", "bake/raw", "peak RSS MiB"])
-    lines = ["| " + " | ".join(head) + " |",
-             "|" + "|".join(["---", "---:", "---:", "---:"] + ["---:"] * (len(head) - 4)) + "|"]
+    """One row per (mesh, res) of medians; ``other CPU %`` flags figures disturbed by other load."""
+    head = (["mesh", "res", "tris", "texels", "n"] + [f"{s} s" for s in STAGES]
+            + ["total s", "trace %", "Embree %", "Mrays/s", "raw Mrays/s", "bake/raw", "peak RSS MiB",
+               "other CPU % bake/raw"])
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
     for row in rows:
         m = row["median"]
         cells = [row["mesh"] + (" (unwrap)" if m["unwrapped"] else ""), f"{row['res']}²",
-                 f"{m['triangles']:,}", str(row["repeats"])]
+                 f"{m['triangles']:,}", f"{m['texels_baked']:,}", str(row["repeats"])]
         cells += [_fmt(m["timings_s"][s], ".2f") for s in STAGES]
         cells += [_fmt(m["total_s"], ".2f"), _fmt(100 * m["trace_fraction"], ".1f"),
                   _fmt(100 * m["thread_fractions"]["embree"], ".1f"), _fmt(m["mrays_per_s"], ".2f"),
                   _fmt(m.get("raw_mrays_per_s"), ".2f"), _fmt(m.get("bake_to_raw"), ".2f"),
-                  _fmt(m["peak_rss_mib"], ",.0f")]
+                  _fmt(m["peak_rss_mib"], ",.0f"),
+                  _fmt(_pct(m.get("other_cpu_fraction")), ".1f") + " / "
+                  + _fmt(_pct((m.get("raw") or {}).get("other_cpu_fraction")), ".1f")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _pct(x):
+    return None if x is None else 100 * x
 
 
 def _resolve_mesh(entry: str, mesh_dir: Path) -> tuple[str, Path, bool]:
@@ -400,11 +481,19 @@ def parse_args(argv=None) -> argparse.Namespace:
                                    f"or 'none' [{DEFAULT_LARGE}]")
     p.add_argument("--threads", type=int, default=0, help="bake threads; 0 = all cores [0]")
     p.add_argument("--mesh-dir", default=default_dir, help=f"directory of the named meshes [{default_dir}]")
+    p.add_argument("--wait-idle", type=float, default=120, metavar="S",
+                   help="before each bake, wait up to S seconds for other load to stop [120]")
+    p.add_argument("--max-other-cpu", type=float, default=0.05, metavar="F",
+                   help="retry a bake during which other processes used more than this fraction "
+                        "of the machine's CPU time [0.05]")
+    p.add_argument("--retries", type=int, default=2, help="retries of a disturbed bake; the least "
+                                                          "disturbed attempt is kept [2]")
     p.add_argument("--no-raw", action="store_true", help="skip the raw Embree throughput measurement")
     p.add_argument("--quick", action="store_true",
                    help="smoke test: spot and bob at 512², 16 samples, 1 repeat, no large run "
                         "(explicit flags still win)")
     p.add_argument("--out", default="bench_bake.json", help="JSON output path [bench_bake.json]")
+    p.add_argument("--from-json", metavar="PATH", help="only print the table of an earlier run's JSON")
     args = p.parse_args(argv)
     defaults = QUICK if args.quick else {"meshes": DEFAULT_MESHES, "res": DEFAULT_RES, "samples": DEFAULT_SAMPLES,
                                          "repeat": DEFAULT_REPEAT, "large": DEFAULT_LARGE}
@@ -438,6 +527,9 @@ def build_jobs(args) -> list[tuple[dict, int]]:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.from_json:
+        print(markdown_table(json.loads(Path(args.from_json).read_text())["results"]))
+        return 0
     jobs = build_jobs(args)
     machine = machine_info()
     print(f"bench_bake: {len(jobs)} configurations on {machine['cpus']} CPUs ({machine['cpu_model']})",
@@ -446,20 +538,36 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     for job, repeats in jobs:
         runs = []
+        failed = False
         for i in range(repeats):
-            label = f"{job['name']} {job['res']}² repeat {i + 1}/{repeats}"
-            t0 = time.perf_counter()
-            try:
-                rec = run_in_fresh_process(job)
-            except Exception as exc:  # noqa: BLE001 - recorded and reported, the run goes on
-                tb = "".join(traceback.format_exception(exc))
-                print(f"  {label}: FAILED\n{tb}", file=sys.stderr)
-                errors.append({"mesh": job["name"], "res": job["res"], "repeat": i + 1, "traceback": tb})
+            attempts = []
+            for attempt in range(1 + args.retries):
+                label = f"{job['name']} {job['res']}² repeat {i + 1}/{repeats}" + (f" retry {attempt}" if attempt else "")
+                busy = wait_for_idle(args.wait_idle) if args.wait_idle > 0 else math.nan
+                if busy >= IDLE_BELOW:
+                    print(f"  {label}: machine still {100 * busy:.0f}% busy; measuring anyway", file=sys.stderr)
+                t0 = time.perf_counter()
+                try:
+                    rec = run_in_fresh_process(job)
+                except Exception as exc:  # noqa: BLE001 - recorded and reported, the run goes on
+                    tb = "".join(traceback.format_exception(exc))
+                    print(f"  {label}: FAILED\n{tb}", file=sys.stderr)
+                    errors.append({"mesh": job["name"], "res": job["res"], "repeat": i + 1, "traceback": tb})
+                    failed = True
+                    break
+                attempts.append(rec)
+                print(f"  {label}: total {rec['total_s']:.2f}s, trace {100 * rec['trace_fraction']:.1f}%, "
+                      f"{rec['mrays_per_s']:.2f} Mrays/s (raw {rec.get('raw_mrays_per_s', math.nan):.2f}), "
+                      f"peak {rec['peak_rss_mib']:,.0f} MiB, other CPU {100 * rec['other_cpu_fraction']:.0f}%"
+                      f"  [{time.perf_counter() - t0:.0f}s]", file=sys.stderr)
+                if not _disturbance(rec) > args.max_other_cpu:
+                    break
+            if failed:
                 break
-            runs.append(rec)
-            print(f"  {label}: total {rec['total_s']:.2f}s, trace {100 * rec['trace_fraction']:.1f}%, "
-                  f"{rec['mrays_per_s']:.2f} Mrays/s (raw {rec.get('raw_mrays_per_s', math.nan):.2f}), "
-                  f"peak {rec['peak_rss_mib']:,.0f} MiB  [{time.perf_counter() - t0:.0f}s]", file=sys.stderr)
+            # Keep the least disturbed attempt; the others stay in the JSON for reference.
+            best = min(attempts, key=_disturbance)
+            best["discarded_attempts"] = [r for r in attempts if r is not best]
+            runs.append(best)
         if runs:
             rows.append({"mesh": job["name"], "res": job["res"], "repeats": len(runs),
                          "median": median_record(runs), "runs": runs})
@@ -471,7 +579,8 @@ def main(argv=None) -> int:
         "command": " ".join(["python", "benchmarks/bench_bake.py", *(argv if argv is not None else sys.argv[1:])]),
         "machine": machine,
         "options": {"meshes": args.meshes, "res": args.res, "samples": args.samples, "repeat": args.repeat,
-                    "large": args.large, "threads": args.threads, "raw_chunks": RAW_CHUNKS,
+                    "large": args.large, "threads": args.threads, "wait_idle_s": args.wait_idle,
+                    "max_other_cpu": args.max_other_cpu, "retries": args.retries, "raw_chunks": RAW_CHUNKS,
                     "raw_passes": RAW_PASSES, "warmup": f"icosphere bake at {WARMUP_RES}² + mesh load, per process"},
         "elapsed_s": time.perf_counter() - started,
         "results": rows,

@@ -1,0 +1,121 @@
+"""Tangent frames on the baked texels, normal maps that tilt the hemisphere, and bent
+normals in tangent space.
+
+One ``Surface`` per bake: MikkTSpace tangents (``tangents.py``) are computed once for the
+mesh, then each band of texels gets its per-texel frame the way a per-pixel MikkTSpace
+shader builds it (``encode.texel_frames``). With a normal map, a texel's rays are spread
+around Normal' = n1.x T + n1.y B + n1.z N; a detail map perturbs again, after
+re-orthonormalising the basis against Normal' (``normalmap.perturb``), or blends by
+reoriented normal mapping. The mesh's geometric surface still bounds the rays: a direction
+below the triangle counts as blocked (``accumulate``). Bent normals are expressed in the
+mesh's own frame (T, B, N), the space the normal map itself lives in, as engines expect.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .geometry import MeshData
+from .settings import BakeSettings
+
+
+def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
+    """Read a normal map: (H, W, 3) float image and whether it is signed ([-1, 1]).
+
+    PNG (8/16-bit) and TGA are unsigned encodings n * 0.5 + 0.5; an EXR holds either, and is
+    taken as signed when any value is negative.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: normal map not found; check the path")
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".exr":
+            from .write import read_exr
+
+            channels, _ = read_exr(p)
+            if not {"R", "G", "B"} <= set(channels):
+                raise InputError(f"{p}: an EXR normal map needs R, G and B channels")
+            img = np.stack([channels[c].astype(np.float64) for c in "RGB"], -1)
+            return img, bool(np.nanmin(img) < 0.0)
+        if suffix == ".png":
+            from .encode import read_png
+
+            img = read_png(p)
+        else:
+            from PIL import Image
+
+            with Image.open(p) as im:
+                img = np.asarray(im.convert("RGB"), dtype=np.float64) / 255.0
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"{p}: cannot read the normal map ({exc}); use PNG, EXR or TGA") from exc
+    if img.ndim != 3 or img.shape[2] < 3:
+        raise InputError(f"{p}: a normal map needs three channels (RGB), got shape {img.shape}")
+    return np.asarray(img[..., :3], dtype=np.float64), False
+
+
+class Surface:
+    """Per-texel frames and shading normals for one bake."""
+
+    def __init__(self, mesh: MeshData, settings: BakeSettings, positions: np.ndarray | None = None):
+        """positions : (n, 3) float64, the mesh in the tracer's local frame (a translation and
+        a uniform scale of ``mesh.positions``, which leave tangents unchanged)."""
+        from .tangents import mikktspace
+
+        self.mesh = mesh
+        self.settings = settings
+        p = mesh.positions if positions is None else positions
+        self.tangents, self.signs = mikktspace(p, mesh.normals, mesh.uv, mesh.faces)
+        self.corner_normals = mesh.normals[mesh.faces]
+        self.base = read_normal_image(settings.normal_map) if settings.normal_map else None
+        self.detail = read_normal_image(settings.detail_normal_map) if settings.detail_normal_map else None
+
+    def frames(self, face: np.ndarray, bary: np.ndarray):
+        """(T, B, N), each (k, 3) float64, at the texels' surface points."""
+        from .encode import texel_frames
+
+        return texel_frames(self.tangents, self.signs, self.corner_normals, face, bary)
+
+    def uv_at(self, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        """(k, 2) UV of each texel's surface point (v up)."""
+        return np.einsum("kj,kjc->kc", bary, self.mesh.uv[self.mesh.faces[face]])
+
+    def shading_normals(self, face, bary, frames) -> np.ndarray | None:
+        """Unit normals the rays spread around, (k, 3) object space; None without a normal map."""
+        if self.base is None:
+            return None
+        from .normalmap import detail_rnm, perturb, sample_normal_map
+
+        T, B, N = frames
+        s = self.settings
+        uv = self.uv_at(face, bary)
+        n1 = sample_normal_map(self.base[0], uv, 1.0, s.normal_map_convention, signed=self.base[1])
+        if self.detail is None:
+            return perturb(T, B, N, n1)[2]
+        n2 = sample_normal_map(self.detail[0], uv, s.detail_tiling, s.normal_map_convention, signed=self.detail[1])
+        if s.detail_blend == "rnm":
+            n = detail_rnm(n1, n2)
+            out = n[:, :1] * T + n[:, 1:2] * B + n[:, 2:3] * N
+            return out / np.linalg.norm(out, axis=1, keepdims=True)
+        T1, B1, N1 = perturb(T, B, N, n1)
+        return perturb(T1, B1, N1, n2)[2]
+
+    def bent_output(self, bent: np.ndarray, frames) -> np.ndarray:
+        """Bent normals (k, 3) object space -> the output space and convention."""
+        if self.settings.bent_space == "object":
+            return bent
+        from .encode import to_tangent_space
+
+        T, B, N = frames
+        return to_tangent_space(bent, T, B, N, self.settings.normal_convention)
+
+
+def cone_aperture(ao: np.ndarray) -> np.ndarray:
+    """Bent-cone aperture from cosine-weighted AO, sin^2(alpha) = A, as alpha / (pi/2) in [0, 1]."""
+    return (np.arcsin(np.sqrt(np.clip(ao.astype(np.float64), 0.0, 1.0))) / (math.pi / 2)).astype(np.float32)
