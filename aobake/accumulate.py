@@ -87,7 +87,7 @@ class RayScene:
 
 def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *, samples,
                 replicates: int, seed: int, want_bent: bool, threads: int, stream: int = 0,
-                random_points: bool = False, want_half_error: bool = False, shading=None,
+                random_points: bool = False, want_half_error: bool = False, chunk_hook=None,
                 progress=None) -> TexelBake:
     """Bake AO, its standard error and (optionally) the bent normal of every texel.
 
@@ -99,14 +99,17 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     random_points : independent uniform points instead of scrambled Sobol' sets (for
         comparisons only; same estimator).
     want_half_error : also return ``half_error``.
-    shading : (k, 3) float64 unit normals to distribute the rays around (a normal map's),
-        or None for the interpolated vertex normals. The geometric surface still bounds
-        the rays: directions below it count as blocked.
+    chunk_hook : callable(lo, hi) -> (shading, finish) or None, run on the worker thread for
+        each chunk of texels [lo, hi): ``shading`` is (hi - lo, 3) float64 unit normals to
+        spread the rays around (a normal map's) or None for the interpolated vertex normals
+        (the geometric surface bounds the rays either way: directions below it count as
+        blocked); ``finish(bent)`` or None rewrites the chunk's (hi - lo, 3) bent normals in
+        place (e.g. into tangent space). Per-chunk work on the workers keeps it parallel
+        and its memory small.
     progress : callable(done, total) or None, called from this thread.
     """
     k = len(texel_index)
     samples = np.broadcast_to(np.asarray(samples, dtype=np.int64), (k,))
-    shading_in = np.zeros((0, 3)) if shading is None else np.ascontiguousarray(shading, dtype=np.float64)
     ao = np.empty(k, np.float32)
     err = np.empty(k, np.float32)
     bent = np.empty((k, 3), np.float32) if want_bent else None
@@ -129,10 +132,12 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         open_dir = np.zeros((c, 3), np.float64)
         occ_dir = np.zeros((c, 3), np.float64)
         shading_out = np.empty((c, 3), np.float64)
+        shading_in, finish = chunk_hook(lo, hi) if chunk_hook is not None else (None, None)
+        shading_in = np.zeros((0, 3)) if shading_in is None else np.ascontiguousarray(shading_in, dtype=np.float64)
         n = _generate(texel_index[lo:hi], texel_face[lo:hi], texel_bary[lo:hi], scene.positions, scene.faces,
                       scene.normals, scene.face_normals, box, samples[lo:hi], replicates, stream, seed32,
-                      random_points, want_bent, shading_in[lo:hi] if len(shading_in) else shading_in,
-                      origins, dirs, ray_tex, ray_rep, n_rep, open_rep, open_dir, occ_dir, shading_out)
+                      random_points, want_bent, shading_in, origins, dirs, ray_tex, ray_rep, n_rep, open_rep,
+                      open_dir, occ_dir, shading_out)
         t1 = time.perf_counter()
         occluded = tracer.occluded(origins[:n], dirs[:n], scene.tmax) if n else np.zeros(0, bool)
         t2 = time.perf_counter()
@@ -141,6 +146,8 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
                   bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
         if half_err is not None:
             half_err[lo:hi] = _replicate_error(open_rep[:, replicates:], n_rep // 2)
+        if finish is not None and want_bent:
+            bent[lo:hi] = finish(bent[lo:hi])
         t3 = time.perf_counter()
         return c, n, cap - n, t1 - t0, t2 - t1, t3 - t2
 

@@ -28,8 +28,10 @@ class BakeResult:
     """What a bake produced.
 
     images : dict
-        ``"ao"`` (H, W) float32, ``"bent"`` (H, W, 3) float32 unit vectors (object space),
-        ``"error"`` (H, W) float32 standard error of the AO; only the maps asked for.
+        ``"ao"`` (H, W) float32; ``"bent"`` (H, W, 3) float32 unit vectors, in MikkTSpace
+        tangent space unless ``bent_space="object"``, (H, W, 4) with the cone aperture as
+        alpha when ``bent_cone``; ``"error"`` (H, W) float32 standard error of the AO. Only
+        the maps asked for.
     mask : (H, W) bool
         Texels baked from the surface (before padding).
     filled : (H, W) bool
@@ -312,13 +314,17 @@ class _BandedBake:
         from .accumulate import bake_texels
 
         s = self.settings
-        shading = None
-        self._frames = None
+        hook = None
         if self.surface is not None:
-            self._frames = self.surface.frames(texels.face, texels.bary)
-            shading = self.surface.shading_normals(texels.face, texels.bary, self._frames)
+            surface = self.surface
+
+            def hook(lo, hi):
+                frames = surface.frames(texels.face[lo:hi], texels.bary[lo:hi])
+                shading = surface.shading_normals(texels.face[lo:hi], texels.bary[lo:hi], frames)
+                return shading, (lambda bent: surface.bent_output(bent, frames))
+
         result = bake_texels(texels.index, texels.face, texels.bary, self.scene, self.tracer, seed=s.seed,
-                             threads=s.thread_count, random_points=s.sampler == "random", shading=shading,
+                             threads=s.thread_count, random_points=s.sampler == "random", chunk_hook=hook,
                              progress=report, **kw)
         self.rays_traced += result.rays_traced
         self.rays_known += result.rays_known
@@ -333,8 +339,7 @@ class _BandedBake:
             self.images["ao"].reshape(-1)[flat] = result.ao
         if self.want_bent:
             bent = self.images["bent"].reshape(self.shape[0] * self.shape[1], -1)
-            vectors = result.bent if self.surface is None else self.surface.bent_output(result.bent, self._frames)
-            bent[flat, :3] = vectors
+            bent[flat, :3] = result.bent  # already in the output space (the chunk hook)
             if self.settings.bent_cone:
                 from .shading import cone_aperture
 

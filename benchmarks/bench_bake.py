@@ -3,9 +3,9 @@
 For every (mesh, resolution) pair this bakes the mesh ``--repeat`` times and reports the
 median of each figure over the repeats:
 
-* wall time of every stage (``report["timings_s"]``: load, uv, raster, build, trace, pad)
-  plus the time of ``result.save()`` into a temporary directory (write), and the total
-  from load to write;
+* wall time of every stage the report times (``report["timings_s"]``: load, uv, raster,
+  build, trace, pad, ...) plus the time of ``result.save()`` into a temporary directory
+  (write), and the total from load to write;
 * ray throughput of the trace stage (rays traced / trace-stage wall time, Mrays/s);
 * the fraction of the total wall time spent in the trace stage;
 * the fraction of the trace stage's thread time spent inside Embree,
@@ -34,15 +34,16 @@ Peak memory
     warm-up; the JSON records which method was used.
 
 Raw Embree throughput
-    After the timed bake, in the same process, the benchmark rebuilds the bake's ray
-    scene from the baked mesh (after any unwrap) and collects the real rays of a few
-    chunks of texels spread evenly over the texel list: it runs the bake's own
-    ``aobake.accumulate.bake_texels`` on those texels with a tracer that records every
-    Embree call. It then times ``Tracer.occluded`` on the recorded rays alone, one call per
-    chunk as in the bake, spread over a thread pool of the same size as the bake's (Embree
-    releases the GIL). After one untimed pass, the median of seven timed passes gives
-    the raw Mrays/s (single passes vary by up to ±30% on a shared virtual machine);
-    ``bake/raw`` near 1 means the bake keeps Embree as busy as Embree alone can be.
+    After the timed bake (and after its peak memory is read), in the same process, the
+    benchmark collects the bake's real rays for 8 of its Embree calls, spread evenly over
+    the bake: it bakes the baked mesh (after any unwrap) once more with the same settings
+    while ``Tracer.occluded`` is patched to keep a copy of every stride-th call's rays and
+    to skip tracing the others (``capture_rays``). It then times ``Tracer.occluded`` on
+    the recorded rays alone, on the same scene, one call per recorded chunk as in the
+    bake, spread over a thread pool of the same size as the bake's (Embree releases the
+    GIL). After one untimed pass, the median of seven timed passes gives the raw Mrays/s
+    (single passes vary by up to ±30% on a shared virtual machine); ``bake/raw`` near 1
+    means the bake keeps Embree as busy as Embree alone can be.
 
 Other load
     On a shared machine other processes steal CPU from the bake. Before each bake the
@@ -111,8 +112,6 @@ RAW_PASSES = 7
 # Busy fraction of the machine (all CPUs) below which it counts as idle before a bake.
 IDLE_BELOW = 0.10
 
-STAGES = ("load", "uv", "raster", "build", "trace", "pad", "write")
-
 
 # --------------------------------------------------------------------------------------
 # Child process: one warm bake, measured.
@@ -143,7 +142,7 @@ def measure_bake(job: dict) -> dict:
     contention = _contention(cpu0, _cpu_counters(), time.perf_counter() - t0)
 
     rep = result.report
-    timings = {k: float(rep["timings_s"][k]) for k in STAGES}
+    timings = {k: float(v) for k, v in rep["timings_s"].items() if k != "total"}
     threads = int(rep["threads"])
     trace_s = timings["trace"]
     total_s = float(rep["timings_s"]["total"]) + timings["write"]
@@ -198,60 +197,69 @@ def _warm_up(job: dict) -> None:
     load_mesh(job["path"])
 
 
-class _RecordingTracer:
-    """Stands in for ``Tracer``: keeps a copy of every batch of rays, then traces it."""
+def capture_rays(result, calls: int) -> tuple[object, list[tuple]]:
+    """The bake's own rays for ``calls`` Embree calls spread evenly over ``result``'s bake.
 
-    def __init__(self, tracer):
-        self.tracer = tracer
-        self.batches: list[tuple] = []
+    Bakes ``result.mesh`` (after any unwrap, so no new unwrap) again with the same
+    settings, with ``Tracer.occluded`` patched for the duration: about every ``stride``-th
+    call (``stride`` estimated from the first bake's ray count) keeps a copy of its rays
+    and is traced; every other call returns "open" without tracing, so this costs little
+    more than generating the rays. The rays come from the pipeline's own code path, so
+    they are exactly the rays the timed bake traced in those calls. Returns the bake's
+    ``Tracer`` (the same scene) and the recorded ``(origins, directions, tmax)`` batches.
+    """
+    import dataclasses
+    import threading
 
-    def occluded(self, origins, directions, tmax):
-        self.batches.append((origins.copy(), directions.copy(), tmax))
-        return self.tracer.occluded(origins, directions, tmax)
+    import numpy as np
+
+    import aobake
+    from aobake import accumulate, trace
+
+    rep = result.report
+    traced = int(rep["rays_traced"])
+    share = traced / max(1, traced + int(rep["rays_known_without_tracing"]))
+    per_call = max(1.0, getattr(accumulate, "RAYS_PER_CHUNK", 1 << 18) * share)
+    stride = max(1, int(traced / per_call) // max(1, calls))
+
+    original = trace.Tracer.occluded
+    lock = threading.Lock()
+    state = {"count": 0, "tracer": None}
+    batches: list[tuple] = []
+
+    def sampled(self, origins, directions, tmax):
+        if len(origins) < 1024:  # the one-ray BVH build and tiny tail calls: not chunks
+            return original(self, origins, directions, tmax)
+        with lock:
+            index = state["count"]
+            state["count"] += 1
+            keep = index % stride == 0 and len(batches) < calls
+            if keep:
+                state["tracer"] = self
+                batches.append((origins.copy(), directions.copy(), tmax))
+        if keep:
+            return original(self, origins, directions, tmax)
+        return np.zeros(len(origins), bool)
+
+    trace.Tracer.occluded = sampled
+    try:
+        aobake.bake(result.mesh, dataclasses.replace(result.settings, unwrap=False))
+    finally:
+        trace.Tracer.occluded = original
+    return state["tracer"], batches
 
 
 def raw_embree_rate(result, threads: int, chunks: int, passes: int) -> dict:
-    """Time ``Tracer.occluded`` alone on the real rays of a few chunks of ``result``'s bake.
+    """Time ``Tracer.occluded`` alone on the bake's real rays for ``chunks`` of its calls.
 
-    The scene is rebuilt from the baked mesh exactly as ``pipeline.bake`` builds it. The
-    rays are the bake's own for ``chunks`` runs of about ``RAYS_PER_CHUNK`` rays' worth of
-    texels spread evenly over the texel list: ``bake_texels`` (the bake's own ray
-    generation, with the bake's settings) runs on those texels with a tracer that records
-    each Embree call's rays. A texel's rays depend only on the seed and its index, so they
-    are exactly the rays the bake traced for it. The recorded calls are then traced again
-    alone, on ``threads`` threads: one untimed pass, then ``passes`` timed ones, whose
-    median time gives the rate.
+    The rays come from ``capture_rays``. They are traced again, alone, one call per
+    recorded batch as in the bake, on ``threads`` threads: one untimed pass, then
+    ``passes`` timed ones, whose median time gives the rate.
     """
-    import numpy as np
-
-    from aobake.accumulate import RAYS_PER_CHUNK, RayScene, bake_texels
-    from aobake.geometry import face_normals, unit_or_zero
-    from aobake.raster import rasterize
-    from aobake.trace import LocalFrame, Tracer
-
-    settings, mesh = result.settings, result.mesh
-    texels = rasterize(mesh.uv, mesh.faces, (settings.res, settings.res))
-    used = np.unique(mesh.faces)
-    frame = LocalFrame.fit(mesh.positions[used])
-    local = frame.to_local(mesh.positions)
-    fn = unit_or_zero(face_normals(local, mesh.faces))
-    tracer = Tracer(local, mesh.faces)
-    scene = RayScene(local, mesh.faces, mesh.normals, fn, local[used].min(axis=0), local[used].max(axis=0),
-                     settings.max_distance * frame.scale)
-
-    k = texels.count
-    per_chunk = max(1, RAYS_PER_CHUNK // settings.samples)
-    n_chunks = max(1, min(chunks, k // per_chunk))
-    starts = np.linspace(0, max(0, k - per_chunk), n_chunks).round().astype(np.int64)
-    subset = np.unique(np.concatenate([np.arange(s, min(k, s + per_chunk)) for s in starts]))
-
-    recorder = _RecordingTracer(tracer)
-    extra = {"random_points": True} if getattr(settings, "sampler", "sobol") == "random" else {}
-    bake_texels(texels.index[subset], texels.face[subset], texels.bary[subset], scene, recorder,
-                samples=settings.samples, replicates=settings.replicate_count, seed=settings.seed,
-                want_bent="bent" in settings.maps, threads=threads, **extra)
-    batches = [b for b in recorder.batches if len(b[0])]
+    tracer, batches = capture_rays(result, chunks)
     rays = sum(len(b[0]) for b in batches)
+    if not batches:
+        return {"calls": 0, "rays": 0, "pass_s": [], "mrays_per_s": math.nan, "other_cpu_fraction": math.nan}
 
     def trace(batch):
         return tracer.occluded(*batch)
@@ -267,7 +275,7 @@ def raw_embree_rate(result, threads: int, chunks: int, passes: int) -> dict:
             times.append(time.perf_counter() - t0)
         contention = _contention(cpu0, _cpu_counters(), time.perf_counter() - start)
     wall = statistics.median(times)
-    return {"calls": len(batches), "texels": int(len(subset)), "rays": rays, "pass_s": times,
+    return {"calls": len(batches), "rays": rays, "pass_s": times,
             "mrays_per_s": rays / wall / 1e6 if wall > 0 else math.nan,
             "other_cpu_fraction": contention["other"]}
 
@@ -374,7 +382,12 @@ def median_record(runs: list[dict]) -> dict:
             out[key] = value
         else:
             vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
-            out[key] = statistics.median(vals) if vals else None
+            if not vals:
+                out[key] = None
+            elif all(isinstance(v, int) for v in vals):
+                out[key] = statistics.median_low(vals)  # counts stay integers
+            else:
+                out[key] = statistics.median(vals)
     return out
 
 
@@ -411,18 +424,25 @@ def machine_info() -> dict:
 
 
 def _source_state() -> dict:
-    """The repository's commit and whether ``aobake/`` differs from it (None outside git)."""
+    """Where the benchmarked ``aobake`` comes from: its directory, and the commit of the git
+    checkout holding it and whether the package differs from that commit (None outside git)."""
     import subprocess
 
+    import aobake
+
+    pkg = Path(aobake.__file__).resolve().parent
+
     def git(*cmd):
-        return subprocess.run(["git", "-C", str(REPO), *cmd], capture_output=True, text=True,
+        return subprocess.run(["git", "-C", str(pkg), *cmd], capture_output=True, text=True,
                               check=True).stdout.strip()
 
+    state = {"aobake_dir": str(pkg), "commit": None, "aobake_modified": None}
     try:
-        return {"commit": git("rev-parse", "HEAD"),
-                "aobake_modified": bool(git("status", "--porcelain", "--", "aobake"))}
+        state["commit"] = git("rev-parse", "HEAD")
+        state["aobake_modified"] = bool(git("status", "--porcelain", "--", "."))
     except (OSError, subprocess.CalledProcessError):
-        return {"commit": None, "aobake_modified": None}
+        pass
+    return state
 
 
 def _fmt(value, spec: str) -> str:
@@ -433,7 +453,10 @@ def _fmt(value, spec: str) -> str:
 
 def markdown_table(rows: list[dict]) -> str:
     """One row per (mesh, res) of medians; ``other CPU %`` flags figures disturbed by other load."""
-    head = (["mesh", "res", "tris", "texels", "n"] + [f"{s} s" for s in STAGES]
+    # Stages in the report's order, write (timed here, after the bake) last.
+    stages = [k for k in dict.fromkeys(k for row in rows for k in row["median"]["timings_s"]) if k != "write"]
+    stages.append("write")
+    head = (["mesh", "res", "tris", "texels", "n"] + [f"{s} s" for s in stages]
             + ["total s", "trace %", "Embree %", "Mrays/s", "raw Mrays/s", "bake/raw", "peak RSS MiB",
                "other CPU % bake/raw"])
     lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
@@ -441,7 +464,7 @@ def markdown_table(rows: list[dict]) -> str:
         m = row["median"]
         cells = [row["mesh"] + (" (unwrap)" if m["unwrapped"] else ""), f"{row['res']}²",
                  f"{m['triangles']:,}", f"{m['texels_baked']:,}", str(row["repeats"])]
-        cells += [_fmt(m["timings_s"][s], ".2f") for s in STAGES]
+        cells += [_fmt(m["timings_s"].get(s), ".2f") for s in stages]
         cells += [_fmt(m["total_s"], ".2f"), _fmt(100 * m["trace_fraction"], ".1f"),
                   _fmt(100 * m["thread_fractions"]["embree"], ".1f"), _fmt(m["mrays_per_s"], ".2f"),
                   _fmt(m.get("raw_mrays_per_s"), ".2f"), _fmt(m.get("bake_to_raw"), ".2f"),
@@ -557,7 +580,7 @@ def main(argv=None) -> int:
                     break
                 attempts.append(rec)
                 print(f"  {label}: total {rec['total_s']:.2f}s, trace {100 * rec['trace_fraction']:.1f}%, "
-                      f"{rec['mrays_per_s']:.2f} Mrays/s (raw {rec.get('raw_mrays_per_s', math.nan):.2f}), "
+                      f"{rec['mrays_per_s']:.2f} Mrays/s (raw {_fmt(rec.get('raw_mrays_per_s'), '.2f')}), "
                       f"peak {rec['peak_rss_mib']:,.0f} MiB, other CPU {100 * rec['other_cpu_fraction']:.0f}%"
                       f"  [{time.perf_counter() - t0:.0f}s]", file=sys.stderr)
                 if not _disturbance(rec) > args.max_other_cpu:
