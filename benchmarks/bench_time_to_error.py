@@ -103,9 +103,14 @@ def bench_mesh(name, res, uniform_counts, rmse_targets, error_targets, ref_sampl
             entry = {}
             for mode in ("uniform", "target_rmse", "target_error"):
                 entry[mode] = time_at(goal, [(r["wall_s"], r[metric]) for r in rows if r["mode"] == mode])
+                # The same read-off with rays as the cost: free of timing noise.
+                entry[mode + "_rays"] = time_at(goal, [(r["rays"], r[metric]) for r in rows if r["mode"] == mode])
             u = entry["uniform"]
             entry["speedup_rmse_mode"] = u / entry["target_rmse"] if u and entry["target_rmse"] else None
             entry["speedup_error_mode"] = u / entry["target_error"] if u and entry["target_error"] else None
+            ur = entry["uniform_rays"]
+            entry["ray_ratio_rmse_mode"] = ur / entry["target_rmse_rays"] if ur and entry["target_rmse_rays"] else None
+            entry["ray_ratio_error_mode"] = ur / entry["target_error_rays"] if ur and entry["target_error_rays"] else None
             summary[str(goal)] = entry
         return summary
 
@@ -119,13 +124,14 @@ def markdown(results):
     fmt = lambda v, p=1, x="": "n/a" if v is None else f"{v:.{p}f}{x}"
     out = []
     for key, what in (("time_to_rmse", "map RMSE"), ("time_to_p95", "95th-pct. texel error")):
-        out += [f"| mesh | {what} goal | uniform s | adaptive (map RMSE) s | speed-up | adaptive (per-texel) s | speed-up |",
+        out += [f"| mesh | {what} goal | uniform s | adaptive (map RMSE) s | speed-up (rays) | adaptive (per-texel) s | speed-up (rays) |",
                 "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
         for r in results:
             for goal, e in r[key].items():
                 out.append(f"| {r['mesh']} | {goal} | {fmt(e['uniform'])} | {fmt(e['target_rmse'])} | "
-                           f"{fmt(e['speedup_rmse_mode'], 2, 'x')} | {fmt(e['target_error'])} | "
-                           f"{fmt(e['speedup_error_mode'], 2, 'x')} |")
+                           f"{fmt(e['speedup_rmse_mode'], 2, 'x')} ({fmt(e['ray_ratio_rmse_mode'], 2, 'x')}) | "
+                           f"{fmt(e['target_error'])} | {fmt(e['speedup_error_mode'], 2, 'x')} "
+                           f"({fmt(e['ray_ratio_error_mode'], 2, 'x')}) |")
         out.append("")
     out.append("| mesh | mode | setting | wall s | rays | measured RMSE | reported RMSE | p95 texel error |")
     out.append("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")

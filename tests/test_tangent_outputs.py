@@ -191,3 +191,27 @@ def test_missing_normal_map_is_one_line(tmp_path, spot_path):
     r = CliRunner().invoke(main, [str(spot_path), "--res", "8", "--normal-map", str(tmp_path / "nope.png"),
                                   "--out-dir", str(tmp_path)], prog_name="aobake")
     assert r.exit_code == 1 and "normal map not found" in r.stderr
+
+
+def _validator():
+    import os
+    import shutil
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    path = os.environ.get("AOBAKE_GLTF_VALIDATOR") or str(here.parent / ".ci" / "node" / "node_modules" / "gltf-validator")
+    if shutil.which("node") is None or not Path(path).is_dir():
+        pytest.skip("the Khronos glTF-Validator is not installed (.ci/run installs it with npm)")
+    return path, here / "gltf_validate.js"
+
+
+def test_gltf_output_passes_the_khronos_validator(tmp_path, spot_path):
+    import subprocess
+
+    validator, script = _validator()
+    glb = tmp_path / "spot.glb"
+    aobake.bake(spot_path, res=32, samples=4, gltf=glb, maps=("ao",)).save(tmp_path)
+    out = subprocess.run(["node", str(script), validator, str(glb)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["errors"] == 0 and report["warnings"] == 0, report
