@@ -38,6 +38,10 @@ class MeshData:
     source: str | None = None
     normals_from_file: bool = False
     warnings: dict = field(default_factory=dict)
+    #: (n, 4) float64 or None: tangents stored in the file (glTF ``TANGENT``: xyz and the
+    #: bitangent sign w), used instead of computing MikkTSpace. Only kept while the UVs are
+    #: the file's own.
+    tangents: np.ndarray | None = None
 
     @property
     def face_count(self) -> int:

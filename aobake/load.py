@@ -55,7 +55,8 @@ def mesh_from_trimesh(mesh, name: str = "mesh") -> MeshData:
 
 
 def _flatten(scene, path: Path, trimesh) -> MeshData:
-    positions, faces, normals, uvs, parts = [], [], [], [], []
+    positions, faces, normals, uvs, parts, tangents = [], [], [], [], [], []
+    file_tangents = _gltf_tangents(path) if path.suffix.lower() in (".gltf", ".glb") else []
     has_points = False
     file_normals = True
     offset = 0
@@ -88,6 +89,15 @@ def _flatten(scene, path: Path, trimesh) -> MeshData:
             file_normals = False
         uv = getattr(geom.visual, "uv", None)
         uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, dtype=np.float64))
+        t = _match_tangents(v, file_tangents)
+        if t is not None:
+            # Tangents are directions in the surface: they transform with the matrix itself;
+            # a mirroring transform flips the handedness. glTF's w makes the bitangent point
+            # along its v, which runs down the image; MeshData's v runs up (as Blender's and
+            # MikkTSpace's on OBJ UVs, and as OpenGL-convention maps expect), so w flips.
+            w = -t[:, 3:] * np.sign(np.linalg.det(m[:3, :3]) or 1.0)
+            t = np.concatenate([t[:, :3] @ m[:3, :3].T, w], 1)
+        tangents.append(t)
         faces.append(f + offset)
         parts.append(np.full(len(f), len(parts), dtype=np.int32))
         offset += len(v)
@@ -116,7 +126,79 @@ def _flatten(scene, path: Path, trimesh) -> MeshData:
         source=str(path),
         normals_from_file=file_normals,
         warnings=warnings,
+        tangents=np.vstack(tangents) if tangents and all(t is not None for t in tangents) and uv is not None else None,
     )
+
+
+_COMPONENTS = {5126: np.float32, 5123: np.uint16, 5125: np.uint32, 5121: np.uint8}
+_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+
+
+def _gltf_tangents(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(POSITION (n, 3), TANGENT (n, 4)) of every glTF primitive that stores tangents.
+
+    trimesh does not load ``TANGENT`` (conventions.md, trimesh), so the accessors are read
+    here from the glTF JSON and buffers. Anything unusual (sparse accessors, external
+    buffers that are missing, other component types) yields no tangents: aobake then
+    computes MikkTSpace, which is what a conforming exporter stored anyway.
+    """
+    import base64
+    import json
+    import struct
+
+    try:
+        raw = path.read_bytes()
+        if raw[:4] == b"glTF":
+            n = struct.unpack_from("<I", raw, 12)[0]
+            doc = json.loads(raw[20:20 + n])
+            rest = 20 + n
+            blob = raw[rest + 8: rest + 8 + struct.unpack_from("<I", raw, rest)[0]] if len(raw) > rest else b""
+        else:
+            doc = json.loads(raw)
+            blob = b""
+        buffers = []
+        for buf in doc.get("buffers", []):
+            uri = buf.get("uri")
+            if uri is None:
+                buffers.append(blob)
+            elif uri.startswith("data:"):
+                buffers.append(base64.b64decode(uri.split(",", 1)[1]))
+            else:
+                buffers.append((path.parent / uri).read_bytes())
+
+        def accessor(i):
+            acc = doc["accessors"][i]
+            if "sparse" in acc or acc.get("componentType") != 5126:
+                return None
+            view = doc["bufferViews"][acc["bufferView"]]
+            width = _WIDTH[acc["type"]]
+            start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+            stride = view.get("byteStride", 4 * width)
+            data = np.frombuffer(buffers[view["buffer"]], dtype=np.uint8)
+            rows = np.lib.stride_tricks.as_strided(data[start:], shape=(acc["count"], 4 * width),
+                                                   strides=(stride, 1))
+            return np.ascontiguousarray(rows).view(np.float32).reshape(acc["count"], width).astype(np.float64)
+
+        out = []
+        for mesh in doc.get("meshes", []):
+            for prim in mesh.get("primitives", []):
+                attrs = prim.get("attributes", {})
+                if "TANGENT" in attrs and "POSITION" in attrs:
+                    p, t = accessor(attrs["POSITION"]), accessor(attrs["TANGENT"])
+                    if p is not None and t is not None and t.shape[1] == 4 and len(p) == len(t):
+                        out.append((p, t))
+        return out
+    except (OSError, ValueError, KeyError, IndexError, TypeError, struct.error):
+        return []
+
+
+def _match_tangents(vertices: np.ndarray, candidates) -> np.ndarray | None:
+    """The tangents of the primitive whose positions are these vertices (trimesh keeps the
+    accessor's order with ``process=False``), or None."""
+    for p, t in candidates:
+        if len(p) == len(vertices) and np.allclose(p, vertices, rtol=0, atol=1e-6 * (1 + np.abs(p).max())):
+            return t
+    return None
 
 
 def _sanitize_normals(positions, faces, normals, warnings: dict) -> np.ndarray:

@@ -71,7 +71,14 @@ class Surface:
         self.mesh = mesh
         self.settings = settings
         p = mesh.positions if positions is None else positions
-        self.tangents, self.signs = mikktspace(p, mesh.normals, mesh.uv, mesh.faces)
+        if mesh.tangents is not None:
+            # The file's own tangents (glTF TANGENT): the basis its normal maps were made in.
+            corners = mesh.tangents[mesh.faces]
+            self.tangents, self.signs = corners[..., :3], np.where(corners[..., 3] < 0, -1.0, 1.0)
+            self.source = "file"
+        else:
+            self.tangents, self.signs = mikktspace(p, mesh.normals, mesh.uv, mesh.faces)
+            self.source = "mikktspace"
         self.corner_normals = mesh.normals[mesh.faces]
         self.base = read_normal_image(settings.normal_map) if settings.normal_map else None
         self.detail = read_normal_image(settings.detail_normal_map) if settings.detail_normal_map else None

@@ -83,6 +83,7 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     return dataclasses.replace(
         mesh,
         warnings=warnings,
+        tangents=None,  # the file's tangents belong to the file's UVs
         positions=mesh.positions[vmapping],
         normals=mesh.normals[vmapping],
         faces=np.asarray(indices, dtype=np.int64),

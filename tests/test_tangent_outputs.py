@@ -215,3 +215,34 @@ def test_gltf_output_passes_the_khronos_validator(tmp_path, spot_path):
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
     assert report["errors"] == 0 and report["warnings"] == 0, report
+
+
+SUZANNE = __import__("pathlib").Path(__file__).resolve().parents[1].parent / "shared" / "meshes" / "suzanne_gltf" / "Suzanne.gltf"
+
+
+def test_gltf_tangents_are_read_and_used():
+    """Suzanne.gltf stores TANGENT: the bake uses it (v flipped to aobake's v-up space)."""
+    if not SUZANNE.exists():
+        pytest.skip("shared meshes not available")
+    from aobake.load import load_mesh
+    from aobake.shading import Surface
+    from aobake.tangents import mikktspace
+
+    mesh = load_mesh(SUZANNE)
+    assert mesh.tangents is not None and mesh.tangents.shape == (len(mesh.positions), 4)
+    # Against the file read independently: the glTF JSON and buffer, accessor by accessor.
+    doc = json.loads(SUZANNE.read_text())
+    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["TANGENT"]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    blob = (SUZANNE.parent / doc["buffers"][view["buffer"]]["uri"]).read_bytes()
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    raw = np.frombuffer(blob, np.float32, count=4 * acc["count"], offset=start).reshape(-1, 4)
+    assert np.allclose(mesh.tangents[:, :3], raw[:, :3], atol=1e-6)
+    assert np.array_equal(mesh.tangents[:, 3], -raw[:, 3])
+    surface = Surface(mesh, aobake.BakeSettings(res=32))
+    assert surface.source == "file"
+    # The flipped sign agrees with MikkTSpace computed on aobake's own (v-up) UVs.
+    _, signs = mikktspace(mesh.positions, mesh.normals, mesh.uv, mesh.faces)
+    assert np.mean(surface.signs == signs) > 0.99
+    unwrapped = aobake.bake(SUZANNE, res=32, samples=2, unwrap=True)
+    assert unwrapped.mesh.tangents is None  # new UVs: the file's tangents no longer apply
