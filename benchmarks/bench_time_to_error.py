@@ -52,14 +52,32 @@ def timed_bake(mesh, **kw):
     return res, time.perf_counter() - t0
 
 
-def time_at(goal, runs):
-    """Interpolate wall time at RMSE ``goal`` in log-log over runs [(wall, rmse), ...]."""
-    pts = sorted(runs)
-    for (t0, e0), (t1, e1) in zip(pts, pts[1:]):
-        if min(e0, e1) <= goal <= max(e0, e1) and e0 > 0 and e1 > 0 and e0 != e1:
-            f = (math.log(goal) - math.log(e0)) / (math.log(e1) - math.log(e0))
-            return math.exp(math.log(t0) + f * (math.log(t1) - math.log(t0)))
-    return None
+def time_at(goal, runs, extrapolate=True):
+    """Wall time (or rays) at error ``goal``, log-log interpolated over runs [(cost, error)].
+
+    Where no pair of runs brackets the goal, the two runs nearest to it are extended in
+    log-log (at most a factor 1.5 beyond them in error); ``EXTRAPOLATED`` records which.
+    """
+    pts = sorted(p for p in runs if p[0] > 0 and p[1] > 0)
+
+    def line(a, b):
+        (t0, e0), (t1, e1) = a, b
+        f = (math.log(goal) - math.log(e0)) / (math.log(e1) - math.log(e0))
+        return math.exp(math.log(t0) + f * (math.log(t1) - math.log(t0)))
+
+    for a, b in zip(pts, pts[1:]):
+        if min(a[1], b[1]) <= goal <= max(a[1], b[1]) and a[1] != b[1]:
+            return line(a, b)
+    if not extrapolate or len(pts) < 2:
+        return None
+    near = sorted(pts, key=lambda p: abs(math.log(p[1] / goal)))[:2]
+    if near[0][1] == near[1][1] or abs(math.log(near[0][1] / goal)) > math.log(1.5):
+        return None
+    EXTRAPOLATED.add(goal)
+    return line(*sorted(near))
+
+
+EXTRAPOLATED: set = set()
 
 
 def bench_mesh(name, res, uniform_counts, rmse_targets, error_targets, ref_samples, goals, log):
@@ -120,6 +138,23 @@ def bench_mesh(name, res, uniform_counts, rmse_targets, error_targets, ref_sampl
         "time_to_p95": to_goal("p95_texel_error", [2 * g for g in goals])}
 
 
+def recompute(results):
+    """Redo the read-offs of a saved run (after changing ``time_at``)."""
+    for r in results:
+        rows = r["runs"]
+        for key, metric, scale in (("time_to_rmse", "measured_rmse", 1), ("time_to_p95", "p95_texel_error", 1)):
+            for goal, entry in r[key].items():
+                g = float(goal)
+                for mode in ("uniform", "target_rmse", "target_error"):
+                    entry[mode] = time_at(g, [(x["wall_s"], x[metric]) for x in rows if x["mode"] == mode])
+                    entry[mode + "_rays"] = time_at(g, [(x["rays"], x[metric]) for x in rows if x["mode"] == mode])
+                u, ur = entry["uniform"], entry["uniform_rays"]
+                for mode, tag in (("target_rmse", "rmse"), ("target_error", "error")):
+                    entry[f"speedup_{tag}_mode"] = u / entry[mode] if u and entry[mode] else None
+                    entry[f"ray_ratio_{tag}_mode"] = ur / entry[mode + "_rays"] if ur and entry[mode + "_rays"] else None
+    return results
+
+
 def markdown(results):
     fmt = lambda v, p=1, x="": "n/a" if v is None else f"{v:.{p}f}{x}"
     out = []
@@ -152,7 +187,13 @@ def main(argv=None):
     ap.add_argument("--reference-samples", type=int, default=1024)
     ap.add_argument("--goals", default="0.01,0.005")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--from-json", type=Path, default=None, help="only re-read and print a saved run")
     a = ap.parse_args(argv)
+    if a.from_json:
+        print(markdown(recompute(json.loads(a.from_json.read_text()))))
+        if EXTRAPOLATED:
+            print(f"\nextrapolated (no run brackets them): {sorted(EXTRAPOLATED)}")
+        return
     floats = lambda s: [float(x) for x in s.split(",") if x]
     log = lambda msg: print(msg, file=sys.stderr, flush=True)
     results = [bench_mesh(m, a.res, [int(x) for x in a.uniform.split(",")], floats(a.target_rmse),
