@@ -245,9 +245,12 @@ def _normalize_nz(v):
     """``if (VNotZero(v)) v = Normalize(v)`` on (..., 3) float32, Normalize being
     vscale(1 / Length(v), v)."""
     nz = np.any(_not_zero(v), axis=-1)
-    length = np.sqrt(_dot(v, v))
-    inv = _F32(1.0) / np.where(nz, length, _F32(1.0))
-    return np.where(nz[..., None], v * inv[..., None], v)
+    # As in C, a vector whose squared length underflows float32 normalises to inf/NaN; the
+    # texel frames replace such tangents (encode.texel_frames), so only the warning goes.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        length = np.sqrt(_dot(v, v))
+        inv = _F32(1.0) / np.where(nz, length, _F32(1.0))
+        return np.where(nz[..., None], v * inv[..., None], v)
 
 
 def _init_tri_info(p, tex):
