@@ -7,27 +7,21 @@
 Heavy modules (trimesh, numba, embreex, OpenEXR, xatlas) load only when a bake needs them.
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("aobake")
-except PackageNotFoundError:  # running from a source tree that was not installed
-    __version__ = "0.0.0+unknown"
-
-from .errors import AobakeError, InputError, OutputError, SettingsError, UVError  # noqa: E402
-from .settings import MAP_NAMES, BakeSettings  # noqa: E402
+from aobake._version import __version__
+from aobake.errors import AobakeError, InputError, OutputError, SettingsError, UVError
+from aobake.settings import MAP_NAMES, BakeSettings
 
 
 def bake(mesh, settings=None, *, progress=None, **kwargs):
     """Bake AO and bent normals; see ``aobake.pipeline.bake``."""
-    from .pipeline import bake as _bake
+    from aobake.pipeline.bake import bake as _bake
 
     return _bake(mesh, settings, progress=progress, **kwargs)
 
 
 def __getattr__(name):
     if name == "BakeResult":
-        from .pipeline import BakeResult
+        from aobake.pipeline.bake import BakeResult
 
         return BakeResult
     raise AttributeError(f"module 'aobake' has no attribute {name!r}")

@@ -1,3 +1,3 @@
-from .cli import main
+from aobake.cli import main
 
 main(prog_name="aobake")

@@ -7,7 +7,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from .errors import OutputError
+from aobake.errors import OutputError
 
 
 @contextlib.contextmanager

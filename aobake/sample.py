@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit_inline
+from aobake._jit import njit_inline
 
 _MASK32 = 0xFFFFFFFF
 

@@ -12,7 +12,7 @@ import numbers
 import os
 from dataclasses import dataclass
 
-from .errors import SettingsError
+from aobake.errors import SettingsError
 
 #: Maps the bake can write. ``error`` is the per-texel standard error of the AO.
 MAP_NAMES = ("ao", "bent", "error", "indirect")
@@ -336,7 +336,7 @@ class BakeSettings:
                 raise SettingsError(f"{name}: must be a distance >= 0 in scene units, got {v!r}")
             object.__setattr__(self, name, float(v))
         if self.name is not None:
-            from .udim import check_template
+            from aobake.mesh.udim import check_template
 
             check_template(str(self.name))
         if self.high is None:

@@ -187,7 +187,7 @@ def _warm_up(job: dict) -> None:
     import trimesh
 
     import aobake
-    from aobake.load import load_mesh
+    from aobake.formats.meshes import load_mesh
 
     sphere = trimesh.creation.icosphere(subdivisions=3)
     warm = aobake.bake(sphere, res=WARMUP_RES, samples=min(job["samples"], 16), unwrap=True,
@@ -214,7 +214,7 @@ def capture_rays(result, calls: int) -> tuple[object, list[tuple]]:
     import numpy as np
 
     import aobake
-    from aobake import accumulate, trace
+    from aobake.methods.rays import accumulate, trace
 
     rep = result.report
     traced = int(rep["rays_traced"])

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 import aobake
-from aobake import disks as D
+from aobake.methods import disks as D
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "meshes"
@@ -55,8 +55,8 @@ MESHES = {
 
 
 def load(path: Path, res: int):
-    from aobake.load import load_mesh
-    from aobake.uv import needs_unwrap, unwrap
+    from aobake.formats.meshes import load_mesh
+    from aobake.mesh.uv import needs_unwrap, unwrap
 
     data = load_mesh(path)
     if needs_unwrap(data, False):
@@ -69,7 +69,7 @@ def crease_texels(data, res):
     their triangle's geometric normal (smoothed sharp creases: the ray bake counts directions
     below the triangle as blocked there, the disks do not see the triangle's plane)."""
     from aobake.geometry import face_normals, unit_or_zero
-    from aobake.raster import prepare, rasterize
+    from aobake.core.raster import prepare, rasterize
 
     texels = rasterize(data.uv, data.faces, (res, res), prepared=prepare(data.uv, data.faces, (res, res)))
     fn = unit_or_zero(face_normals(data.positions, data.faces))[texels.face]
@@ -117,7 +117,7 @@ def timed(data, repeats, **kw):
 
 def pass_variants(data, ref, mask):
     """Texel RMSE of each pass and of the averages, and both bent estimators."""
-    from aobake.raster import prepare, rasterize
+    from aobake.core.raster import prepare, rasterize
 
     res = mask.shape[0]
     texels = rasterize(data.uv, data.faces, (res, res), prepared=prepare(data.uv, data.faces, (res, res)))
@@ -155,7 +155,7 @@ def pass_variants(data, ref, mask):
 def growth(path: Path, levels: int, repeats: int):
     import trimesh
 
-    from aobake.load import load_mesh
+    from aobake.formats.meshes import load_mesh
 
     m = load_mesh(path)
     # Weld by position so subdivision does not open the UV seams; keep the file's normals.

@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from aobake import disks as D
+from aobake.methods import disks as D
 from aobake.geometry import MeshData
 from scenes import _mesh, grid_plane, icosphere, sphere_over_plane_ao, sphere_over_plane_bent
 
@@ -309,7 +309,7 @@ def test_one_bounce_furnace_limit():
 def test_disk_kernels_do_not_import_embree():
     """The disk module needs no Embree (trimesh, used to load files, imports embreex itself)."""
     code = ("import sys; sys.path.insert(0, 'tests'); from scenes import _mesh, grid_plane; "
-            "from aobake import disks as D; m = _mesh([grid_plane(1.0, 8), grid_plane(1.0, 8, z=0.5)]); "
+            "from aobake.methods import disks as D; m = _mesh([grid_plane(1.0, 8), grid_plane(1.0, 8, z=0.5)]); "
             "d = D.make_disks(m.positions, m.faces, m.normals); r = D.compute(d, bounces=1); "
             "assert r.ao.min() < 1.0; assert 'embreex' not in sys.modules, 'embreex imported'")
     subprocess.run([sys.executable, "-c", code], check=True)

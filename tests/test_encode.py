@@ -12,9 +12,9 @@ import zlib
 import numpy as np
 import pytest
 
-from aobake.encode import (COLOUR_CHUNKS, FLAT_SNAP_RAD, decode_unorm, encode_unorm, flip_green, orthonormal_basis,
+from aobake.core.encode import (COLOUR_CHUNKS, FLAT_SNAP_RAD, decode_unorm, encode_unorm, flip_green, orthonormal_basis,
                            pack, png_chunks, read_png, texel_frames, to_tangent_space, write_png)
-from aobake.tangents import mikktspace
+from aobake.mesh.tangents import mikktspace
 
 RNG_SEED = 0  # the measured figures below depend on this seed
 

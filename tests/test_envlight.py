@@ -6,7 +6,7 @@ import struct
 import numpy as np
 import pytest
 
-from aobake.envlight import (TRUNCATION_BOUND, EnvMap, irradiance, irradiance_from_function, map_to_object,
+from aobake.lighting.envlight import (TRUNCATION_BOUND, EnvMap, irradiance, irradiance_from_function, map_to_object,
                              parse_hdr_header, read_env, read_hdr)
 from aobake.errors import InputError
 
@@ -241,7 +241,7 @@ def test_hdr_without_imagecodecs_says_what_to_install(tmp_path, monkeypatch):
 
 
 def test_exr_environment(tmp_path):
-    from aobake.write import write_exr
+    from aobake.formats.exr import write_exr
 
     img = RNG.random((4, 8, 3)).astype(np.float32)
     write_exr(tmp_path / "e.exr", {"RGB": img}, {}, half=False)

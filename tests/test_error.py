@@ -91,7 +91,7 @@ def test_adaptive_is_unbiased_and_reaches_its_target(sphere_scene, kw):
 
 
 def test_adaptive_plans_rays_where_the_pilot_varies():
-    from aobake import adaptive
+    from aobake.methods.rays import adaptive
 
     pilot_ao = np.array([1.0, 0.0, 0.5, 0.5, 0.9])
     pilot_se = np.array([0.0, 0.0, 0.0, 0.05, 0.02])

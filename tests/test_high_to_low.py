@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 import aobake
 from aobake.cli import main
-from aobake.load import export_mesh
+from aobake.formats.meshes import export_mesh
 from scenes import (_mesh, grid_plane, plane_under_sphere, sphere_over_plane_ao, sphere_over_plane_bent,
                     texel_points, z_mean_bias)
 

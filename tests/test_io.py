@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import aobake
-from aobake.write import read_exr
+from aobake.formats.exr import read_exr
 from scenes import _mesh, grid_plane, plane_under_sphere
 
 
@@ -70,7 +70,7 @@ def test_same_seed_same_bytes_any_thread_count(tmp_path, spot_path):
 
 
 def test_chunking_does_not_change_the_result(monkeypatch):
-    import aobake.accumulate as acc
+    import aobake.methods.rays.accumulate as acc
 
     mesh = plane_under_sphere(subdivisions=3)
     ref = aobake.bake(mesh, res=24, samples=32, seed=3)
@@ -114,7 +114,7 @@ def test_padding_fills_around_charts():
 
 @pytest.mark.parametrize("kw", [{"samples": 16}, {"target_error": 0.05}])
 def test_banding_does_not_change_the_result(monkeypatch, kw):
-    import aobake.pipeline as pipeline
+    import aobake.pipeline.bake as pipeline
 
     mesh = plane_under_sphere(subdivisions=3)
     ref = aobake.bake(mesh, res=24, seed=1, **kw)
@@ -125,7 +125,7 @@ def test_banding_does_not_change_the_result(monkeypatch, kw):
 
 
 def test_full_padding_over_many_rings_never_overwrites_baked_texels():
-    from aobake.dilate import pad
+    from aobake.core.dilate import pad
 
     mask = np.zeros((300, 300), bool)
     mask[0, 0] = mask[299, 150] = True

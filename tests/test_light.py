@@ -10,8 +10,8 @@ import pytest
 from click.testing import CliRunner
 
 from aobake.cli import main
-from aobake.envlight import EnvMap, irradiance
-from aobake.light import bake_light, bake_maps, from_tangent_space, reference_light
+from aobake.lighting.envlight import EnvMap, irradiance
+from aobake.lighting.light import bake_light, bake_maps, from_tangent_space, reference_light
 from aobake.settings import BakeSettings
 from scenes import _mesh, grid_plane, plane_under_sphere, sphere_over_plane_ao, texel_points, z_mean_bias
 from test_envlight import cap_irradiance
@@ -129,7 +129,7 @@ def test_unoccluded_plane_approximation_is_exact_and_reference_unbiased():
     """A lone plane: A = 1 and b = n, so A E(b)/pi is the SH irradiance at the normal, within
     the order-2 truncation bound of the closed form; the reference (no ray needs tracing) is
     an unbiased estimate of the closed form itself."""
-    from aobake.envlight import TRUNCATION_BOUND
+    from aobake.lighting.envlight import TRUNCATION_BOUND
 
     env = sky_ring_env(1.0, 0.25)
     res = bake_light(_mesh([grid_plane(1.0)]), env, res=24, samples=16, padding=0, reference_samples=64)
@@ -177,7 +177,7 @@ def test_maps_from_files_match_the_bake(tmp_path):
 
 
 def test_from_tangent_space_inverts_to_tangent_space():
-    from aobake.encode import orthonormal_basis, to_tangent_space
+    from aobake.core.encode import orthonormal_basis, to_tangent_space
 
     rng = np.random.default_rng(3)
     N = rng.normal(size=(50, 3))
@@ -190,7 +190,7 @@ def test_from_tangent_space_inverts_to_tangent_space():
 
 
 def test_light_command(tmp_path):
-    from aobake.write import read_exr, write_exr
+    from aobake.formats.exr import read_exr, write_exr
 
     mesh_path = tmp_path / "quad.obj"
     mesh_path.write_text("v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"

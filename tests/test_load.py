@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from aobake.errors import InputError
-from aobake.load import load_mesh
+from aobake.formats.meshes import load_mesh
 
 CUBE_OBJ = """\
 v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1

@@ -9,8 +9,8 @@ round trip of world-space vectors.
 import numpy as np
 import pytest
 
-from aobake.encode import decode_unorm, encode_unorm, to_tangent_space
-from aobake.normalmap import (compose_normal_maps, detail_basis, detail_basis_tangent, detail_rnm, perturb,
+from aobake.core.encode import decode_unorm, encode_unorm, to_tangent_space
+from aobake.core.normalmap import (compose_normal_maps, detail_basis, detail_basis_tangent, detail_rnm, perturb,
                               sample_normal_map)
 
 RNG_SEED = 0  # the measured figures below depend on this seed

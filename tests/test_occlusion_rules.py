@@ -191,7 +191,7 @@ def _z_by_bins(result, truth, bins=4):
 
 
 def _texel_faces(result):
-    from aobake.raster import rasterize
+    from aobake.core.raster import rasterize
 
     texels = rasterize(result.mesh.uv, result.mesh.faces, result.mask.shape)
     assert np.array_equal(texels.mask(), result.mask)

@@ -13,11 +13,11 @@ import subprocess
 import numpy as np
 import pytest
 
-from aobake.accumulate import RayScene
+from aobake.methods.rays.accumulate import RayScene
 from aobake.errors import OutputError
 from aobake.geometry import MeshData, face_normals, unit_or_zero
-from aobake.load import export_vertex_bake
-from aobake.pervertex import (SMOOTHNESS, bake_vertices, default_per_area, fit_vertex_values,
+from aobake.formats.meshes import export_vertex_bake
+from aobake.methods.rays.pervertex import (SMOOTHNESS, bake_vertices, default_per_area, fit_vertex_values,
                               surface_samples, weld_vertices)
 from aobake.trace import LocalFrame, Tracer
 from scenes import _mesh, grid_plane, icosphere, sphere_over_plane_ao, sphere_over_plane_bent

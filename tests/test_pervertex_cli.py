@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 import aobake
 from aobake.cli import main
-from aobake.load import export_mesh
+from aobake.formats.meshes import export_mesh
 from scenes import plane_under_sphere, sphere_over_plane_ao
 
 

@@ -8,10 +8,10 @@ import pytest
 from click.testing import CliRunner
 
 from aobake.cli import main
-from aobake.envlight import EnvMap
+from aobake.lighting.envlight import EnvMap
 from aobake.geometry import MeshData
-from aobake.light import BakedMaps, bake_maps
-from aobake.preview import Camera, parse_background, parse_size, parse_view, render
+from aobake.lighting.light import BakedMaps, bake_maps
+from aobake.lighting.preview import Camera, parse_background, parse_size, parse_view, render
 from aobake.settings import BakeSettings
 from scenes import plane_under_sphere, sphere_over_plane_ao
 
@@ -115,7 +115,7 @@ def test_render_is_deterministic(sphere_preview):
 
 
 def test_preview_command_same_bytes_twice(tmp_path):
-    from aobake.write import write_exr
+    from aobake.formats.exr import write_exr
 
     mesh_path = tmp_path / "box.obj"
     import trimesh
@@ -136,7 +136,7 @@ def test_preview_command_same_bytes_twice(tmp_path):
         assert r.exit_code == 0, r.output
         outs.append((tmp_path / name).read_bytes())
     assert outs[0] == outs[1]
-    from aobake.encode import read_png
+    from aobake.core.encode import read_png
 
     img = read_png(tmp_path / "a.png")
     assert img.shape == (48, 192, 4) and 0.05 < (img[..., 3] > 0).mean() < 0.95

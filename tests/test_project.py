@@ -13,8 +13,8 @@ import pytest
 from scenes import grid_plane, icosphere
 
 from aobake.errors import InputError
-from aobake.project import pair_key, project
-from aobake.raster import rasterize
+from aobake.core.project import pair_key, project
+from aobake.core.raster import rasterize
 from aobake.trace import LocalFrame
 
 RES = 64

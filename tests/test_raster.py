@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from aobake.raster import rasterize
+from aobake.core.raster import rasterize
 
 
 def _quad(u0, v0, u1, v1):

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 import aobake
 from aobake.cli import main
-from aobake.encode import read_png, write_png
+from aobake.core.encode import read_png, write_png
 from scenes import _mesh, grid_plane, icosphere, plane_under_sphere, z_mean_bias
 
 
@@ -82,9 +82,9 @@ def test_directx_flips_green_only(spot_path):
 
 
 def test_tangent_and_object_space_describe_the_same_vectors(spot_path):
-    from aobake.encode import to_tangent_space
-    from aobake.shading import Surface
-    from aobake.raster import rasterize
+    from aobake.core.encode import to_tangent_space
+    from aobake.core.shading import Surface
+    from aobake.core.raster import rasterize
 
     obj = aobake.bake(spot_path, res=32, samples=8, bent_space="object", padding=0)
     tan = aobake.bake(spot_path, res=32, samples=8, padding=0)
@@ -102,7 +102,7 @@ def test_bent_cone_alpha(tmp_path):
     alpha = bent[..., 3][res.mask] * (math.pi / 2)
     assert np.allclose(np.sin(alpha) ** 2, res.images["ao"][res.mask], atol=1e-5)
     paths = res.save(tmp_path)
-    from aobake.write import read_exr
+    from aobake.formats.exr import read_exr
 
     ch, hdr = read_exr(paths["bent"])
     assert sorted(ch) == ["A", "B", "G", "R"] and hdr["aobake:space"] == "tangent"
@@ -179,7 +179,7 @@ def test_compose_normals_command(tmp_path):
                                   "-o", str(out)], prog_name="aobake")
     assert r.exit_code == 0, r.output
     n = read_png(out) * 2 - 1
-    from aobake.normalmap import detail_rnm
+    from aobake.core.normalmap import detail_rnm
 
     expected = detail_rnm(np.array([[math.sin(t), 0, math.cos(t)]]), np.array([[0, math.sin(t), math.cos(t)]]))[0]
     assert np.allclose(n.reshape(-1, 3), expected, atol=2e-4)
@@ -224,9 +224,9 @@ def test_gltf_tangents_are_read_and_used():
     """Suzanne.gltf stores TANGENT: the bake uses it (v flipped to aobake's v-up space)."""
     if not SUZANNE.exists():
         pytest.skip("shared meshes not available")
-    from aobake.load import load_mesh
-    from aobake.shading import Surface
-    from aobake.tangents import mikktspace
+    from aobake.formats.meshes import load_mesh
+    from aobake.core.shading import Surface
+    from aobake.mesh.tangents import mikktspace
 
     mesh = load_mesh(SUZANNE)
     assert mesh.tangents is not None and mesh.tangents.shape == (len(mesh.positions), 4)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aobake.tangents import _gen_tang_space, _init_tri_info, _thres_cos, mikktspace
+from aobake.mesh.tangents import _gen_tang_space, _init_tri_info, _thres_cos, mikktspace
 
 REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "mikktspace"
 

@@ -15,8 +15,8 @@ from click.testing import CliRunner
 
 import aobake
 from aobake.cli import main
-from aobake.load import export_mesh
-from aobake.write import read_exr
+from aobake.formats.meshes import export_mesh
+from aobake.formats.exr import read_exr
 from scenes import plane_under_sphere, sphere_over_plane_ao, z_mean_bias
 
 

@@ -4,8 +4,8 @@ import numpy as np
 import trimesh
 
 import aobake
-from aobake.load import load_mesh
-from aobake.raster import rasterize
+from aobake.formats.meshes import load_mesh
+from aobake.core.raster import rasterize
 
 
 def test_mesh_without_uvs_is_unwrapped_and_written(tmp_path):

@@ -90,7 +90,7 @@ def test_fully_occluded_texels_get_ao_zero_and_their_normal():
 
 
 def test_one_open_ray_gives_a_finite_unit_bent_normal():
-    from aobake.accumulate import _finalize
+    from aobake.methods.rays.accumulate import _finalize
 
     n_rep = np.array([[4, 4, 4, 4]], np.int32)
     open_rep = np.array([[1, 0, 0, 0]], np.float64)

@@ -71,7 +71,7 @@ def bake_settings(draw):
           suppress_health_check=[HealthCheck.too_slow])
 @given(mesh=meshes(), kw=bake_settings())
 def test_any_mesh_bakes_sanely_or_raises_aobake_error(mesh, kw):
-    from aobake.load import _sanitize_normals
+    from aobake.formats.meshes import _sanitize_normals
 
     mesh.normals = _sanitize_normals(mesh.positions, mesh.faces, mesh.normals, mesh.warnings)
     try:
@@ -113,7 +113,7 @@ FUZZ_EXAMPLES = int(os.environ.get("AOBAKE_FUZZ_EXAMPLES", "80"))
 @settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(suffix=st.sampled_from(sorted(SEED_FILES)), data=st.data())
 def test_mutated_files_load_or_raise_input_error(tmp_path_factory, suffix, data):
-    from aobake.load import load_mesh
+    from aobake.formats.meshes import load_mesh
 
     raw = bytearray(SEED_FILES[suffix])
     for _ in range(data.draw(st.integers(1, 6))):

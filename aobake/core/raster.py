@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jit import njit
+from aobake._jit import njit
 
 # Twice the signed area, in texel units, below which a UV triangle counts as degenerate.
 _MIN_AREA2 = 1e-12

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import SettingsError
+from aobake.errors import SettingsError
 
 #: Placeholders an output name template may use.
 FIELDS = ("stem", "map", "udim", "ext")

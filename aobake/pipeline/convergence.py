@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import OutputError
-from .settings import BakeSettings
+from aobake.errors import OutputError
+from aobake.settings import BakeSettings
 
 DEFAULT_SAMPLES = (4, 8, 16, 32, 64, 128, 256, 512, 1024)
 COLUMNS = ("samples", "wall_s", "rays", "measured_rmse", "reported_rmse", "p95_texel_error")
@@ -36,7 +36,7 @@ def convergence(mesh, sample_counts=DEFAULT_SAMPLES, *, reference_samples: int |
     settings : resolution, max distance, seed etc.; ``samples`` and ``maps`` are set here.
     progress : callable(message) or None.
     """
-    from .pipeline import _as_mesh_data, bake
+    from aobake.pipeline.bake import _as_mesh_data, bake
 
     settings = settings or BakeSettings(res=256)
     sample_counts = sorted(set(int(s) for s in sample_counts))
@@ -104,8 +104,8 @@ def table(report: dict) -> str:
 
 def write_outputs(report: dict, out_dir: str | os.PathLike, stem: str, plot: bool = True) -> dict[str, Path]:
     """Write ``<stem>_convergence.csv``, ``.json`` and (with matplotlib) ``.png``."""
-    from .files import atomic_path, check_writable_dir
-    from .write import write_json
+    from aobake.files import atomic_path, check_writable_dir
+    from aobake.formats.exr import write_json
 
     out_dir = check_writable_dir(out_dir)
     paths = {}
@@ -136,7 +136,7 @@ def plot_report(report: dict, path: str | os.PathLike) -> None:
     except ImportError as exc:
         raise OutputError(f"{path}: the convergence plot needs matplotlib; "
                           "install it with pip install 'aobake[plot]' or pass --no-plot") from exc
-    from .files import atomic_path
+    from aobake.files import atomic_path
 
     rows = report["rows"]
     t = [r["wall_s"] for r in rows]

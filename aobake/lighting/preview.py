@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .envlight import LUMINANCE, EnvMap, map_to_object
+from aobake.lighting.envlight import LUMINANCE, EnvMap, map_to_object
 
 FOV_DEGREES = 30.0
 MARGIN = 1.1
@@ -127,7 +127,7 @@ class Preview:
     exposure: float
 
     def save(self, path, text: dict | None = None) -> None:
-        from .encode import write_png
+        from aobake.core.encode import write_png
 
         write_png(path, self.rgba, text=text)
 
@@ -135,7 +135,7 @@ class Preview:
 def texture_images(maps) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) AO and (H, W, 3) object-space bent images of ``light.BakedMaps``, the whole
     background filled from the nearest baked texel."""
-    from .dilate import pad
+    from aobake.core.dilate import pad
 
     h, w = maps.shape
     ao = np.ones(h * w)
@@ -155,7 +155,7 @@ def render(maps, env: EnvMap, view=(30.0, 20.0), size=(512, 512), supersample: i
     background : None (transparent) or an RGB triple in [0, 1] (display values).
     up : the camera's up axis; default the environment's.
     """
-    from .trace import LocalFrame, Tracer
+    from aobake.trace import LocalFrame, Tracer
 
     mesh = maps.mesh
     w, h = int(size[0]), int(size[1])
@@ -180,7 +180,7 @@ def render(maps, env: EnvMap, view=(30.0, 20.0), size=(512, 512), supersample: i
     b = sample_bilinear(bent_img, uv)
     length = np.linalg.norm(b, axis=1, keepdims=True)
     b = np.where(length > 1e-12, b / np.where(length > 1e-12, length, 1.0), 0.0)
-    from .envlight import irradiance
+    from aobake.lighting.envlight import irradiance
 
     mean = env.mean_radiance()
     n = len(dirs)

@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import njit
-from .geometry import MeshData, face_normals
+from aobake._jit import njit
+from aobake.geometry import MeshData, face_normals
 
 #: Default density: this many points per distinct vertex position on average, spread over
 #: the surface by area. At least ``MIN_POINTS_PER_FACE`` per face already give ~8 per vertex
@@ -216,7 +216,7 @@ def bake_vertices(data: MeshData, scene, tracer, *, samples, replicates: int, se
     per_area : surface points per unit area (``data``'s units); default
         ``default_per_area`` (about ``DEFAULT_POINTS_PER_VERTEX`` points per vertex).
     """
-    from .accumulate import bake_texels
+    from aobake.methods.rays.accumulate import bake_texels
 
     t0 = time.perf_counter()
     if per_area is None:

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import click
 
-from .config import ConfigCommand, remember as _remember
-from .errors import AobakeError
-from .settings import MAP_NAMES
+from aobake.options.config import ConfigCommand, remember as _remember
+from aobake.errors import AobakeError
+from aobake.settings import MAP_NAMES
 
 
 class _DefaultGroup(click.Group):
@@ -212,7 +212,7 @@ def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, groun
     Also writes <stem>_bake.json (counts, timings, estimated error) and, when the mesh is
     unwrapped, <stem>_unwrapped.obj (or .glb) whose UVs the maps follow.
     """
-    from .files import check_writable_dir
+    from aobake.files import check_writable_dir
 
     try:
         settings = bake_settings(max_distance=max_distance, target_error=target_error, target_rmse=target_rmse,
@@ -225,7 +225,7 @@ def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, groun
     except AobakeError as exc:
         _fail(exc)
     if not quiet:
-        from .pipeline import summary
+        from aobake.pipeline.bake import summary
 
         click.echo(summary(result.report), err=True)
 
@@ -234,7 +234,7 @@ def bake_settings(*, max_distance, target_error, target_rmse, fmt, ground, groun
     """The ``BakeSettings`` of the bake command's converted parameters (all but mesh, out_dir
     and quiet). ``bake`` and every asset of ``batch`` build their settings here, so an option
     whose parameter is not named as its BakeSettings field is translated in this one place."""
-    from .settings import BakeSettings
+    from aobake.settings import BakeSettings
 
     if target_error is not None and target_rmse is not None:
         raise click.UsageError("--target-error and --target-rmse: choose one")
@@ -279,9 +279,9 @@ def convergence(mesh: Path, res, samples, reference_samples, max_distance, seed,
     reported (estimated) RMSE and the 95th-percentile texel error; writes the same as
     <stem>_convergence.csv and .json, and a log-log plot <stem>_convergence.png.
     """
-    from .convergence import convergence as run, table, write_outputs
-    from .files import check_writable_dir
-    from .settings import BakeSettings
+    from aobake.pipeline.convergence import convergence as run, table, write_outputs
+    from aobake.files import check_writable_dir
+    from aobake.settings import BakeSettings
 
     try:
         settings = BakeSettings(res=res, max_distance=math.inf if max_distance is None else max_distance,
@@ -313,13 +313,13 @@ def compose_normals(base: Path, detail: Path, tiling, method, convention, output
     """Combine a BASE and a tiled DETAIL tangent-space normal map into one map."""
     import numpy as np
 
-    from .normalmap import compose_normal_maps
-    from .shading import read_normal_image
+    from aobake.core.normalmap import compose_normal_maps
+    from aobake.core.shading import read_normal_image
 
     try:
         if output.suffix.lower() not in (".png", ".exr"):
             raise click.UsageError(f"{output}: the output must be .png or .exr")
-        from .files import check_writable_dir
+        from aobake.files import check_writable_dir
 
         check_writable_dir(output.parent if str(output.parent) else Path("."))
         b, b_signed = read_normal_image(base)
@@ -329,11 +329,11 @@ def compose_normals(base: Path, detail: Path, tiling, method, convention, output
         d = d * 0.5 + 0.5 if d_signed else d
         out = compose_normal_maps(b, d, tiling, method, convention)
         if output.suffix.lower() == ".png":
-            from .encode import write_png
+            from aobake.core.encode import write_png
 
             write_png(output, out, bits=16)
         else:
-            from .write import write_exr
+            from aobake.formats.exr import write_exr
 
             write_exr(output, {"RGB": np.asarray(out, np.float32) * 2 - 1}, {"aobake:method": method}, half=False)
     except AobakeError as exc:
@@ -344,7 +344,7 @@ def compose_normals(base: Path, detail: Path, tiling, method, convention, output
 def _parsed(parse_name):
     """A click callback running ``aobake.preview.<parse_name>`` (imported only when used)."""
     def callback(ctx, param, value):
-        from . import preview
+        from aobake.lighting import preview
 
         try:
             return getattr(preview, parse_name)(value)
@@ -393,8 +393,8 @@ def _lighting_options(res_default: int):
 
 def _lighting_inputs(mesh, env_path, up, rotate, ao_path, bent_path, ground, **bake_options):
     """(environment, settings) for ``light`` and ``preview``; raises AobakeError/UsageError."""
-    from .envlight import read_env
-    from .settings import BakeSettings
+    from aobake.lighting.envlight import read_env
+    from aobake.settings import BakeSettings
 
     if (ao_path is None) != (bent_path is None):
         raise click.UsageError("--ao and --bent: give both maps of an earlier bake, or neither to bake them now")
@@ -425,12 +425,12 @@ def light(mesh: Path, env_path, up, rotate, ao_path, bent_path, ground, referenc
     environment, cosine-weighted), <stem>_light_error.exr (approximation - reference) and the
     error's RMSE and 95th percentile in <stem>_light.json.
     """
-    from .files import check_writable_dir
+    from aobake.files import check_writable_dir
 
     try:
         env, settings = _lighting_inputs(mesh, env_path, up, rotate, ao_path, bent_path, ground, **bake_options)
         target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
-        from .light import bake_light, summary
+        from aobake.lighting.light import bake_light, summary
 
         with _terminate_as_interrupt():
             result = bake_light(mesh, env, settings, ao=ao_path, bent=bent_path, reference=reference,
@@ -462,13 +462,13 @@ def preview(mesh: Path, env_path, up, rotate, ao_path, bent_path, ground, output
     try:
         if output.suffix.lower() != ".png":
             raise click.UsageError(f"{output}: the preview is written as .png")
-        from .files import check_writable_dir
+        from aobake.files import check_writable_dir
 
         check_writable_dir(output.parent if str(output.parent) else Path("."))
         env, settings = _lighting_inputs(mesh, env_path, up, rotate, ao_path, bent_path, ground, **bake_options)
-        from . import __version__
-        from .light import bake_maps, read_maps
-        from .preview import render
+        from aobake._version import __version__
+        from aobake.lighting.light import bake_maps, read_maps
+        from aobake.lighting.preview import render
 
         with _terminate_as_interrupt():
             maps = bake_maps(mesh, settings) if ao_path is None else read_maps(mesh, ao_path, bent_path)
@@ -483,14 +483,14 @@ def preview(mesh: Path, env_path, up, rotate, ao_path, bent_path, ground, output
 def _require_matplotlib():
     import importlib.util
 
-    from .errors import OutputError
+    from aobake.errors import OutputError
 
     if importlib.util.find_spec("matplotlib") is None:
         raise OutputError("the convergence plot needs matplotlib: pip install 'aobake[plot]', or pass --no-plot")
 
 
 def _run_bake(mesh, settings, quiet):
-    from .pipeline import bake as run_bake
+    from aobake.pipeline.bake import bake as run_bake
 
     show_bar = not quiet and sys.stderr.isatty()
     if not show_bar:
@@ -565,7 +565,7 @@ def batch(sources, workers, scheduler, skip_existing, report, dry_run, quiet, **
     failed, 2 bad manifest or usage, 130/143 interrupted. Precedence of settings: flag >
     asset > manifest defaults > AOBAKE_* > --config > default.
     """
-    from .batch import cli_main
+    from aobake.batch import cli_main
 
     cli_main(click.get_current_context(), sources, workers=workers, scheduler=scheduler,
              skip_existing=skip_existing, report=report, dry_run=dry_run, quiet=quiet)

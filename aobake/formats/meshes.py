@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .geometry import MeshData, smooth_normals, unit_or_zero
+from aobake.errors import InputError
+from aobake.geometry import MeshData, smooth_normals, unit_or_zero
 
 SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
 
@@ -261,7 +261,7 @@ def export_mesh(mesh: MeshData, path: str | os.PathLike) -> None:
     """Write ``mesh`` (positions, normals, UVs) as OBJ or GLB, atomically."""
     import trimesh
 
-    from .files import atomic_path
+    from aobake.files import atomic_path
 
     path = Path(path)
     visual = trimesh.visual.TextureVisuals(uv=mesh.uv) if mesh.uv is not None else None
@@ -285,7 +285,7 @@ def export_gltf_with_occlusion(mesh: MeshData, ao8: np.ndarray, path: str | os.P
     import trimesh
     from PIL import Image
 
-    from .files import atomic_path
+    from aobake.files import atomic_path
 
     image = Image.fromarray(np.stack([ao8] * 3, axis=-1), mode="RGB")
     material = trimesh.visual.material.PBRMaterial(name="aobake", baseColorFactor=[1.0, 1.0, 1.0, 1.0],
@@ -326,8 +326,8 @@ def export_vertex_bake(mesh: MeshData, ao: np.ndarray, bent: np.ndarray, path: s
 
     import trimesh
 
-    from .errors import OutputError
-    from .files import atomic_path
+    from aobake.errors import OutputError
+    from aobake.files import atomic_path
 
     path = Path(path)
     suffix = path.suffix.lower()

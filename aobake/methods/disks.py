@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import njit
+from aobake._jit import njit
 
 #: Most disks in a leaf of the tree.
 LEAF_SIZE = 4
@@ -642,9 +642,9 @@ def bake_tiles(data, tiles, tile_warnings, settings, *, progress=None, timings: 
     tiles : the ``udim.Tile`` list with ``prepared`` rasters (one tile without UDIMs).
     No Embree: nothing here imports ``embreex``.
     """
-    from .dilate import pad
-    from .pipeline import BACKGROUND_AO, BakeResult, TileBake, _map_faces
-    from .raster import rasterize, rasterize_supersampled
+    from aobake.core.dilate import pad
+    from aobake.pipeline.bake import BACKGROUND_AO, BakeResult, TileBake, _map_faces
+    from aobake.core.raster import rasterize, rasterize_supersampled
 
     s = settings  # options that need rays were refused by BakeSettings
     t = time.perf_counter()
@@ -654,8 +654,8 @@ def bake_tiles(data, tiles, tile_warnings, settings, *, progress=None, timings: 
     surface = None
     if "bent" in s.maps and s.bent_space == "tangent":
         t = time.perf_counter()
-        from .shading import Surface
-        from .trace import LocalFrame  # the frame only: trace.py imports embreex lazily, in Tracer
+        from aobake.core.shading import Surface
+        from aobake.trace import LocalFrame  # the frame only: trace.py imports embreex lazily, in Tracer
 
         frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
         surface = Surface(data, s, frame.to_local(data.positions))
@@ -719,7 +719,7 @@ def bake_tiles(data, tiles, tile_warnings, settings, *, progress=None, timings: 
                 out = images["bent"].reshape(h * w, -1)
                 out[flat, :3] = b
                 if s.bent_cone:
-                    from .shading import cone_aperture
+                    from aobake.core.shading import cone_aperture
 
                     out[flat, 3] = cone_aperture(ao_t)
             if ind_v is not None:
@@ -756,7 +756,7 @@ def bake_tiles(data, tiles, tile_warnings, settings, *, progress=None, timings: 
 
 def _report(data, s, disks: Disks, result: DiskResult, timings, warnings, unwrapped, texel_count, bounces,
             albedo) -> dict:
-    from . import __version__
+    from aobake._version import __version__
 
     per_pass = result.interactions[: s.disk_passes]
     return {

@@ -23,7 +23,7 @@ import zlib
 
 import numpy as np
 
-from .files import atomic_path
+from aobake.files import atomic_path
 
 CONVENTIONS = ("opengl", "directx")
 PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")
@@ -465,7 +465,7 @@ def _unfilter_kernel():
     # numba loads only when a 16-bit colour PNG is read (importing aobake.encode stays cheap).
     global _UNFILTER
     if _UNFILTER is None:
-        from ._jit import njit
+        from aobake._jit import njit
 
         _UNFILTER = njit(_unfilter_rows)
     return _UNFILTER

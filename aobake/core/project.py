@@ -52,8 +52,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError, SettingsError
-from .geometry import face_normals, unit_or_zero
+from aobake.errors import InputError, SettingsError
+from aobake.geometry import face_normals, unit_or_zero
 
 # Rays per Embree call: the same trade-off as ``accumulate.RAYS_PER_CHUNK`` (about 30 MB
 # of float64 temporaries per chunk), so projecting a 4M-texel band stays flat in memory.
@@ -214,7 +214,7 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
         bary[sel] = b
         distance[sel] = start[ok][good] - hits.t[good]
 
-    from .trace import Tracer
+    from aobake.trace import Tracer
 
     jobs = []
     for g, group in enumerate(groups):

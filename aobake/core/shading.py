@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .geometry import MeshData
-from .settings import BakeSettings
+from aobake.errors import InputError
+from aobake.geometry import MeshData
+from aobake.settings import BakeSettings
 
 
 def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
@@ -35,7 +35,7 @@ def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
     suffix = p.suffix.lower()
     try:
         if suffix == ".exr":
-            from .write import read_exr
+            from aobake.formats.exr import read_exr
 
             channels, _ = read_exr(p)
             if not {"R", "G", "B"} <= set(channels):
@@ -43,7 +43,7 @@ def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
             img = np.stack([channels[c].astype(np.float64) for c in "RGB"], -1)
             return img, bool(np.nanmin(img) < 0.0)
         if suffix == ".png":
-            from .encode import read_png
+            from aobake.core.encode import read_png
 
             img = read_png(p)
         else:
@@ -66,7 +66,7 @@ class Surface:
     def __init__(self, mesh: MeshData, settings: BakeSettings, positions: np.ndarray | None = None):
         """positions : (n, 3) float64, the mesh in the tracer's local frame (a translation and
         a uniform scale of ``mesh.positions``, which leave tangents unchanged)."""
-        from .tangents import mikktspace
+        from aobake.mesh.tangents import mikktspace
 
         self.mesh = mesh
         self.settings = settings
@@ -85,7 +85,7 @@ class Surface:
 
     def frames(self, face: np.ndarray, bary: np.ndarray):
         """(T, B, N), each (k, 3) float64, at the texels' surface points."""
-        from .encode import texel_frames
+        from aobake.core.encode import texel_frames
 
         return texel_frames(self.tangents, self.signs, self.corner_normals, face, bary)
 
@@ -97,7 +97,7 @@ class Surface:
         """Unit normals the rays spread around, (k, 3) object space; None without a normal map."""
         if self.base is None:
             return None
-        from .normalmap import detail_rnm, perturb, sample_normal_map
+        from aobake.core.normalmap import detail_rnm, perturb, sample_normal_map
 
         T, B, N = frames
         s = self.settings
@@ -117,7 +117,7 @@ class Surface:
         """Bent normals (k, 3) object space -> the output space and convention."""
         if self.settings.bent_space == "object":
             return bent
-        from .encode import to_tangent_space
+        from aobake.core.encode import to_tangent_space
 
         T, B, N = frames
         return to_tangent_space(bent, T, B, N, self.settings.normal_convention)

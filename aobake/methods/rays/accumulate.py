@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import njit, njit_inline
-from .sample import (cosine_hemisphere, hash32, hash_combine, orthonormal_basis, scramble_seeds,
+from aobake._jit import njit, njit_inline
+from aobake.sample import (cosine_hemisphere, hash32, hash_combine, orthonormal_basis, scramble_seeds,
                      scrambled_sobol2_seeded)
 
 # Rays per chunk: large enough to amortise a Python round trip and an Embree call, small

@@ -66,7 +66,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, SettingsError
+from aobake.errors import InputError, SettingsError
 
 #: Clamped-cosine convolution coefficients of bands 0, 1, 2 (Ramamoorthi & Hanrahan 2001).
 A_BAND = (math.pi, 2.0 * math.pi / 3.0, math.pi / 4.0)
@@ -249,7 +249,7 @@ def irradiance(sh: np.ndarray, normals: np.ndarray) -> np.ndarray:
 def irradiance_from_function(radiance, normals: np.ndarray, n: int = 256) -> np.ndarray:
     """Brute-force E(n) for a radiance function of direction (k, 3) -> (k, C), by midpoint
     quadrature over the hemisphere of each normal (n x 2n cells). For checks, not the bake."""
-    from .encode import orthonormal_basis
+    from aobake.core.encode import orthonormal_basis
 
     normals = np.asarray(normals, dtype=np.float64)
     th = (np.arange(n) + 0.5) / n * (np.pi / 2)
@@ -285,7 +285,7 @@ def read_env(path: str | os.PathLike, up: str = "y", rotate: float = 0.0) -> Env
 
 
 def _read_exr_env(p: Path) -> np.ndarray:
-    from .write import read_exr
+    from aobake.formats.exr import read_exr
 
     try:
         channels, _ = read_exr(p)

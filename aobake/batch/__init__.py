@@ -40,8 +40,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import AobakeError, InputError, OutputError
-from .manifest import Asset, ManifestError, Resolver, is_manifest, plan
+from aobake.errors import AobakeError, InputError, OutputError
+from aobake.batch.manifest import Asset, ManifestError, Resolver, is_manifest, plan
 
 __all__ = ["run", "execute", "plan_assets", "BatchResult", "Job", "bake_asset", "plan_workers", "cpu_cores",
            "up_to_date", "ManifestError"]
@@ -117,7 +117,7 @@ def run(source, *, workers: int | None = None, scheduler=None, skip_existing: bo
 
 def plan_assets(source, **options) -> list[Asset]:
     """The assets ``run`` would bake (settings resolved, entries with problems flagged)."""
-    from .config import ConfigError
+    from aobake.options.config import ConfigError
 
     resolver = Resolver()
     try:
@@ -261,7 +261,7 @@ def bake_asset(job: Job) -> dict:
         except OSError as exc:
             raise OutputError(f"{a.record_path}: cannot remove the old inputs record ({exc.strerror})") from exc
 
-        from .pipeline import bake
+        from aobake.pipeline.bake import bake
 
         result = bake(mesh, settings)
         paths = {k: str(v) for k, v in result.save(a.out_dir, a.stem).items()}
@@ -394,7 +394,7 @@ def fingerprint(settings, inputs: dict) -> str:
     """sha256 of what decides an asset's output bytes: the aobake version, the settings
     (an input file's path replaced by its content hash, so a moved tree stays current) and
     the content of every input."""
-    from . import __version__
+    from aobake._version import __version__
 
     d = settings.to_dict()
     for role, info in inputs.items():
@@ -452,8 +452,8 @@ def up_to_date(asset: Asset) -> bool:
 
 
 def _write_record(a: Asset, settings, inputs: dict, paths: dict) -> None:
-    from . import __version__
-    from .files import atomic_path
+    from aobake._version import __version__
+    from aobake.files import atomic_path
 
     # Paths below the record's directory are stored relative to it: a moved tree stays current.
     outputs = {k: {"path": _relative_to(p, a.record_path.parent), "bytes": os.stat(p).st_size}
@@ -479,8 +479,8 @@ def _path_fields() -> tuple[str, ...]:
     """Settings fields whose bake option is a path (``--normal-map``, ``--high``...)."""
     import click
 
-    from .cli import bake as bake_command
-    from .settings import BakeSettings
+    from aobake.cli import bake as bake_command
+    from aobake.settings import BakeSettings
 
     fields = {f.name for f in dataclasses.fields(BakeSettings)}
     return tuple(p.name for p in bake_command.params
@@ -518,7 +518,7 @@ def warm_up() -> None:
         import numpy as np
         import trimesh
 
-        from .pipeline import bake
+        from aobake.pipeline.bake import bake
 
         v = np.array([[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1], [0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
         f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7]])
@@ -770,7 +770,7 @@ def cli_main(ctx, sources, *, workers, scheduler, skip_existing, report, dry_run
     import click
     from click.core import ParameterSource
 
-    from .cli import _fail, _terminate_as_interrupt
+    from aobake.cli import _fail, _terminate_as_interrupt
 
     resolver = Resolver(ctx)
     names = resolver.names

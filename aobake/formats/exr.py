@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from .files import atomic_path
+from aobake.files import atomic_path
 
 
 def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], attributes: dict, *, half: bool) -> None:

@@ -86,7 +86,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import njit
+from aobake._jit import njit
 
 _F32 = np.float32
 # float.h FLT_MIN: the threshold of the C code's NotZero() (fabsf(x) > FLT_MIN).

@@ -34,8 +34,8 @@ from pathlib import Path
 
 import click
 
-from .config import META_OPTIONS, ConfigError, _as_cli, _process, _toml, key_of
-from .errors import SettingsError
+from aobake.options.config import META_OPTIONS, ConfigError, _as_cli, _process, _toml, key_of
+from aobake.errors import SettingsError
 
 #: Keys of an asset entry that are not bake settings.
 ASSET_KEYS = ("mesh", "id", "stem")
@@ -87,7 +87,7 @@ class Resolver:
     """
 
     def __init__(self, ctx: click.Context | None = None, base: dict | None = None, top: dict | None = None):
-        from .cli import bake as bake_command
+        from aobake.cli import bake as bake_command
 
         if ctx is None:
             ctx = click.Context(bake_command, info_name="batch")
@@ -146,7 +146,7 @@ class Resolver:
 
     def settings(self, *layers: dict):
         """The ``BakeSettings`` and output directory of base < layers... < top."""
-        from .cli import bake_settings
+        from aobake.cli import bake_settings
 
         params = dict(self.base)
         for layer in layers:

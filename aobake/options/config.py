@@ -37,7 +37,7 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from .errors import InputError
+from aobake.errors import InputError
 
 ENV_PREFIX = "AOBAKE_"
 #: The variable naming a default config file (``--config`` wins over it).

@@ -9,8 +9,8 @@ import dataclasses
 
 import numpy as np
 
-from .errors import UVError
-from .geometry import MeshData
+from aobake.errors import UVError
+from aobake.geometry import MeshData
 
 
 def needs_unwrap(mesh: MeshData, force: bool) -> bool:

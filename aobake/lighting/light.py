@@ -39,14 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from ._jit import njit
-from .accumulate import _GROUND_TOLERANCE, _OPEN_TOLERANCE, height_above_plane, offset_origin, surface_point
-from .envlight import LUMINANCE, EnvMap, irradiance
-from .errors import InputError, SettingsError
-from .geometry import MeshData, face_normals, unit_or_zero
-from .sample import cosine_hemisphere, hash32, hash_combine, orthonormal_basis, scramble_seeds, scrambled_sobol2_seeded
-from .settings import BakeSettings
+from aobake._version import __version__
+from aobake._jit import njit
+from aobake.methods.rays.accumulate import _GROUND_TOLERANCE, _OPEN_TOLERANCE, height_above_plane, offset_origin, surface_point
+from aobake.lighting.envlight import LUMINANCE, EnvMap, irradiance
+from aobake.errors import InputError, SettingsError
+from aobake.geometry import MeshData, face_normals, unit_or_zero
+from aobake.sample import cosine_hemisphere, hash32, hash_combine, orthonormal_basis, scramble_seeds, scrambled_sobol2_seeded
+from aobake.settings import BakeSettings
 
 #: Rays per texel of the reference unless asked otherwise.
 REFERENCE_SAMPLES = 256
@@ -114,23 +114,23 @@ def _mesh_data(mesh) -> MeshData:
     if isinstance(mesh, MeshData):
         return mesh
     if isinstance(mesh, (str, os.PathLike)):
-        from .load import load_mesh
+        from aobake.formats.meshes import load_mesh
 
         return load_mesh(mesh)
-    from .load import mesh_from_trimesh
+    from aobake.formats.meshes import mesh_from_trimesh
 
     return mesh_from_trimesh(mesh)
 
 
 def _texels(mesh: MeshData, shape):
-    from .raster import rasterize
+    from aobake.core.raster import rasterize
 
     return rasterize(mesh.uv, mesh.faces, shape)
 
 
 def bake_maps(mesh, settings: BakeSettings, progress=None) -> BakedMaps:
     """Bake AO and object-space bent normals for the lighting (``aobake.bake``)."""
-    from .pipeline import bake
+    from aobake.pipeline.bake import bake
 
     if settings.supersample != 1:
         raise SettingsError("supersample: aobake light and preview bake one point per texel; leave it at 1")
@@ -164,7 +164,7 @@ def read_maps(mesh, ao_path, bent_path, settings: BakeSettings | None = None, be
     space in the texel's MikkTSpace frame, as the bake made them. ``settings``: the bake's
     occlusion rules for the reference; default the ones in the AO map's header.
     """
-    from .write import read_exr
+    from aobake.formats.exr import read_exr
 
     data = _mesh_data(mesh)
     if data.uv is None:
@@ -198,8 +198,8 @@ def read_maps(mesh, ao_path, bent_path, settings: BakeSettings | None = None, be
     ao = np.asarray(ao_img, np.float64).reshape(-1)[texels.index]
     bent = bent_img.reshape(-1, 3)[texels.index]
     if space == "tangent":
-        from .shading import Surface
-        from .trace import LocalFrame
+        from aobake.core.shading import Surface
+        from aobake.trace import LocalFrame
 
         frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
         plain = dataclasses.replace(settings, normal_map=None, detail_normal_map=None)
@@ -255,7 +255,7 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
     The occlusion rules of ``settings`` apply (max distance, falloff, back faces, ground
     plane, normal maps); a spread cone and same-part occlusion are not modelled (SettingsError).
     """
-    from .trace import LocalFrame, Tracer
+    from aobake.trace import LocalFrame, Tracer
 
     s = settings
     if s.spread_angle < 180.0:
@@ -285,7 +285,7 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
         ground = np.array([*up, (height - frame.centre[axis]) * frame.scale])
     shading_all = None
     if s.normal_map is not None:
-        from .shading import Surface
+        from aobake.core.shading import Surface
 
         surface = Surface(mesh, s, local)
         shading_all = surface.shading_normals(face, bary, surface.frames(face, bary))
@@ -313,7 +313,7 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
         trace = np.flatnonzero(state == 0)
         known_open = np.flatnonzero(state == 2)
         if needs_distance:
-            from .accumulate import falloff_weight
+            from aobake.methods.rays.accumulate import falloff_weight
 
             if len(trace):
                 limit = np.minimum(tmax, t_ground[trace])
@@ -455,8 +455,8 @@ class LightResult:
         """Write ``<stem>_light.exr`` (+ ``_light_reference.exr``, ``_light_error.exr``),
         ``<stem>_light.json`` and, when the bake unwrapped the mesh, ``<stem>_unwrapped.obj``
         (or ``.glb``) whose UVs the maps follow. Returns name -> path."""
-        from .files import check_writable_dir
-        from .write import write_exr, write_json
+        from aobake.files import check_writable_dir
+        from aobake.formats.exr import write_exr, write_json
 
         mesh = self.maps.mesh
         if out_dir is None:
@@ -473,7 +473,7 @@ class LightResult:
             write_exr(path, {"RGB": img}, {**attrs, "aobake:map": name}, half=half)
             paths[name] = path
         if self.maps.unwrapped:
-            from .load import export_mesh
+            from aobake.formats.meshes import export_mesh
 
             suffix = ".glb" if self.maps.source_suffix in (".gltf", ".glb") else ".obj"
             path = out_dir / f"{stem}_unwrapped{suffix}"
@@ -525,7 +525,7 @@ def bake_light(mesh, env: EnvMap, settings: BakeSettings | None = None, *, ao=No
     if ref is not None:
         images["light_reference"] = _image(maps, ref.value)
         images["light_error"] = _image(maps, approx - ref.value)
-    from .dilate import pad
+    from aobake.core.dilate import pad
 
     mask = maps.mask
     filled = pad(images, mask, s.padding)

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .errors import InputError, OutputError
-from .geometry import MeshData, face_normals, unit_or_zero
-from .settings import BakeSettings
+from aobake._version import __version__
+from aobake.errors import InputError, OutputError
+from aobake.geometry import MeshData, face_normals, unit_or_zero
+from aobake.settings import BakeSettings
 
 #: Value of background texels (neither baked nor padded): no occlusion, no direction.
 BACKGROUND_AO = 1.0
@@ -66,8 +66,8 @@ class BakeResult:
         Defaults: ``out_dir`` beside the source mesh (else the working directory), ``stem``
         the mesh's file stem. Returns map name -> path written.
         """
-        from .files import check_writable_dir
-        from .write import write_exr, write_json
+        from aobake.files import check_writable_dir
+        from aobake.formats.exr import write_exr, write_json
 
         if out_dir is None:
             out_dir = Path(self.mesh.source).parent if self.mesh.source else Path.cwd()
@@ -80,11 +80,11 @@ class BakeResult:
         t0 = time.perf_counter()
         attrs = {"aobake:version": __version__, "aobake:settings": _settings_json(self.settings)}
         s = self.settings
-        from .udim import output_name
+        from aobake.mesh.udim import output_name
 
         paths: dict[str, Path] = {}
         if self.vertex is not None:
-            from .load import export_vertex_bake
+            from aobake.formats.meshes import export_vertex_bake
 
             meta = {"aobake:version": __version__, "aobake:settings": s.to_dict()}
             for ext in ("ply", "glb"):
@@ -107,7 +107,7 @@ class BakeResult:
                         extra.update({"aobake:space": s.bent_space, "aobake:convention": s.normal_convention})
                     write_exr(path, {key: img}, {**tile_attrs, **extra}, half=not s.float32)
                 else:
-                    from .encode import write_png
+                    from aobake.core.encode import write_png
 
                     write_png(path, _png_values(name, img), bits=16 if s.format == "png16" else 8,
                               text={**tile_attrs, "aobake:map": name})
@@ -115,7 +115,7 @@ class BakeResult:
             if s.pack is not None:
                 paths["pack" + suffix] = self._save_pack(out_dir, stem, tile)
         if self.unwrapped:
-            from .load import export_mesh
+            from aobake.formats.meshes import export_mesh
 
             suffix = ".glb" if self.source_suffix in (".gltf", ".glb") else ".obj"
             path = out_dir / f"{stem}_unwrapped{suffix}"
@@ -139,8 +139,8 @@ class BakeResult:
         raise OutputError("--pack and --gltf need the AO map: include ao in --maps")
 
     def _save_pack(self, out_dir: Path, stem: str, tile: "TileBake") -> Path:
-        from .encode import pack, read_png, write_png
-        from .udim import output_name
+        from aobake.core.encode import pack, read_png, write_png
+        from aobake.mesh.udim import output_name
 
         s = self.settings
         extra = {}
@@ -162,8 +162,8 @@ class BakeResult:
         return path
 
     def _save_gltf(self, path: Path) -> Path:
-        from .files import check_writable_dir
-        from .load import export_gltf_with_occlusion
+        from aobake.files import check_writable_dir
+        from aobake.formats.meshes import export_gltf_with_occlusion
 
         check_writable_dir(path.parent)
         ao8 = np.clip(np.rint(self._ao_for_export() * 255.0), 0, 255).astype(np.uint8)
@@ -215,7 +215,7 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     data = _check_finite(data)
     high = cage = None
     if settings.high is not None:
-        from .load import load_mesh
+        from aobake.formats.meshes import load_mesh
 
         high = _check_finite(load_mesh(settings.high))
         if settings.cage is not None:
@@ -227,10 +227,10 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
 
     t = time.perf_counter()
     unwrapped = False
-    from .uv import needs_unwrap
+    from aobake.mesh.uv import needs_unwrap
 
     if needs_unwrap(data, settings.unwrap):
-        from .uv import unwrap
+        from aobake.mesh.uv import unwrap
 
         pad = settings.padding if settings.padding is not None else 4
         data = unwrap(data, settings.res, max(1, min(pad, 16)))
@@ -239,8 +239,8 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
 
     h = w = settings.res
     t = time.perf_counter()
-    from .raster import prepare
-    from .udim import layout
+    from aobake.core.raster import prepare
+    from aobake.mesh.udim import layout
 
     tiles, tile_warnings = layout(data.uv, data.faces, settings.name)
     f = settings.supersample_factor
@@ -254,13 +254,13 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
 
     if settings.method == "disks":
         # Bunnell's disks (disks.py): no Embree scene, no rays; the same tiles and outputs.
-        from .disks import bake_tiles
+        from aobake.methods.disks import bake_tiles
 
         return bake_tiles(data, tiles, tile_warnings, settings, progress=progress, timings=timings, t_start=t_start,
                           unwrapped=unwrapped, suffix=suffix)
 
     t = time.perf_counter()
-    from .trace import LocalFrame
+    from aobake.trace import LocalFrame
 
     # Bounds of the vertices faces use: isolated vertices must not stretch the frame. Low,
     # high and cage meshes share one frame, so they meet in the same float32 coordinates.
@@ -285,14 +285,14 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     surface = None
     if settings.needs_tangents:
         t = time.perf_counter()
-        from .shading import Surface
+        from aobake.core.shading import Surface
 
         # MikkTSpace works in float32: give it the re-centred, rescaled positions too.
         surface = Surface(data, settings, local)
         timings["tangents"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    from .dilate import pad
+    from aobake.core.dilate import pad
 
     baked: list[TileBake] = []
     pad_s = raster_s = 0.0
@@ -358,8 +358,8 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
 
 def _bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_start: float, suffix: str):
     """``per_vertex``: AO and bent normals fitted to the vertices (``pervertex.py``); no UVs."""
-    from .pervertex import bake_vertices
-    from .trace import LocalFrame
+    from aobake.methods.rays.pervertex import bake_vertices
+    from aobake.trace import LocalFrame
 
     t = time.perf_counter()
     frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
@@ -418,8 +418,8 @@ BOUNCE_PREPASS_SAMPLES = 64
 
 def _prepare_bounce(mesh: MeshData, occluders: "_Occluders", settings: BakeSettings) -> dict:
     """Per-vertex AO of the occluder mesh (``pervertex``), then ``RayScene.bounce``."""
-    from .accumulate import Bounce
-    from .pervertex import bake_vertices
+    from aobake.methods.rays.accumulate import Bounce
+    from aobake.methods.rays.pervertex import bake_vertices
 
     (scene, tracer), = occluders.groups.values()
     vb = bake_vertices(mesh, scene, tracer, samples=BOUNCE_PREPASS_SAMPLES, replicates=4,
@@ -432,7 +432,7 @@ def _prepare_bounce(mesh: MeshData, occluders: "_Occluders", settings: BakeSetti
         if settings.albedo_map == MATERIAL_ALBEDO:
             if mesh.source is None:
                 raise InputError("--albedo-map material reads the mesh file's materials; bake from a file")
-            from .load import material_albedo
+            from aobake.formats.meshes import material_albedo
 
             parts = material_albedo(mesh.source)
         else:
@@ -449,7 +449,7 @@ def _read_albedo(path) -> np.ndarray:
     """(H, W) float64 linear reflectance: the luminance of a PNG/JPEG's linearised colour,
     or an EXR's values as they are."""
     if str(path).lower().endswith(".exr"):
-        from .write import read_exr
+        from aobake.formats.exr import read_exr
 
         channels, _ = read_exr(path)
         img = next(iter(channels.values())).astype(np.float64)
@@ -501,8 +501,8 @@ class _Occluders:
     """
 
     def __init__(self, data: MeshData, local: np.ndarray, fn: np.ndarray, frame, settings: BakeSettings):
-        from .accumulate import RayScene
-        from .trace import Tracer
+        from aobake.methods.rays.accumulate import RayScene
+        from aobake.trace import Tracer
 
         s = settings
         front = outward_normals(data, fn)
@@ -555,7 +555,7 @@ class _Projector:
         """(texels on the high mesh, linear indices of the texels that missed)."""
         import dataclasses as dc
 
-        from .project import project
+        from aobake.core.project import project
 
         t = time.perf_counter()
         low, high, s = self.low, self.high, self.settings
@@ -617,7 +617,7 @@ DEFAULT_CAGE_FRACTION = 0.02
 
 def _fill_from_neighbours(images: dict, baked: np.ndarray, holes: np.ndarray) -> None:
     """Give every ``holes`` texel the values of its nearest ``baked`` texel, in place."""
-    from .dilate import pad
+    from aobake.core.dilate import pad
 
     keep = ~(baked | holes)
     saved = {name: img[keep].copy() for name, img in images.items()}
@@ -674,7 +674,7 @@ class _BandedBake:
 
     # -- helpers -------------------------------------------------------------------------
     def _texel_bands(self, pass_index: int):
-        from .raster import rasterize, rasterize_supersampled
+        from aobake.core.raster import rasterize, rasterize_supersampled
 
         h = self.shape[0]
         f = self.settings.supersample_factor
@@ -712,7 +712,7 @@ class _BandedBake:
         if len(groups) == 1:
             (scene, tracer), = groups.values()
             return self._bake_group(texels, scene, tracer, report, **kw)
-        from .accumulate import TexelBake
+        from aobake.methods.rays.accumulate import TexelBake
 
         part = self.occluders.part_of_face[texels.face]
         k = texels.count
@@ -739,7 +739,7 @@ class _BandedBake:
         return out
 
     def _bake_group(self, texels, scene, tracer, report, **kw):
-        from .accumulate import bake_texels
+        from aobake.methods.rays.accumulate import bake_texels
 
         s = self.settings
         hook = None
@@ -776,7 +776,7 @@ class _BandedBake:
             bent = self.images["bent"].reshape(self.shape[0] * self.shape[1], -1)
             bent[flat, :3] = result.bent  # already in the output space (the chunk hook)
             if self.settings.bent_cone:
-                from .shading import cone_aperture
+                from aobake.core.shading import cone_aperture
 
                 bent[flat, 3] = cone_aperture(result.ao)
 
@@ -793,7 +793,7 @@ class _BandedBake:
 
     def _run_adaptive(self) -> dict:
         """Pilot everywhere, plan from the whole pilot, then the fresh pass (adaptive.py)."""
-        from . import adaptive as ad
+        from aobake.methods.rays import adaptive as ad
 
         s = self.settings
         h, w = self.shape
@@ -869,10 +869,10 @@ def _as_mesh_data(mesh) -> tuple[MeshData, str]:
     if isinstance(mesh, MeshData):
         return mesh, ".obj"
     if isinstance(mesh, (str, os.PathLike)):
-        from .load import load_mesh
+        from aobake.formats.meshes import load_mesh
 
         return load_mesh(mesh), Path(mesh).suffix.lower()
-    from .load import mesh_from_trimesh
+    from aobake.formats.meshes import mesh_from_trimesh
 
     return mesh_from_trimesh(mesh), ".obj"
 
@@ -940,7 +940,7 @@ def _report(data: MeshData, settings: BakeSettings, bakes: list, timings: dict,
 def summary(report: dict) -> str:
     """A few human lines for stderr."""
     if report.get("method") == "disks":
-        from .disks import summary as disk_summary
+        from aobake.methods.disks import summary as disk_summary
 
         return disk_summary(report)
     t = report["timings_s"]

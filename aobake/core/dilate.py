@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import njit
+from aobake._jit import njit
 
 
 def pad(images: dict[str, np.ndarray], mask: np.ndarray, padding: int | None) -> np.ndarray:

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .encode import CONVENTIONS, _check_convention, _dot, orthonormal_basis
+from aobake.core.encode import CONVENTIONS, _check_convention, _dot, orthonormal_basis
 
 # |B - (B.N') N'| below this (B within ~1e-6 rad of +-N') leaves B' too ill-determined to use
 # (a direction error of up to 1e-16 / 1e-6 = 1e-10 rad is fine; far below it grows fast).
