@@ -21,7 +21,7 @@ def bake(mesh, settings=None, *, progress=None, **kwargs):
 
 def __getattr__(name):
     if name == "BakeResult":
-        from aobake.pipeline.bake import BakeResult
+        from aobake.core.result import BakeResult
 
         return BakeResult
     raise AttributeError(f"module 'aobake' has no attribute {name!r}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -50,3 +51,11 @@ def check_writable_dir(directory: str | os.PathLike) -> Path:
         reason = exc.strerror or str(exc)
         raise OutputError(f"{directory}: output directory is not writable ({reason}); pass a writable --out-dir") from exc
     return directory
+
+
+def write_json(path: str | os.PathLike, data: dict) -> None:
+    """Write ``data`` as indented JSON (keys in their order), atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=2, sort_keys=False)
+            fh.write("\n")

@@ -51,6 +51,18 @@ class MeshData:
         return len(self.faces)
 
 
+def row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(k,) the dot products of the rows of ``a`` and ``b``, both (k, 3)."""
+    return np.einsum("ij,ij->i", a, b)
+
+
+def rms(values: np.ndarray) -> float:
+    """Root mean square of ``values`` (any shape), in float64; 0 for none. Of per-texel
+    standard errors: the map's estimated RMSE."""
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    return float(np.sqrt(np.mean(v * v))) if len(v) else 0.0
+
+
 def face_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unnormalised geometric normals (v1 - v0) x (v2 - v0), (m, 3) float64, length 2 * area."""
     tri = positions[faces]
@@ -94,3 +106,10 @@ def unit_or_zero(v: np.ndarray) -> np.ndarray:
         ok = np.isfinite(length) & (length > 1e-300)
         out = np.where(ok, v / np.where(ok, length, 1.0), 0.0)
     return out
+
+
+def outward_normals(mesh: MeshData, fn: np.ndarray) -> np.ndarray:
+    """(m, 3) unit geometric normals ``fn`` turned to the side the vertex normals face: what
+    "front" means for ``--ignore-backfaces``."""
+    mean_normal = mesh.normals[mesh.faces].sum(axis=1)
+    return np.where(np.einsum("ij,ij->i", fn, mean_normal)[:, None] < 0.0, -fn, fn)

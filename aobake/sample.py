@@ -55,6 +55,11 @@ def hash_combine(seed, v):
     return hash32((seed ^ (v + 0x9E3779B9 + ((seed << 6) & _MASK32) + (seed >> 2))) & _MASK32)
 
 
+def seed32(seed: int) -> int:
+    """A 64-bit user seed (``--seed``) folded into the 32-bit hash the kernels scramble with."""
+    return int(hash32(seed & 0xFFFFFFFF) ^ hash32((seed >> 32) & 0xFFFFFFFF))
+
+
 @njit_inline
 def laine_karras_permutation(x, seed):
     """A bijection of 32-bit values in which each bit depends only on the bits below it.

@@ -336,7 +336,7 @@ class BakeSettings:
                 raise SettingsError(f"{name}: must be a distance >= 0 in scene units, got {v!r}")
             object.__setattr__(self, name, float(v))
         if self.name is not None:
-            from aobake.mesh.udim import check_template
+            from aobake.names import check_template
 
             check_template(str(self.name))
         if self.high is None:

@@ -144,6 +144,18 @@ class Tracer:
         return result
 
 
+# Wächter & Binder 2019, "A Fast and Robust Method for Avoiding Self-Intersection" (Ray
+# Tracing Gems, ch. 6): move a ray's origin along the geometric normal by a fixed number of
+# float32 ulps, or by a fixed absolute step near the origin where ulps vanish. The constants
+# are theirs, in the local frame of ``LocalFrame`` where coordinates are at most ~1; the
+# ray kernels (``methods/rays/accumulate``, ``lighting/light``) read them from here too.
+#: Below this |coordinate| the offset is a fixed step rather than ulps.
+OFFSET_ORIGIN = 1.0 / 32.0
+#: The fixed step near the origin, times the normal.
+OFFSET_FLOAT_SCALE = 1.0 / 65536.0
+#: Float32 ulps moved per unit of the normal.
+OFFSET_INT_SCALE = 256.0
+
 #: Back faces a ray may pass through before it counts as blocked (see ``first_hit_distance``).
 MAX_BACK_FACES = 16
 
@@ -154,14 +166,14 @@ _MISS = 1e36
 def offset_origins(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Wächter & Binder 2019 origin offset, vectorised: points (k, 3) float64 moved off their
     surface along unit normals (k, 3) by a fixed number of float32 ulps (a fixed step near the
-    origin). Returns (k, 3) float32. The same constants as ``accumulate``."""
+    origin). Returns (k, 3) float32."""
     p32 = points.astype(np.float32)
     bits = p32.view(np.int32).copy()
-    of = (256.0 * normals).astype(np.int32)
+    of = (OFFSET_INT_SCALE * normals).astype(np.int32)
     bits += np.where(p32 < 0, -of, of)
     moved = bits.view(np.float32)
-    near = np.abs(points) < 1.0 / 32.0
-    return np.where(near, points + (1.0 / 65536.0) * normals, moved).astype(np.float32)
+    near = np.abs(points) < OFFSET_ORIGIN
+    return np.where(near, points + OFFSET_FLOAT_SCALE * normals, moved).astype(np.float32)
 
 
 @dataclass

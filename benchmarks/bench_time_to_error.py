@@ -81,12 +81,12 @@ EXTRAPOLATED: set = set()
 
 
 def bench_mesh(name, res, uniform_counts, rmse_targets, error_targets, ref_samples, goals, log):
-    from aobake.pipeline.bake import _as_mesh_data
+    from aobake.mesh.prepare import as_mesh_data
 
     base, max_distance = SHORT_RANGE.get(name, (name, math.inf))
     path, extra = MESHES[base]
     # Load (and unwrap) once, so every timed bake starts from the same MeshData.
-    data, _ = _as_mesh_data(str(SHARED / path))
+    data, _ = as_mesh_data(str(SHARED / path))
     if extra.get("unwrap"):
         from aobake.mesh.uv import unwrap
 

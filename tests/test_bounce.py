@@ -49,7 +49,7 @@ def check_corner(r, albedo):
     # error, so the mean is checked against the bound, not by a z-score.
     ao, ao_se = _mean_and_se(r, r.images["ao"], r.error)
     assert 0.5 - 4 * ao_se <= ao <= 0.5 + LEAK + 4 * ao_se, ao
-    ind, ind_se = _mean_and_se(r, r.images["indirect"], r.tiles[0].bake.indirect_error)
+    ind, ind_se = _mean_and_se(r, r.images["indirect"], r.tiles[0].indirect_error)
     # The hits read the pre-pass's per-vertex AO, whose error the report gives: it is shared
     # by neighbouring texels, so it enters the mean's budget whole, scaled by rho * 1/2.
     budget = math.hypot(ind_se, albedo * 0.5 * r.report["bounce"]["prepass_ao_rmse"])

@@ -278,7 +278,7 @@ def test_print_config_round_trips(tmp_path, monkeypatch):
 
 
 def _text_chunks(path):
-    from aobake.core.encode import png_chunks
+    from aobake.formats.png import png_chunks
 
     return {d.split(b"\0", 1)[0].decode(): d.split(b"\0", 1)[1].decode() for k, d in png_chunks(path) if k == b"tEXt"}
 
@@ -329,7 +329,7 @@ def test_glb_with_extras_passes_the_khronos_validator(tmp_path, spot_path):
 def test_write_png_text_on_both_paths(tmp_path, shape, bits):
     from PIL import Image
 
-    from aobake.core.encode import read_png, write_png
+    from aobake.formats.png import read_png, write_png
 
     img = np.random.default_rng(0).random(shape)
     path = tmp_path / "t.png"

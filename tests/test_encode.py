@@ -12,8 +12,9 @@ import zlib
 import numpy as np
 import pytest
 
-from aobake.core.encode import (COLOUR_CHUNKS, FLAT_SNAP_RAD, decode_unorm, encode_unorm, flip_green, orthonormal_basis,
-                           pack, png_chunks, read_png, texel_frames, to_tangent_space, write_png)
+from aobake.core.encode import flip_green, pack
+from aobake.core.frames import FLAT_SNAP_RAD, orthonormal_basis, texel_frames, to_tangent_space
+from aobake.formats.png import COLOUR_CHUNKS, decode_unorm, encode_unorm, png_chunks, read_png, write_png
 from aobake.mesh.tangents import mikktspace
 
 RNG_SEED = 0  # the measured figures below depend on this seed

@@ -112,13 +112,14 @@ def test_padding_fills_around_charts():
     assert set(np.unique(some.images["ao"][some.filled & ~some.mask])) <= baked
 
 
-@pytest.mark.parametrize("kw", [{"samples": 16}, {"target_error": 0.05}])
+@pytest.mark.parametrize("kw", [{"samples": 16}, {"target_error": 0.05}, {"method": "disks"}])
 def test_banding_does_not_change_the_result(monkeypatch, kw):
-    import aobake.pipeline.bake as pipeline
+    # Both methods run through the one band loop: patching it covers them all.
+    import aobake.core.bands as bands
 
     mesh = plane_under_sphere(subdivisions=3)
     ref = aobake.bake(mesh, res=24, seed=1, **kw)
-    monkeypatch.setattr(pipeline, "BAND_TEXELS", 24 * 5)  # bands of 5 rows
+    monkeypatch.setattr(bands, "BAND_TEXELS", 24 * 5)  # bands of 5 rows
     other = aobake.bake(mesh, res=24, seed=1, **kw)
     for name in ref.images:
         assert np.array_equal(ref.images[name], other.images[name])

@@ -11,7 +11,8 @@ from click.testing import CliRunner
 
 from aobake.cli import main
 from aobake.lighting.envlight import EnvMap, irradiance
-from aobake.lighting.light import bake_light, bake_maps, from_tangent_space, reference_light
+from aobake.core.frames import from_tangent_space
+from aobake.lighting.light import bake_light, bake_maps, reference_light
 from aobake.settings import BakeSettings
 from scenes import _mesh, grid_plane, plane_under_sphere, sphere_over_plane_ao, texel_points, z_mean_bias
 from test_envlight import cap_irradiance
@@ -177,7 +178,7 @@ def test_maps_from_files_match_the_bake(tmp_path):
 
 
 def test_from_tangent_space_inverts_to_tangent_space():
-    from aobake.core.encode import orthonormal_basis, to_tangent_space
+    from aobake.core.frames import orthonormal_basis, to_tangent_space
 
     rng = np.random.default_rng(3)
     N = rng.normal(size=(50, 3))

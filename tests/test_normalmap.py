@@ -9,7 +9,8 @@ round trip of world-space vectors.
 import numpy as np
 import pytest
 
-from aobake.core.encode import decode_unorm, encode_unorm, to_tangent_space
+from aobake.core.frames import to_tangent_space
+from aobake.formats.png import decode_unorm, encode_unorm
 from aobake.core.normalmap import (compose_normal_maps, detail_basis, detail_basis_tangent, detail_rnm, perturb,
                               sample_normal_map)
 

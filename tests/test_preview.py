@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from aobake.cli import main
 from aobake.lighting.envlight import EnvMap
 from aobake.geometry import MeshData
-from aobake.lighting.light import BakedMaps, bake_maps
+from aobake.lighting.light import bake_maps, BakedMaps
 from aobake.lighting.preview import Camera, parse_background, parse_size, parse_view, render
 from aobake.settings import BakeSettings
 from scenes import plane_under_sphere, sphere_over_plane_ao
@@ -136,7 +136,7 @@ def test_preview_command_same_bytes_twice(tmp_path):
         assert r.exit_code == 0, r.output
         outs.append((tmp_path / name).read_bytes())
     assert outs[0] == outs[1]
-    from aobake.core.encode import read_png
+    from aobake.formats.png import read_png
 
     img = read_png(tmp_path / "a.png")
     assert img.shape == (48, 192, 4) and 0.05 < (img[..., 3] > 0).mean() < 0.95

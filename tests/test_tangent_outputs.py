@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 import aobake
 from aobake.cli import main
-from aobake.core.encode import read_png, write_png
+from aobake.formats.png import read_png, write_png
 from scenes import _mesh, grid_plane, icosphere, plane_under_sphere, z_mean_bias
 
 
@@ -82,7 +82,7 @@ def test_directx_flips_green_only(spot_path):
 
 
 def test_tangent_and_object_space_describe_the_same_vectors(spot_path):
-    from aobake.core.encode import to_tangent_space
+    from aobake.core.frames import to_tangent_space
     from aobake.core.shading import Surface
     from aobake.core.raster import rasterize
 

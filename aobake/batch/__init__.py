@@ -40,8 +40,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from aobake.errors import AobakeError, InputError, OutputError
 from aobake.batch.manifest import Asset, ManifestError, Resolver, is_manifest, plan
+from aobake.errors import AobakeError, InputError, OutputError
 
 __all__ = ["run", "execute", "plan_assets", "BatchResult", "Job", "bake_asset", "plan_workers", "cpu_cores",
            "up_to_date", "ManifestError"]

@@ -34,8 +34,15 @@ from pathlib import Path
 
 import click
 
-from aobake.options.config import META_OPTIONS, ConfigError, _as_cli, _process, _toml, key_of
 from aobake.errors import SettingsError
+from aobake.options.config import (
+    META_OPTIONS,
+    ConfigError,
+    _as_cli,
+    _process,
+    _toml,
+    key_of,
+)
 
 #: Keys of an asset entry that are not bake settings.
 ASSET_KEYS = ("mesh", "id", "stem")

@@ -14,8 +14,9 @@ from pathlib import Path
 
 import click
 
-from aobake.options.config import ConfigCommand, remember as _remember
 from aobake.errors import AobakeError
+from aobake.options.config import ConfigCommand
+from aobake.options.config import remember as _remember
 from aobake.settings import MAP_NAMES
 
 
@@ -225,7 +226,7 @@ def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, groun
     except AobakeError as exc:
         _fail(exc)
     if not quiet:
-        from aobake.pipeline.bake import summary
+        from aobake.core.report import summary
 
         click.echo(summary(result.report), err=True)
 
@@ -279,8 +280,9 @@ def convergence(mesh: Path, res, samples, reference_samples, max_distance, seed,
     reported (estimated) RMSE and the 95th-percentile texel error; writes the same as
     <stem>_convergence.csv and .json, and a log-log plot <stem>_convergence.png.
     """
-    from aobake.pipeline.convergence import convergence as run, table, write_outputs
     from aobake.files import check_writable_dir
+    from aobake.pipeline.convergence import convergence as run
+    from aobake.pipeline.convergence import table, write_outputs
     from aobake.settings import BakeSettings
 
     try:
@@ -314,7 +316,7 @@ def compose_normals(base: Path, detail: Path, tiling, method, convention, output
     import numpy as np
 
     from aobake.core.normalmap import compose_normal_maps
-    from aobake.core.shading import read_normal_image
+    from aobake.formats.images import read_normal_image
 
     try:
         if output.suffix.lower() not in (".png", ".exr"):
@@ -329,7 +331,7 @@ def compose_normals(base: Path, detail: Path, tiling, method, convention, output
         d = d * 0.5 + 0.5 if d_signed else d
         out = compose_normal_maps(b, d, tiling, method, convention)
         if output.suffix.lower() == ".png":
-            from aobake.core.encode import write_png
+            from aobake.formats.png import write_png
 
             write_png(output, out, bits=16)
         else:

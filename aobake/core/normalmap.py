@@ -42,7 +42,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from aobake.core.encode import CONVENTIONS, _check_convention, _dot, orthonormal_basis
+from aobake.core.frames import check_convention, orthonormal_basis
+from aobake.geometry import row_dot
+from aobake.settings import CONVENTIONS
 
 # |B - (B.N') N'| below this (B within ~1e-6 rad of +-N') leaves B' too ill-determined to use
 # (a direction error of up to 1e-16 / 1e-6 = 1e-10 rad is fine; far below it grows fast).
@@ -56,7 +58,7 @@ __all__ = ["CONVENTIONS", "sample_normal_map", "perturb", "detail_basis", "detai
 def _normalize(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     """Rows of v (k,3) made unit; rows already unit to rounding are returned bit for bit (so
     exact identities survive), rows with no length take ``fallback`` ((3,) or (k,3))."""
-    sq = _dot(v, v)
+    sq = row_dot(v, v)
     ok = np.isfinite(sq) & (sq > 1e-300)
     keep = np.abs(sq - 1.0) <= 4.0 * np.finfo(np.float64).eps
     scale = np.where(keep | ~ok, 1.0, 1.0 / np.sqrt(np.where(ok, sq, 1.0)))
@@ -121,7 +123,7 @@ def sample_normal_map(image: np.ndarray, uv: np.ndarray, tiling=1.0, convention:
     filtered, then renormalised (a filtered result of zero length, from opposed texels, gives
     (0, 0, 1)).
     """
-    _check_convention(convention)
+    check_convention(convention)
     vectors = _image_vectors(image, signed)
     uv = np.asarray(uv, dtype=np.float64)
     if uv.ndim != 2 or uv.shape[1] != 2:
@@ -153,13 +155,13 @@ def perturb(T: np.ndarray, B: np.ndarray, N: np.ndarray, n1: np.ndarray
     n1 = np.broadcast_to(np.asarray(n1, dtype=np.float64), T.shape)
     if not (T.ndim == 2 and T.shape[1] == 3 and T.shape == B.shape == N.shape):
         raise ValueError(f"T, B, N must be (k, 3); got {T.shape}, {B.shape}, {N.shape}")
-    h = np.where(_dot(np.cross(T, B), N) < 0.0, -1.0, 1.0)[:, None]
+    h = np.where(row_dot(np.cross(T, B), N) < 0.0, -1.0, 1.0)[:, None]
     Np = _normalize(n1[:, :1] * T + n1[:, 1:2] * B + n1[:, 2:] * N, N)
 
-    b_perp = B - _dot(B, Np)[:, None] * Np
-    t_perp = T - _dot(T, Np)[:, None] * Np
-    b_len = np.sqrt(_dot(b_perp, b_perp))
-    t_len = np.sqrt(_dot(t_perp, t_perp))
+    b_perp = B - row_dot(B, Np)[:, None] * Np
+    t_perp = T - row_dot(T, Np)[:, None] * Np
+    b_len = np.sqrt(row_dot(b_perp, b_perp))
+    t_len = np.sqrt(row_dot(t_perp, t_perp))
     use_b = b_len > _ILL_CONDITIONED
     use_t = ~use_b & (t_len > _ILL_CONDITIONED)
 
@@ -229,7 +231,7 @@ def compose_normal_maps(base: np.ndarray, detail: np.ndarray, tiling=1.0, method
     Returns (H, W, 3) float32 in [0, 1] (n * 0.5 + 0.5) in ``convention``; quantise with
     ``encode.encode_unorm(2 * result - 1, bits, signed=True)`` or write it directly.
     """
-    _check_convention(convention)
+    check_convention(convention)
     if method not in ("basis", "rnm"):
         raise ValueError(f"method must be 'basis' or 'rnm', got {method!r}")
     base_v = _image_vectors(base, False)

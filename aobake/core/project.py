@@ -45,15 +45,19 @@ REAR are in local units (world distance times ``LocalFrame.scale``).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import dataclasses
 import math
 import re
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from aobake.core.raster import SurfacePoints, TexelSet
 from aobake.errors import InputError, SettingsError
-from aobake.geometry import face_normals, unit_or_zero
+from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero
+from aobake.parallel import run_chunks
+from aobake.settings import BakeSettings
 
 # Rays per Embree call: the same trade-off as ``accumulate.RAYS_PER_CHUNK`` (about 30 MB
 # of float64 temporaries per chunk), so projecting a 4M-texel band stays flat in memory.
@@ -229,14 +233,10 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
                 tracers[group["name"]] = tracer
         for lo in range(0, len(texels), RAYS_PER_CHUNK):
             jobs.append((tracer, group["high_index"], texels[lo: lo + RAYS_PER_CHUNK]))
-    pool = cf.ThreadPoolExecutor(max_workers=max(1, int(threads)))
-    try:
-        # Each chunk writes only its own texels' slots, so the result does not depend on the
-        # order the chunks finish in.
-        for fut in [pool.submit(run, *job) for job in jobs]:
-            fut.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    # Each chunk writes only its own texels' slots, so the result does not depend on the
+    # order the chunks finish in.
+    for _ in run_chunks(run, jobs, threads):
+        pass
 
     hit = face >= 0
     summary = []
@@ -363,3 +363,92 @@ def _groups(low_faces, texel_face, high_faces, low_part, high_part, low_names, h
                        "high_parts": [name_of(high_names, i) for i in highs],
                        "high_index": every_high[np.isin(high_part, highs)]})
     return groups, part_group[low_part[texel_face]]
+
+
+#: Default reach of the high-to-low rays in front of and behind the low surface, as a
+#: fraction of the low mesh's bounding-box diagonal.
+DEFAULT_CAGE_FRACTION = 0.02
+
+
+class Projector:
+    """High-to-low: moves each band's low texels onto the high mesh (``project.py``)."""
+
+    def __init__(self, low: MeshData, low_local, high: MeshData, high_local, cage: MeshData | None, frame,
+                 settings: BakeSettings):
+        """low_local, high_local : (n, 3) float64 positions in the shared ``frame``."""
+        s = settings
+        used = low.positions[np.unique(low.faces)]
+        diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+        self.front = s.cage_front if s.cage_front is not None else DEFAULT_CAGE_FRACTION * diagonal
+        self.rear = s.cage_rear if s.cage_rear is not None else self.front
+        self.low, self.low_local, self.high, self.high_local = low, low_local, high, high_local
+        self.cage = cage
+        self.cage_local = frame.to_local(cage.positions) if cage is not None else None
+        self.scale = frame.scale
+        self.settings = settings
+        self.seconds = 0.0
+        self.counts: dict = {}
+        self.tracers: dict = {}  # Embree scenes of the projection groups, built once per bake
+        self.high_front = None
+        if s.ignore_backfaces:
+            self.high_front = outward_normals(high, unit_or_zero(face_normals(high_local, high.faces)))
+
+    def apply(self, texels: TexelSet) -> tuple[TexelSet, np.ndarray]:
+        """(texels on the high mesh, linear indices of the texels that missed)."""
+        dc = dataclasses
+        t = time.perf_counter()
+        low, high, s = self.low, self.high, self.settings
+        if texels.positions is None:
+            face, bary = texels.face, texels.bary
+        else:
+            face, bary = texels.positions.face, texels.positions.bary
+        proj = project(self.low_local, low.normals, low.faces, face, bary, self.high_local, high.faces,
+                       front=self.front * self.scale, rear=self.rear * self.scale, cage_local=self.cage_local,
+                       cage_faces=None if self.cage is None else self.cage.faces,
+                       cage_name=s.cage or "cage", low_part=low.part, high_part=high.part,
+                       low_part_names=low.part_names, high_part_names=high.part_names,
+                       match_names=s.match_names, threads=s.thread_count, tracers=self.tracers,
+                       high_front=self.high_front)
+        self._add_counts(proj.counts)
+        if texels.positions is None:
+            hit = proj.hit
+            out = dc.replace(texels, index=texels.index[hit], face=proj.face[hit], bary=proj.bary[hit],
+                             frame_face=texels.face[hit], frame_bary=texels.bary[hit])
+        else:
+            # A texel keeps the points that hit; it misses when none does.
+            start = texels.positions.start
+            owner = np.repeat(np.arange(texels.count), np.diff(start))
+            keep = proj.hit
+            counts = np.bincount(owner[keep], minlength=texels.count)
+            hit = counts > 0
+            new_start = np.concatenate([[0], np.cumsum(counts[hit])]).astype(np.int64)
+            pf, pb = proj.face[keep], proj.bary[keep]
+            out = dc.replace(texels, index=texels.index[hit], face=pf[new_start[:-1]], bary=pb[new_start[:-1]],
+                             positions=SurfacePoints(new_start, pf, pb), frame_face=texels.face[hit], frame_bary=texels.bary[hit])
+        self.seconds += time.perf_counter() - t
+        return out, texels.index[~hit]
+
+    def _add_counts(self, counts: dict) -> None:
+        for key in ("texels", "hits", "misses"):
+            self.counts[key] = self.counts.get(key, 0) + int(counts.get(key, 0))
+        groups = self.counts.setdefault("groups", {})
+        for g in counts.get("groups", []):
+            entry = groups.setdefault(g["name"], {**g, "texels": 0, "misses": 0})
+            entry["texels"] += g["texels"]
+            entry["misses"] += g["misses"]
+
+    def summary(self, missed_texels: int) -> dict:
+        s = self.settings
+        return {
+            "high": s.high, "high_triangles": int(self.high.face_count), "cage": s.cage,
+            "cage_front": self.front, "cage_rear": self.rear, "match_names": s.match_names,
+            # Points (several per texel when supersampling) and texels with no point on the high mesh.
+            "points": self.counts.get("texels", 0), "points_missed": self.counts.get("misses", 0),
+            "texels_missed": missed_texels,
+            "groups": list(self.counts.get("groups", {}).values()),
+        }
+
+
+#: Default reach of the high-to-low rays in front of and behind the low surface, as a
+#: fraction of the low mesh's bounding-box diagonal.
+DEFAULT_CAGE_FRACTION = 0.02

@@ -22,6 +22,7 @@ UV triangles of zero area are skipped and counted.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,33 @@ from aobake._jit import njit
 
 # Twice the signed area, in texel units, below which a UV triangle counts as degenerate.
 _MIN_AREA2 = 1e-12
+
+
+@dataclass
+class SurfacePoints:
+    """Several surface points per texel (supersampling): texel j's points are
+    ``start[j]..start[j+1]-1``.
+
+    start : (k+1,) int64.  face : (p,) int64.  bary : (p, 3) float64.
+    """
+
+    start: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+
+
+@dataclass
+class Prepared:
+    """A UV layout in continuous texel coordinates (``prepare``), made once per bake.
+
+    tri : (m, 3, 2) float64.  usable : (m,) bool, False for non-finite or zero-area UV
+    triangles.  degenerate_uv_faces, outside_unit_faces : counts for the report.
+    """
+
+    tri: np.ndarray
+    usable: np.ndarray
+    degenerate_uv_faces: int
+    outside_unit_faces: int
 
 
 @dataclass
@@ -58,10 +86,9 @@ class TexelSet:
     overlapped: int = 0
     degenerate_uv_faces: int = 0
     outside_unit_faces: int = 0
-    #: Supersampling: (start (k+1,) int64, face (p,) int64, bary (p, 3) float64), texel j's
-    #: surface points being start[j]..start[j+1]-1, or None for one point per texel (``face``
+    #: Supersampling: the texels' ``SurfacePoints``, or None for one point per texel (``face``
     #: and ``bary``, which are then also the texel's representative point).
-    positions: tuple | None = None
+    positions: SurfacePoints | None = None
     #: High-to-low: (k,) int64 / (k, 3) float64, the texel's own low-poly point when
     #: ``face``/``bary`` (and ``positions``) lie on the high mesh; None otherwise.
     frame_face: np.ndarray | None = None
@@ -77,12 +104,41 @@ class TexelSet:
         m[self.index] = True
         return m.reshape(self.shape)
 
+    def points(self) -> SurfacePoints:
+        """The surface points of the texels: ``positions``, or each texel's own point."""
+        if self.positions is not None:
+            return self.positions
+        return SurfacePoints(np.arange(self.count + 1, dtype=np.int64), self.face, self.bary)
 
-def prepare(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int]):
+    def on_faces(self, face_map: np.ndarray) -> "TexelSet":
+        """The same texels with face numbers ``face_map[face]`` (a UDIM tile's subset of
+        faces mapped back to the mesh's)."""
+        positions = self.positions
+        if positions is not None:
+            positions = SurfacePoints(positions.start, face_map[positions.face], positions.bary)
+        return dataclasses.replace(self, face=face_map[self.face], positions=positions)
+
+    def subset(self, sel: np.ndarray) -> "TexelSet":
+        """The texels ``sel`` (ascending indices into this set), their surface points with them."""
+        positions = None
+        if self.positions is not None:
+            start, face, bary = self.positions.start, self.positions.face, self.positions.bary
+            counts = start[sel + 1] - start[sel]
+            points = (np.repeat(start[sel] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+                      + np.arange(counts.sum()))
+            positions = SurfacePoints(np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), face[points],
+                                      bary[points])
+        frames = {}
+        if self.frame_face is not None:
+            frames = {"frame_face": self.frame_face[sel], "frame_bary": self.frame_bary[sel]}
+        return dataclasses.replace(self, index=self.index[sel], face=self.face[sel], bary=self.bary[sel],
+                                   positions=positions, **frames)
+
+
+def prepare(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int]) -> Prepared:
     """UV triangles in continuous texel coordinates, once per bake.
 
-    Returns (tri (m, 3, 2) float64, usable (m,) bool, stats dict). Unusable faces are those
-    with non-finite UVs or a UV triangle of no area.
+    Unusable faces are those with non-finite UVs or a UV triangle of no area.
     """
     h, w = shape
     corners = uv[faces]  # (m, 3, 2)
@@ -94,15 +150,12 @@ def prepare(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int]):
     area2 = ((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
              - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1]))
     usable = finite & (np.abs(area2) >= _MIN_AREA2)
-    stats = {
-        "degenerate_uv_faces": int(np.count_nonzero(~usable)),
-        "outside_unit_faces": int(np.count_nonzero(finite & ((corners < 0.0) | (corners > 1.0)).any(axis=(1, 2)))),
-    }
-    return tri, usable, stats
+    return Prepared(tri, usable, int(np.count_nonzero(~usable)),
+                    int(np.count_nonzero(finite & ((corners < 0.0) | (corners > 1.0)).any(axis=(1, 2)))))
 
 
 def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], rows: tuple[int, int] | None = None,
-              prepared=None) -> TexelSet:
+              prepared: Prepared | None = None) -> TexelSet:
     """Find the texels covered by the UV triangles, in the band of image rows ``rows``.
 
     uv : (n, 2) float64, v up.   faces : (m, 3) int64.   shape : (H, W).
@@ -112,7 +165,8 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], rows: t
     """
     h, w = shape
     r0, r1 = rows if rows is not None else (0, h)
-    tri, usable, stats = prepared if prepared is not None else prepare(uv, faces, shape)
+    prepared = prepared if prepared is not None else prepare(uv, faces, shape)
+    tri, usable = prepared.tri, prepared.usable
     n = (r1 - r0) * w
     owner = np.full(n, -1, dtype=np.int64)
     overlapped = _inside_pass(tri, usable, h, w, r0, r1, owner)
@@ -123,12 +177,12 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], rows: t
     face = owner[local]
     index = local + r0 * w
     bary = _barycentrics(tri, index, face, inside[local], (h, w))
-    return TexelSet(index, face, bary, (h, w), int(overlapped), stats["degenerate_uv_faces"],
-                    stats["outside_unit_faces"])
+    return TexelSet(index, face, bary, (h, w), int(overlapped), prepared.degenerate_uv_faces,
+                    prepared.outside_unit_faces)
 
 
 def rasterize_supersampled(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], factor: int,
-                           rows: tuple[int, int], prepared_fine=None) -> TexelSet:
+                           rows: tuple[int, int], prepared_fine: Prepared | None = None) -> TexelSet:
     """Texels of rows ``rows`` with ``factor`` x ``factor`` surface points each.
 
     The UV layout is rasterised at ``factor`` times the resolution; each fine texel that a
@@ -156,7 +210,7 @@ def rasterize_supersampled(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, 
     return TexelSet(index.astype(np.int64), face[first], bary[first], shape,
                     # Overlaps are counted on fine texels: report them in texels.
                     int(round(fine.overlapped / factor**2)), fine.degenerate_uv_faces,
-                    fine.outside_unit_faces, positions=(start, face, bary))
+                    fine.outside_unit_faces, positions=SurfacePoints(start, face, bary))
 
 
 @njit

@@ -3,7 +3,7 @@ normals in tangent space.
 
 One ``Surface`` per bake: MikkTSpace tangents (``tangents.py``) are computed once for the
 mesh, then each band of texels gets its per-texel frame the way a per-pixel MikkTSpace
-shader builds it (``encode.texel_frames``). With a normal map, a texel's rays are spread
+shader builds it (``frames.texel_frames``). With a normal map, a texel's rays are spread
 around Normal' = n1.x T + n1.y B + n1.z N; a detail map perturbs again, after
 re-orthonormalising the basis against Normal' (``normalmap.perturb``), or blends by
 reoriented normal mapping. The mesh's geometric surface still bounds the rays: a direction
@@ -14,50 +14,12 @@ mesh's own frame (T, B, N), the space the normal map itself lives in, as engines
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
-from aobake.errors import InputError
+from aobake.formats.images import read_normal_image
 from aobake.geometry import MeshData
 from aobake.settings import BakeSettings
-
-
-def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
-    """Read a normal map: (H, W, 3) float image and whether it is signed ([-1, 1]).
-
-    PNG (8/16-bit) and TGA are unsigned encodings n * 0.5 + 0.5; an EXR holds either, and is
-    taken as signed when any value is negative.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: normal map not found; check the path")
-    suffix = p.suffix.lower()
-    try:
-        if suffix == ".exr":
-            from aobake.formats.exr import read_exr
-
-            channels, _ = read_exr(p)
-            if not {"R", "G", "B"} <= set(channels):
-                raise InputError(f"{p}: an EXR normal map needs R, G and B channels")
-            img = np.stack([channels[c].astype(np.float64) for c in "RGB"], -1)
-            return img, bool(np.nanmin(img) < 0.0)
-        if suffix == ".png":
-            from aobake.core.encode import read_png
-
-            img = read_png(p)
-        else:
-            from PIL import Image
-
-            with Image.open(p) as im:
-                img = np.asarray(im.convert("RGB"), dtype=np.float64) / 255.0
-    except InputError:
-        raise
-    except Exception as exc:
-        raise InputError(f"{p}: cannot read the normal map ({exc}); use PNG, EXR or TGA") from exc
-    if img.ndim != 3 or img.shape[2] < 3:
-        raise InputError(f"{p}: a normal map needs three channels (RGB), got shape {img.shape}")
-    return np.asarray(img[..., :3], dtype=np.float64), False
 
 
 class Surface:
@@ -85,7 +47,7 @@ class Surface:
 
     def frames(self, face: np.ndarray, bary: np.ndarray):
         """(T, B, N), each (k, 3) float64, at the texels' surface points."""
-        from aobake.core.encode import texel_frames
+        from aobake.core.frames import texel_frames
 
         return texel_frames(self.tangents, self.signs, self.corner_normals, face, bary)
 
@@ -117,7 +79,7 @@ class Surface:
         """Bent normals (k, 3) object space -> the output space and convention."""
         if self.settings.bent_space == "object":
             return bent
-        from aobake.core.encode import to_tangent_space
+        from aobake.core.frames import to_tangent_space
 
         T, B, N = frames
         return to_tangent_space(bent, T, B, N, self.settings.normal_convention)

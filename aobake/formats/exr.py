@@ -1,11 +1,10 @@
-"""Writing maps and reports: the one module that imports OpenEXR.
+"""EXR files, written and read back: the one module that imports OpenEXR.
 
 Every file is written under a temporary name and renamed into place (``files.atomic_path``).
 """
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
@@ -42,10 +41,3 @@ def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     with OpenEXR.File(str(path), separate_channels=True) as exr:
         channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
         return channels, dict(exr.header())
-
-
-def write_json(path: str | os.PathLike, data: dict) -> None:
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=2, sort_keys=False)
-            fh.write("\n")

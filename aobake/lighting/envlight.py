@@ -249,7 +249,7 @@ def irradiance(sh: np.ndarray, normals: np.ndarray) -> np.ndarray:
 def irradiance_from_function(radiance, normals: np.ndarray, n: int = 256) -> np.ndarray:
     """Brute-force E(n) for a radiance function of direction (k, 3) -> (k, C), by midpoint
     quadrature over the hemisphere of each normal (n x 2n cells). For checks, not the bake."""
-    from aobake.core.encode import orthonormal_basis
+    from aobake.core.frames import orthonormal_basis
 
     normals = np.asarray(normals, dtype=np.float64)
     th = (np.arange(n) + 0.5) / n * (np.pi / 2)

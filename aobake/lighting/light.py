@@ -28,25 +28,49 @@ openings into an occluded direction, or a small bright source (the sun) behind t
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from aobake._version import __version__
 from aobake._jit import njit
-from aobake.methods.rays.accumulate import _GROUND_TOLERANCE, _OPEN_TOLERANCE, height_above_plane, offset_origin, surface_point
-from aobake.lighting.envlight import LUMINANCE, EnvMap, irradiance
+from aobake._version import __version__
+from aobake.core.dilate import pad
+from aobake.core.frames import from_tangent_space
+from aobake.core.raster import rasterize
+from aobake.core.shading import Surface
 from aobake.errors import InputError, SettingsError
-from aobake.geometry import MeshData, face_normals, unit_or_zero
-from aobake.sample import cosine_hemisphere, hash32, hash_combine, orthonormal_basis, scramble_seeds, scrambled_sobol2_seeded
+from aobake.files import check_writable_dir, write_json
+from aobake.formats.exr import read_exr, write_exr
+from aobake.formats.meshes import export_mesh
+from aobake.geometry import MeshData, unit_or_zero
+from aobake.lighting.envlight import LUMINANCE, EnvMap, irradiance
+from aobake.mesh.prepare import as_mesh_data
+from aobake.methods.rays.accumulate import (
+    GROUND_TOLERANCE,
+    OPEN_TOLERANCE,
+    falloff_weight,
+    height_above_plane,
+    offset_origin,
+    surface_point,
+)
+from aobake.methods.rays.occluders import Occluders
+from aobake.parallel import run_chunks
+from aobake.pipeline.bake import bake
+from aobake.sample import (
+    cosine_hemisphere,
+    hash_combine,
+    orthonormal_basis,
+    scramble_seeds,
+    scrambled_sobol2_seeded,
+    seed32,
+)
 from aobake.settings import BakeSettings
+from aobake.trace import LocalFrame
 
 #: Rays per texel of the reference unless asked otherwise.
 REFERENCE_SAMPLES = 256
@@ -71,15 +95,6 @@ def settings_from_dict(d: dict) -> BakeSettings:
     if "maps" in kw:
         kw["maps"] = tuple(kw["maps"])
     return BakeSettings(**kw)
-
-
-def from_tangent_space(vectors: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.ndarray,
-                       convention: str = "opengl") -> np.ndarray:
-    """Inverse of ``encode.to_tangent_space``: (k, 3) tangent-space vectors -> unit object space."""
-    v = np.asarray(vectors, dtype=np.float64)
-    y = -v[:, 1:2] if convention == "directx" else v[:, 1:2]
-    out = v[:, :1] * T + y * B + v[:, 2:3] * N
-    return unit_or_zero(out)
 
 
 @dataclass
@@ -110,27 +125,13 @@ class BakedMaps:
         return m.reshape(self.shape)
 
 
-def _mesh_data(mesh) -> MeshData:
-    if isinstance(mesh, MeshData):
-        return mesh
-    if isinstance(mesh, (str, os.PathLike)):
-        from aobake.formats.meshes import load_mesh
-
-        return load_mesh(mesh)
-    from aobake.formats.meshes import mesh_from_trimesh
-
-    return mesh_from_trimesh(mesh)
-
-
 def _texels(mesh: MeshData, shape):
-    from aobake.core.raster import rasterize
 
     return rasterize(mesh.uv, mesh.faces, shape)
 
 
 def bake_maps(mesh, settings: BakeSettings, progress=None) -> BakedMaps:
     """Bake AO and object-space bent normals for the lighting (``aobake.bake``)."""
-    from aobake.pipeline.bake import bake
 
     if settings.supersample != 1:
         raise SettingsError("supersample: aobake light and preview bake one point per texel; leave it at 1")
@@ -164,9 +165,8 @@ def read_maps(mesh, ao_path, bent_path, settings: BakeSettings | None = None, be
     space in the texel's MikkTSpace frame, as the bake made them. ``settings``: the bake's
     occlusion rules for the reference; default the ones in the AO map's header.
     """
-    from aobake.formats.exr import read_exr
 
-    data = _mesh_data(mesh)
+    data = as_mesh_data(mesh)[0]
     if data.uv is None:
         raise InputError(f"{data.source or data.name}: the mesh has no UVs; pass the mesh the maps were baked on "
                          "(for an unwrapped bake, <stem>_unwrapped.obj)")
@@ -198,8 +198,6 @@ def read_maps(mesh, ao_path, bent_path, settings: BakeSettings | None = None, be
     ao = np.asarray(ao_img, np.float64).reshape(-1)[texels.index]
     bent = bent_img.reshape(-1, 3)[texels.index]
     if space == "tangent":
-        from aobake.core.shading import Surface
-        from aobake.trace import LocalFrame
 
         frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
         plain = dataclasses.replace(settings, normal_map=None, detail_normal_map=None)
@@ -255,8 +253,6 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
     The occlusion rules of ``settings`` apply (max distance, falloff, back faces, ground
     plane, normal maps); a spread cone and same-part occlusion are not modelled (SettingsError).
     """
-    from aobake.trace import LocalFrame, Tracer
-
     s = settings
     if s.spread_angle < 180.0:
         raise SettingsError("spread_angle: the lighting reference integrates the whole hemisphere; "
@@ -267,29 +263,17 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
     t_start = time.perf_counter()
     k = len(index)
     replicates = max(1, min(s.replicates, samples))
-    frame = LocalFrame.fit(mesh.positions[np.unique(mesh.faces)])
-    local = frame.to_local(mesh.positions)
-    fn = unit_or_zero(face_normals(local, mesh.faces))
-    mean_normal = mesh.normals[mesh.faces].sum(axis=1)
-    front = np.where(np.einsum("ij,ij->i", fn, mean_normal)[:, None] < 0.0, -fn, fn)
-    tracer = Tracer(local, mesh.faces, front if s.ignore_backfaces else None)
-    used = local[np.unique(mesh.faces)]
-    box = np.concatenate([used.min(axis=0), used.max(axis=0)])
-    tmax = s.max_distance * frame.scale
-    ground = np.zeros(0)
-    if s.ground_plane:
-        axis = 1 if s.up == "y" else 2
-        height = float(mesh.positions[np.unique(mesh.faces)][:, axis].min()) if s.ground_height is None else s.ground_height
-        up = np.zeros(3)
-        up[axis] = 1.0
-        ground = np.array([*up, (height - frame.centre[axis]) * frame.scale])
+    occluders = Occluders.of_mesh(mesh, s)
+    scene, tracer = occluders.single
+    local, fn, tmax = scene.positions, scene.face_normals, scene.tmax
+    box = np.concatenate([scene.box_lo, scene.box_hi])
+    ground = np.zeros(0) if occluders.ground is None else occluders.ground
     shading_all = None
     if s.normal_map is not None:
-        from aobake.core.shading import Surface
 
         surface = Surface(mesh, s, local)
         shading_all = surface.shading_normals(face, bary, surface.frames(face, bary))
-    seed32 = hash_combine(hash32(s.seed & 0xFFFFFFFF) ^ hash32((s.seed >> 32) & 0xFFFFFFFF), _REFERENCE_SALT)
+    seed_hash = hash_combine(seed32(s.seed), _REFERENCE_SALT)
     needs_distance = s.falloff != "none" or s.ignore_backfaces
     value = np.empty((k, 3))
     error = np.empty((k, 3))
@@ -307,13 +291,12 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
         t_ground = np.empty(n, np.float64)
         shading_in = np.zeros((0, 3)) if shading_all is None else np.ascontiguousarray(shading_all[lo:hi])
         _generate(index[lo:hi], face[lo:hi], bary[lo:hi], local, mesh.faces, mesh.normals, fn, box, shading_in,
-                  samples, replicates, seed32, ground, tmax, origins, dirs, state, t_ground)
+                  samples, replicates, seed_hash, ground, tmax, origins, dirs, state, t_ground)
         blocked = np.zeros(n)
         blocked[state == 1] = 1.0
         trace = np.flatnonzero(state == 0)
         known_open = np.flatnonzero(state == 2)
         if needs_distance:
-            from aobake.methods.rays.accumulate import falloff_weight
 
             if len(trace):
                 limit = np.minimum(tmax, t_ground[trace])
@@ -340,18 +323,12 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
         return c, len(trace), n - len(trace)
 
     traced = known = done = 0
-    pool = cf.ThreadPoolExecutor(max_workers=max(1, s.thread_count))
-    try:
-        futures = [pool.submit(run, lo, hi) for lo, hi in bounds]
-        for fut in cf.as_completed(futures):
-            c, a, b = fut.result()
-            traced += a
-            known += b
-            done += c
-            if progress is not None:
-                progress(done, k)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    for c, a, b in run_chunks(run, bounds, s.thread_count):
+        traced += a
+        known += b
+        done += c
+        if progress is not None:
+            progress(done, k)
     return Reference(value, error, samples, replicates, traced, known, time.perf_counter() - t_start)
 
 
@@ -373,7 +350,7 @@ def _generate(texel_index, face, bary, positions, faces, normals, face_normals, 
                                                            bary[k, 0], bary[k, 1], bary[k, 2])
         if shading_in.shape[0] > 0:
             sx, sy, sz = shading_in[k, 0], shading_in[k, 1], shading_in[k, 2]
-        is_open = height_above_plane(box, px, py, pz, gx, gy, gz) <= _OPEN_TOLERANCE
+        is_open = height_above_plane(box, px, py, pz, gx, gy, gz) <= OPEN_TOLERANCE
         ox, oy, oz = offset_origin(ibits, bits, px, py, pz, gx, gy, gz)
         tx, ty, tz, bx, by, bz = orthonormal_basis(sx, sy, sz)
         height = 0.0
@@ -396,7 +373,7 @@ def _generate(texel_index, face, bary, positions, faces, normals, face_normals, 
                     st = 1
                 elif has_ground:
                     down = -(dx * ground[0] + dy * ground[1] + dz * ground[2])
-                    if height < -_GROUND_TOLERANCE:
+                    if height < -GROUND_TOLERANCE:
                         st = 1
                     elif down > 0.0 and max(height, 0.0) < down * tmax:
                         tg = max(height, 0.0) / down
@@ -455,8 +432,6 @@ class LightResult:
         """Write ``<stem>_light.exr`` (+ ``_light_reference.exr``, ``_light_error.exr``),
         ``<stem>_light.json`` and, when the bake unwrapped the mesh, ``<stem>_unwrapped.obj``
         (or ``.glb``) whose UVs the maps follow. Returns name -> path."""
-        from aobake.files import check_writable_dir
-        from aobake.formats.exr import write_exr, write_json
 
         mesh = self.maps.mesh
         if out_dir is None:
@@ -473,7 +448,6 @@ class LightResult:
             write_exr(path, {"RGB": img}, {**attrs, "aobake:map": name}, half=half)
             paths[name] = path
         if self.maps.unwrapped:
-            from aobake.formats.meshes import export_mesh
 
             suffix = ".glb" if self.maps.source_suffix in (".gltf", ".glb") else ".obj"
             path = out_dir / f"{stem}_unwrapped{suffix}"
@@ -525,7 +499,6 @@ def bake_light(mesh, env: EnvMap, settings: BakeSettings | None = None, *, ao=No
     if ref is not None:
         images["light_reference"] = _image(maps, ref.value)
         images["light_error"] = _image(maps, approx - ref.value)
-    from aobake.core.dilate import pad
 
     mask = maps.mask
     filled = pad(images, mask, s.padding)

@@ -127,7 +127,7 @@ class Preview:
     exposure: float
 
     def save(self, path, text: dict | None = None) -> None:
-        from aobake.core.encode import write_png
+        from aobake.formats.png import write_png
 
         write_png(path, self.rgba, text=text)
 

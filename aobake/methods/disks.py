@@ -58,7 +58,6 @@ the thread count. No Embree, no rays: the only error is the model's.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import math
 import time
 from dataclasses import dataclass, field
@@ -66,6 +65,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aobake._jit import njit
+from aobake.core.bands import (
+    BakeInput,
+    Bands,
+    TexelValues,
+    TileImages,
+    kept_tiles,
+    layout_warnings,
+)
+from aobake.core.report import texture_report
+from aobake.core.result import BakeResult, TileBake
+from aobake.core.shading import Surface
+from aobake.parallel import run_chunks
+from aobake.trace import (
+    LocalFrame,  # the frame only: trace.py imports embreex lazily, in Tracer
+)
 
 #: Most disks in a leaf of the tree.
 LEAF_SIZE = 4
@@ -552,15 +566,10 @@ def compute(disks: Disks, *, passes: int = 2, threshold: float = DEFAULT_THRESHO
             return hi - lo
 
         bounds = [(lo, min(n, lo + _CHUNK)) for lo in range(0, n, _CHUNK)]
-        pool = cf.ThreadPoolExecutor(max_workers=max(1, threads))
-        try:
-            for fut in cf.as_completed([pool.submit(chunk, lo, hi) for lo, hi in bounds]):
-                done[0] += fut.result()
-                if progress is not None:
-                    progress(done[0], n * traversals)
-        finally:
-            # On Ctrl-C: drop the chunks not started yet; running ones end within a chunk.
-            pool.shutdown(wait=True, cancel_futures=True)
+        for c in run_chunks(chunk, bounds, threads):
+            done[0] += c
+            if progress is not None:
+                progress(done[0], n * traversals)
         return shadow, bent, front, int(count.sum())
 
     ones = np.ones(n)
@@ -619,15 +628,11 @@ def open_edges(positions: np.ndarray, faces: np.ndarray) -> int:
 # The bake: disks -> per-vertex values -> texels, written like the ray-traced maps.
 # ---------------------------------------------------------------------------------------------
 
-#: Texels per band of rows, as the ray bake (``pipeline.BAND_TEXELS``).
-BAND_TEXELS = 1 << 22
-
-
-def _texel_values(data, texels, start, p_face, p_bary, values):
-    """Per-vertex ``values`` (V,) or (V, c) interpolated at the texels' surface points and
-    averaged over each texel's points."""
-    per_point = np.einsum("pk,pk...->p...", p_bary, values[data.faces[p_face]])
-    counts = np.diff(start)
+def _texel_values(data, texels, points, values):
+    """Per-vertex ``values`` (V,) or (V, c) interpolated at the texels' surface points
+    (``raster.SurfacePoints``) and averaged over each texel's points."""
+    per_point = np.einsum("pk,pk...->p...", points.bary, values[data.faces[points.face]])
+    counts = np.diff(points.start)
     if np.all(counts == 1):
         return per_point
     out = np.zeros((texels.count,) + per_point.shape[1:])
@@ -635,18 +640,10 @@ def _texel_values(data, texels, start, p_face, p_bary, values):
     return out / counts.reshape((-1,) + (1,) * (per_point.ndim - 1)).astype(np.float64)
 
 
-def bake_tiles(data, tiles, tile_warnings, settings, *, progress=None, timings: dict, t_start: float,
-               unwrapped: bool, suffix: str):
-    """The disk path of ``pipeline.bake``, after the raster stage; returns a ``BakeResult``.
-
-    tiles : the ``udim.Tile`` list with ``prepared`` rasters (one tile without UDIMs).
-    No Embree: nothing here imports ``embreex``.
-    """
-    from aobake.core.dilate import pad
-    from aobake.pipeline.bake import BACKGROUND_AO, BakeResult, TileBake, _map_faces
-    from aobake.core.raster import rasterize, rasterize_supersampled
-
-    s = settings  # options that need rays were refused by BakeSettings
+def bake_disks(inp: BakeInput) -> BakeResult:
+    """The disk method after the raster stage: disks, their passes, then per-vertex values
+    interpolated into every tile's texels. No Embree: nothing here imports ``embreex``."""
+    data, s, timings = inp.mesh, inp.settings, inp.timings  # options that need rays were refused by BakeSettings
     t = time.perf_counter()
     disks = make_disks(data.positions, data.faces, data.normals)
     boundary = open_edges(data.positions, data.faces)
@@ -654,120 +651,70 @@ def bake_tiles(data, tiles, tile_warnings, settings, *, progress=None, timings: 
     surface = None
     if "bent" in s.maps and s.bent_space == "tangent":
         t = time.perf_counter()
-        from aobake.core.shading import Surface
-        from aobake.trace import LocalFrame  # the frame only: trace.py imports embreex lazily, in Tracer
-
         frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
         surface = Surface(data, s, frame.to_local(data.positions))
         timings["tangents"] = time.perf_counter() - t
     t = time.perf_counter()
-    bounces = getattr(s, "bounces", 0)
-    albedo = getattr(s, "albedo", 0.8)
-    result = compute(disks, passes=s.disk_passes, threshold=s.disk_threshold, bounces=bounces, albedo=albedo,
-                     max_distance=s.max_distance, threads=s.thread_count, progress=progress)
+    result = compute(disks, passes=s.disk_passes, threshold=s.disk_threshold, bounces=s.bounces, albedo=s.albedo,
+                     max_distance=s.max_distance, threads=s.thread_count, progress=inp.progress)
     timings["occlusion"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    h = w = s.res
     vd = disks.vertex_disk
-    ao_v = result.ao[vd]
-    bent_v = result.bent[vd]
-    ind_v = None if result.indirect is None else result.indirect[vd]
-    f = s.supersample_factor
-    rows = max(1, BAND_TEXELS // (w * s.supersample))
-    baked, counts = [], []
-    texel_count = overlapped = 0
+    per_vertex = _VertexValues(data, result.ao[vd], result.bent[vd] if "bent" in s.maps else None,
+                               None if result.indirect is None else result.indirect[vd], surface)
+    baked: list[TileBake] = []
+    overlapped = 0
     pad_s = 0.0
-    for tile in tiles:
-        mask = np.zeros((h, w), bool)
-        images: dict[str, np.ndarray] = {}
-        if "ao" in s.maps:
-            images["ao"] = np.full((h, w), BACKGROUND_AO, np.float32)
-        if "bent" in s.maps:
-            images["bent"] = np.zeros((h, w, 4 if s.bent_cone else 3), np.float32)
-        if ind_v is not None:
-            images["indirect"] = np.zeros((h, w), np.float32)
-        count = 0
-        for r0 in range(0, h, rows):
-            r1 = min(h, r0 + rows)
-            if f > 1:
-                texels = rasterize_supersampled(data.uv, data.faces, (h, w), f, (r0, r1), prepared_fine=tile.prepared)
-            else:
-                texels = rasterize(data.uv, data.faces, (h, w), rows=(r0, r1), prepared=tile.prepared)
-            if tile.faces is not None:
-                texels = _map_faces(texels, tile.faces)
-            if texels.positions is not None:
-                start, p_face, p_bary = texels.positions
-            else:
-                start = np.arange(texels.count + 1, dtype=np.int64)
-                p_face, p_bary = texels.face, texels.bary
-            count += texels.count
-            overlapped += texels.overlapped
-            flat = texels.index
-            mask.reshape(-1)[flat] = True
-            if not texels.count:
-                continue
-            ao_t = np.clip(_texel_values(data, texels, start, p_face, p_bary, ao_v), 0.0, 1.0)
-            if "ao" in images:
-                images["ao"].reshape(-1)[flat] = ao_t
-            if "bent" in images:
-                b = _texel_values(data, texels, start, p_face, p_bary, bent_v)
-                length = np.linalg.norm(b, axis=1, keepdims=True)
-                b = np.where(length > 1e-12, b / np.where(length > 0, length, 1.0), 0.0)
-                if surface is not None:
-                    b = surface.bent_output(b, surface.frames(texels.face, texels.bary))
-                out = images["bent"].reshape(h * w, -1)
-                out[flat, :3] = b
-                if s.bent_cone:
-                    from aobake.core.shading import cone_aperture
-
-                    out[flat, 3] = cone_aperture(ao_t)
-            if ind_v is not None:
-                images["indirect"].reshape(-1)[flat] = _texel_values(data, texels, start, p_face, p_bary, ind_v)
-        texel_count += count
-        t_pad = time.perf_counter()
-        filled = pad(images, mask, s.padding)
-        pad_s += time.perf_counter() - t_pad
-        baked.append(TileBake(tile.udim, images, mask, filled, np.zeros((h, w), np.float32)))
-        counts.append(count)
-    # UDIM tiles with no texels are not written (at least one result stays, for the report).
-    keep = [i for i, b in enumerate(baked) if b.udim is None or counts[i]] or [0]
-    baked, counts = [baked[i] for i in keep], [counts[i] for i in keep]
+    for tile in inp.tiles:
+        images = TileImages((s.res, s.res), s, "indirect" in s.maps)
+        bands = Bands(data, tile, s, images)
+        for texels, _ in bands():
+            if texels.count:
+                images.store(texels, per_vertex.at(texels))
+        overlapped += images.overlapped
+        tile_bake, seconds = images.finish(tile.udim)
+        pad_s += seconds
+        baked.append(tile_bake)
+    baked = kept_tiles(baked)
     timings["texels"] = time.perf_counter() - t - pad_s
     timings["pad"] = pad_s
-    timings["total"] = time.perf_counter() - t_start
+    timings["total"] = time.perf_counter() - inp.t_start
 
-    warnings = {**data.warnings, **tile_warnings}
-    stats = tiles[0].prepared[2]
-    for key, value in (("overlapping_uv_texels", overlapped),
-                       ("degenerate_uv_faces", sum(t.prepared[2]["degenerate_uv_faces"] for t in tiles)),
-                       ("faces_with_uv_outside_0_1", stats["outside_unit_faces"] if tiles[0].udim is None else 0),
-                       ("open_edges", boundary)):
-        if value:
-            warnings[key] = value
-    report = _report(data, s, disks, result, timings, warnings, unwrapped, texel_count, bounces, albedo)
-    if tiles[0].udim is not None:
-        report["udim_tiles"] = [{"udim": b.udim, "texels": int(c)} for b, c in zip(baked, counts)]
-    first = baked[0]
-    return BakeResult(images=first.images, mask=first.mask, filled=first.filled, error=first.error, report=report,
-                      settings=s, mesh=data, unwrapped=unwrapped, source_suffix=suffix, timings=timings,
-                      tiles=baked)
+    warnings = layout_warnings(data, inp.tile_warnings, inp.tiles, overlapped, ("open_edges", boundary))
+    report = _report(inp, disks, result, baked, warnings)
+    if inp.tiles[0].udim is not None:
+        report["udim_tiles"] = [{"udim": b.udim, "texels": int(b.texel_count)} for b in baked]
+    return BakeResult.of_tiles(baked, report, s, data, unwrapped=inp.unwrapped, source_suffix=inp.suffix,
+                               timings=timings)
 
 
-def _report(data, s, disks: Disks, result: DiskResult, timings, warnings, unwrapped, texel_count, bounces,
-            albedo) -> dict:
-    from aobake._version import __version__
+class _VertexValues:
+    """Per-vertex AO, bent normals (or None) and indirect light (or None), read at texels'
+    surface points."""
 
+    def __init__(self, mesh, ao, bent, indirect, surface):
+        self.mesh, self.ao, self.bent, self.indirect, self.surface = mesh, ao, bent, indirect, surface
+
+    def at(self, texels) -> TexelValues:
+        points = texels.points()
+        ao = np.clip(_texel_values(self.mesh, texels, points, self.ao), 0.0, 1.0)
+        b = None
+        if self.bent is not None:
+            b = _texel_values(self.mesh, texels, points, self.bent)
+            length = np.linalg.norm(b, axis=1, keepdims=True)
+            b = np.where(length > 1e-12, b / np.where(length > 0, length, 1.0), 0.0)
+            if self.surface is not None:
+                b = self.surface.bent_output(b, self.surface.frames(texels.face, texels.bary))
+        indirect = None if self.indirect is None else _texel_values(self.mesh, texels, points, self.indirect)
+        return TexelValues(ao, None, b, indirect)
+
+
+def _report(inp: BakeInput, disks: Disks, result: DiskResult, baked: list, warnings: dict) -> dict:
+    s = inp.settings
+    bounces = s.bounces
     per_pass = result.interactions[: s.disk_passes]
-    return {
-        "aobake_version": __version__,
-        "input": data.source,
-        "method": "disks",
-        "triangles": int(data.face_count),
-        "vertices": int(len(data.positions)),
-        "unwrapped": unwrapped,
-        "resolution": [s.res, s.res],
-        "texels_baked": int(texel_count),
+    return texture_report(inp, "disks", baked, {
         "samples_per_texel": None,
         "rays_traced": 0,
         "disks": {
@@ -784,33 +731,10 @@ def _report(data, s, disks: Disks, result: DiskResult, timings, warnings, unwrap
             "open_edges": int(warnings.get("open_edges", 0)),
         },
         "bounces": bounces,
-        "albedo": albedo if bounces else None,
-        "threads": s.thread_count,
-        "timings_s": {k: round(v, 4) for k, v in timings.items()},
-        "error": {
-            "kind": "model",
-            "monte_carlo_standard_error": None,
-            "note": "the disk method has no sampling noise: its error is the model's (disk shapes, no exact "
-                    "visibility, the pass heuristic), measured against ray-traced references in docs/methods.md",
-        },
-        "warnings": warnings,
-        "settings": s.to_dict(),
-    }
-
-
-def summary(report: dict) -> str:
-    """The human lines for a disk bake (``pipeline.summary`` hands disk reports here)."""
-    d = report["disks"]
-    t = report["timings_s"]
-    lines = [
-        f"aobake: {report['input']}: {report['triangles']:,} triangles, {report['texels_baked']:,} texels at "
-        f"{report['resolution'][0]}x{report['resolution'][1]}, method disks ({d['count']:,} disks, "
-        f"{d['passes']} passes, threshold {d['threshold']:g})",
-        f"  disk interactions {sum(d['interactions_per_pass']):,} ({d['interactions_per_disk']} per disk per pass)"
-        + (f", one bounce at albedo {report['albedo']:g}" if report["bounces"] else ""),
-        "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
-        "  AO error: no Monte Carlo noise; a model error instead (measured against rays in docs/methods.md)",
-    ]
-    if report["warnings"]:
-        lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
-    return "\n".join(lines)
+        "albedo": s.albedo if bounces else None,
+    }, error={
+        "kind": "model",
+        "monte_carlo_standard_error": None,
+        "note": "the disk method has no sampling noise: its error is the model's (disk shapes, no exact "
+                "visibility, the pass heuristic), measured against ray-traced references in docs/methods.md",
+    }, warnings=warnings)

@@ -36,12 +36,13 @@ def convergence(mesh, sample_counts=DEFAULT_SAMPLES, *, reference_samples: int |
     settings : resolution, max distance, seed etc.; ``samples`` and ``maps`` are set here.
     progress : callable(message) or None.
     """
-    from aobake.pipeline.bake import _as_mesh_data, bake
+    from aobake.mesh.prepare import as_mesh_data
+    from aobake.pipeline.bake import bake
 
     settings = settings or BakeSettings(res=256)
     sample_counts = sorted(set(int(s) for s in sample_counts))
     reference_samples = reference_samples or 4 * sample_counts[-1]
-    data, _ = _as_mesh_data(mesh)
+    data, _ = as_mesh_data(mesh)
     base = dataclasses.replace(settings, maps=("ao",), padding=0, target_error=None, target_rmse=None)
 
     if progress:
@@ -104,8 +105,7 @@ def table(report: dict) -> str:
 
 def write_outputs(report: dict, out_dir: str | os.PathLike, stem: str, plot: bool = True) -> dict[str, Path]:
     """Write ``<stem>_convergence.csv``, ``.json`` and (with matplotlib) ``.png``."""
-    from aobake.files import atomic_path, check_writable_dir
-    from aobake.formats.exr import write_json
+    from aobake.files import atomic_path, check_writable_dir, write_json
 
     out_dir = check_writable_dir(out_dir)
     paths = {}

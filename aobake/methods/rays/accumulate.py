@@ -21,7 +21,6 @@ count or chunk size.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import math
 import time
 from dataclasses import dataclass, field
@@ -29,29 +28,35 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aobake._jit import njit, njit_inline
-from aobake.sample import (cosine_hemisphere, hash32, hash_combine, orthonormal_basis, scramble_seeds,
-                     scrambled_sobol2_seeded)
+from aobake.parallel import run_chunks
+from aobake.sample import (
+    cosine_hemisphere,
+    hash32,
+    hash_combine,
+    orthonormal_basis,
+    scramble_seeds,
+    scrambled_sobol2_seeded,
+    seed32,
+)
+from aobake.trace import OFFSET_FLOAT_SCALE, OFFSET_INT_SCALE, OFFSET_ORIGIN
 
 # Rays per chunk: large enough to amortise a Python round trip and an Embree call, small
 # enough (about 7 MB of rays) that memory stays flat at any resolution.
 RAYS_PER_CHUNK = 1 << 18
 
-# Wächter & Binder 2019, "A Fast and Robust Method for Avoiding Self-Intersection" (Ray
-# Tracing Gems, ch. 6): move the origin along the geometric normal by a fixed number of
-# float32 ulps, or by a fixed absolute step near the origin where ulps vanish. The constants
-# are theirs, in the local frame of ``trace.LocalFrame`` where coordinates are at most ~1.
-_ORIGIN = 1.0 / 32.0
-_FLOAT_SCALE = 1.0 / 65536.0
-_INT_SCALE = 256.0
+# The ray-origin offset (Wächter & Binder 2019, ``trace.offset_origins``).
+_ORIGIN = OFFSET_ORIGIN
+_FLOAT_SCALE = OFFSET_FLOAT_SCALE
+_INT_SCALE = OFFSET_INT_SCALE
 
 _FALLOFF_CODES = {"none": 0, "linear": 1, "smooth": 2}
 
 # Bounds at most this far above a texel's plane (local units) still count as below it.
-_OPEN_TOLERANCE = 1e-9
+OPEN_TOLERANCE = 1e-9
 
 # Points at most this far below the ground plane (local units, scene size ~1) count as on
 # it: the default plane passes through the lowest vertex, which rounding may put a hair below.
-_GROUND_TOLERANCE = 1e-9
+GROUND_TOLERANCE = 1e-9
 
 
 def mean_cosine(spread: float) -> float:
@@ -115,79 +120,11 @@ class RayScene:
     #: sin of the half-angle of the cone the rays are spread over (1 = the hemisphere).
     spread: float = 1.0
     #: One bounce of light (``Bounce``), or None.
-    bounce: "Bounce | None" = None
+    bounce: "bounce.Bounce | None" = None
 
     @property
     def needs_distance(self) -> bool:
         return self.falloff != "none" or self.cull_backfaces
-
-
-@dataclass
-class Bounce:
-    """What one bounce of light needs at a ray's hit point (``bounces=1``).
-
-    vertex_ao : (n,) float64 accessibility of the occluder mesh's vertices (a per-vertex
-        pre-pass), interpolated at the hit.  albedo : float, the reflectance where no map.
-    albedo_image : (H, W) float64 reflectance texture (row 0 = top) or None, sampled at the
-        hit's UV from ``uv`` (n, 2) float64.
-
-    Under a uniform white sky of radiance L a hit point of albedo rho and accessibility A
-    sends rho L A back (Lambertian: rho/pi times its sky irradiance pi L A), so the light a
-    texel receives after one bounce, in the units of AO (irradiance / (pi L)), is
-    (1/pi) int_blocked rho A (n.w) dw: the mean of rho A over its cosine-distributed rays,
-    zero for the open ones.
-    """
-
-    vertex_ao: np.ndarray
-    albedo: float
-    albedo_image: np.ndarray | None = None
-    uv: np.ndarray | None = None
-    #: Per-part reflectance from the file's materials: a list of (image (H, W) or None,
-    #: factor) indexed by ``face_part`` (m,) int32; overrides ``albedo``/``albedo_image``.
-    part_albedo: list | None = None
-    face_part: np.ndarray | None = None
-
-    def at_hits(self, faces: np.ndarray, hits) -> np.ndarray:
-        """(k,) float64 rho A at each hit of ``hits`` (``trace.Hits``), 0 on a miss."""
-        hit = hits.prim >= 0
-        out = np.zeros(len(hits.prim))
-        if not hit.any():
-            return out
-        f = faces[hits.prim[hit]]
-        u, v = hits.u[hit].astype(np.float64), hits.v[hit].astype(np.float64)
-        w = np.stack([1.0 - u - v, u, v], axis=1)
-        a = np.einsum("kj,kj->k", w, self.vertex_ao[f])
-        if self.part_albedo is not None:
-            part = self.face_part[hits.prim[hit]]
-            rho = np.empty(len(part))
-            for p in np.unique(part):
-                sel = part == p
-                image, factor = self.part_albedo[p]
-                if image is None:
-                    rho[sel] = factor
-                else:
-                    uv = np.einsum("kj,kjc->kc", w[sel], self.uv[f[sel]])
-                    rho[sel] = factor * _bilinear_repeat(image, uv)
-        elif self.albedo_image is None:
-            rho = self.albedo
-        else:
-            uv = np.einsum("kj,kjc->kc", w, self.uv[f])
-            rho = _bilinear_repeat(self.albedo_image, uv)
-        out[hit] = rho * np.clip(a, 0.0, 1.0)
-        return out
-
-
-def _bilinear_repeat(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear samples of ``image`` (H, W) at UVs (k, 2) (v up, repeat addressing)."""
-    h, w = image.shape
-    x = uv[:, 0] * w - 0.5
-    y = (1.0 - uv[:, 1]) * h - 0.5
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = x - x0, y - y0
-    x0, y0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
-    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
-    return ((1 - fx) * (1 - fy) * image[y0, x0] + fx * (1 - fy) * image[y0, x1]
-            + (1 - fx) * fy * image[y1, x0] + fx * fy * image[y1, x1])
 
 
 def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *, samples,
@@ -212,8 +149,8 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         place (e.g. into tangent space). Per-chunk work on the workers keeps it parallel
         and its memory small.
     progress : callable(done, total) or None, called from this thread.
-    positions : None, or (start (k+1,) int64, face (p,) int64, bary (p, 3) float64): several
-        surface points per texel (supersampling); texel j's rays are shared out over points
+    positions : None, or ``raster.SurfacePoints``: several surface points per texel
+        (supersampling); texel j's rays are shared out over points
         start[j]..start[j+1]-1 in consecutive blocks of each replicate's point set, so each
         point gets a well-spread prefix-like run of directions. ``texel_face``/``texel_bary``
         then only serve the chunk hook. Default: one point per texel, its own.
@@ -233,9 +170,9 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         pos_start = np.arange(k + 1, dtype=np.int64)
         pos_face, pos_bary = texel_face, texel_bary
     else:
-        pos_start, pos_face, pos_bary = positions
+        pos_start, pos_face, pos_bary = positions.start, positions.face, positions.bary
     bounds = _chunks(samples)
-    seed32 = hash32(seed & 0xFFFFFFFF) ^ hash32((seed >> 32) & 0xFFFFFFFF)
+    seed_hash = seed32(seed)
     box = np.concatenate([scene.box_lo, scene.box_hi])
     ground = np.zeros(0) if scene.ground is None else np.asarray(scene.ground, np.float64)
     falloff = _FALLOFF_CODES[scene.falloff]
@@ -265,7 +202,7 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         p_lo, p_hi = pos_start[lo], pos_start[hi]
         n = _generate(texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi],
                       scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
-                      replicates, stream, seed32, random_points, want_bent, shading_in, scene.spread, ground,
+                      replicates, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
                       weigh_ground, falloff, scene.tmax, origins, dirs, ray_tex, ray_rep, ray_limit, n_rep,
                       open_rep, open_dir, occ_dir, shading_out)
         t1 = time.perf_counter()
@@ -303,18 +240,11 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
 
     stats = np.zeros(5)
     done = 0
-    pool = cf.ThreadPoolExecutor(max_workers=max(1, threads))
-    try:
-        futures = [pool.submit(run, lo, hi) for lo, hi in bounds]
-        for fut in cf.as_completed(futures):
-            c, *rest = fut.result()
-            stats += rest
-            done += c
-            if progress is not None:
-                progress(done, k)
-    finally:
-        # On Ctrl-C: drop the chunks not started yet; running ones end within a chunk.
-        pool.shutdown(wait=True, cancel_futures=True)
+    for c, *rest in run_chunks(run, bounds, threads):
+        stats += rest
+        done += c
+        if progress is not None:
+            progress(done, k)
     return TexelBake(ao, err, bent, rays_traced=int(stats[0]), rays_known=int(stats[1]),
                      timings={"generate_thread_s": stats[2], "embree_thread_s": stats[3],
                               "accumulate_thread_s": stats[4]}, half_error=half_err, indirect=indirect,
@@ -476,9 +406,9 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
             point[j, _OX], point[j, _OY], point[j, _OZ] = ox, oy, oz
             point[j, _TX], point[j, _TY], point[j, _TZ] = tx, ty, tz
             point[j, _BX], point[j, _BY], point[j, _BZ] = bx, by, bz
-            # Within _OPEN_TOLERANCE counts as on the plane: the origin offset (>= ~1e-5) puts
+            # Within OPEN_TOLERANCE counts as on the plane: the origin offset (>= ~1e-5) puts
             # every ray's start above anything that close, so such geometry is unreachable.
-            point[j, _OPEN] = 1.0 if top <= _OPEN_TOLERANCE else 0.0
+            point[j, _OPEN] = 1.0 if top <= OPEN_TOLERANCE else 0.0
             if has_ground:
                 point[j, _HEIGHT] = px * ground[0] + py * ground[1] + pz * ground[2] - ground[3]
         # The mean normal of the texel's points (each takes an equal share of the rays): its
@@ -521,7 +451,7 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
                 elif has_ground:
                     height = point[j, _HEIGHT]
                     down = -(dx * ground[0] + dy * ground[1] + dz * ground[2])
-                    if height < -_GROUND_TOLERANCE:
+                    if height < -GROUND_TOLERANCE:
                         known = 1.0  # under the ground: inside solid matter
                     elif down > 0.0 and max(height, 0.0) < down * tmax:
                         t_ground = max(height, 0.0) / down

@@ -29,7 +29,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aobake._jit import njit
+from aobake.core.report import report_footer, report_header, standard_error_summary
+from aobake.core.result import BakeResult
 from aobake.geometry import MeshData, face_normals
+from aobake.methods.rays.occluders import Occluders
+from aobake.settings import BakeSettings
 
 #: Default density: this many points per distinct vertex position on average, spread over
 #: the surface by area. At least ``MIN_POINTS_PER_FACE`` per face already give ~8 per vertex
@@ -505,3 +509,38 @@ def _isqrt_floor(k: np.ndarray) -> np.ndarray:
 def _isqrt_ceil(k: np.ndarray) -> np.ndarray:
     r = _isqrt_floor(k)
     return r + (r * r < k)
+
+
+def bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_start: float,
+                    suffix: str) -> BakeResult:
+    """``per_vertex``: AO and bent normals fitted to the vertices; no UVs, no texels."""
+    t = time.perf_counter()
+    occluders = Occluders.of_mesh(data, settings)
+    scene, tracer = occluders.single
+    timings["build"] = time.perf_counter() - t
+    t = time.perf_counter()
+    vb = bake_vertices(data, scene, tracer, samples=settings.samples, replicates=settings.replicate_count,
+                       seed=settings.seed, threads=settings.thread_count, method=settings.vertex_fit)
+    timings["trace"] = vb.timings["trace_s"]
+    timings["fit"] = vb.timings["fit_s"] + vb.timings["points_s"]
+    timings["total"] = time.perf_counter() - t_start
+    trace_s = timings["trace"]
+    report = {
+        **report_header(data, "rays"),
+        "per_vertex": {"fit": vb.method, "surface_points": int(vb.sample_count),
+                       "points_per_unit_area": vb.per_area, "fit_residual_rms": vb.residual_rms,
+                       "sample_noise_rms": vb.noise_rms},
+        "samples_per_point": settings.samples,
+        "replicates": settings.replicate_count,
+        "rays_traced": int(vb.rays_traced),
+        "rays_known_without_tracing": int(vb.rays_known),
+        "mrays_per_s": round(vb.rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
+        # The fitted values' Monte Carlo standard error (propagated through the fit).
+        **report_footer(settings, timings, standard_error_summary(vb.error), dict(data.warnings)),
+    }
+    if occluders.ground is not None:
+        report["ground_height"] = occluders.ground_height
+    h = w = 0
+    empty = np.zeros((h, w), bool)
+    return BakeResult(images={}, mask=empty, filled=empty, error=np.zeros((h, w), np.float32), report=report,
+                      settings=settings, mesh=data, source_suffix=suffix, timings=timings, vertex=vb)

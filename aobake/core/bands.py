@@ -1,0 +1,252 @@
+"""The band loop every method bakes through: rasterise a tile's rows band by band, hand each
+band's texels to the method, store its values into full-size images, then pad.
+
+A band holds at most ``BAND_TEXELS`` texels (times the supersampling points), so the
+per-texel working set stays flat at any resolution; results do not depend on the band size
+(each texel's samples are keyed by its own index).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from aobake.core.dilate import pad
+from aobake.core.raster import (
+    Prepared,
+    TexelSet,
+    prepare,
+    rasterize,
+    rasterize_supersampled,
+)
+from aobake.core.result import BACKGROUND_AO, TileBake
+from aobake.core.shading import cone_aperture
+from aobake.geometry import MeshData
+from aobake.mesh.udim import Tile
+from aobake.settings import BakeSettings
+
+#: Texels per band: the image is rasterised and traced in bands of rows this large, so the
+#: per-texel working set (about 100 bytes a texel) stays near 0.5 GB at any resolution.
+BAND_TEXELS = 1 << 22
+
+
+@dataclass
+class RasterTile:
+    """A UV tile with its layout prepared for rasterising (``raster.prepare``).
+
+    faces : (m',) int64 mesh face of each face ``prepared`` holds (a UDIM tile's subset),
+    or None when it holds them all.
+    """
+
+    udim: int | None
+    faces: np.ndarray | None
+    prepared: Prepared
+
+
+def raster_tiles(mesh: MeshData, tiles: list[Tile], settings: BakeSettings) -> list[RasterTile]:
+    """Prepare every tile's UV triangles once, at the (supersampled) raster resolution."""
+    f = settings.supersample_factor
+    shape = (f * settings.res, f * settings.res)
+    out = []
+    for tile in tiles:
+        if tile.faces is None:
+            out.append(RasterTile(None, None, prepare(mesh.uv, mesh.faces, shape)))
+        else:
+            # The tile's faces only, moved onto [0, 1)^2; texels map back to mesh faces.
+            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv - tile.offset, mesh.faces[tile.faces], shape)))
+    return out
+
+
+@dataclass
+class BakeInput:
+    """What every method gets from the stages before it: the mesh with its UVs, the tiles
+    rasterised, and the bake so far.
+
+    high, cage : the high-to-low meshes, or None.  tile_warnings : the UDIM layout's.
+    suffix : the input file's suffix (the unwrapped mesh is written in its kind).
+    timings : seconds per stage so far, added to in place.  t_start : ``perf_counter`` at
+    the start of the bake.  progress : callable(done, total) or None.
+    """
+
+    mesh: MeshData
+    settings: BakeSettings
+    tiles: list[RasterTile]
+    tile_warnings: dict
+    high: MeshData | None
+    cage: MeshData | None
+    unwrapped: bool
+    suffix: str
+    timings: dict
+    t_start: float
+    progress: Callable[[int, int], None] | None = None
+
+
+@dataclass
+class TexelValues:
+    """What a method computed for a band's texels, aligned with ``TexelSet.index``.
+
+    ao : (k,) float in [0, 1].  error : (k,) float standard error of ``ao``, or None (no
+    Monte Carlo error).  bent : (k, 3) float unit vectors in the output space, or None.
+    indirect, indirect_error : (k,) float one-bounce light and its standard error, or None.
+    """
+
+    ao: np.ndarray
+    error: np.ndarray | None = None
+    bent: np.ndarray | None = None
+    indirect: np.ndarray | None = None
+    indirect_error: np.ndarray | None = None
+
+
+class TileImages:
+    """One tile's output images, filled band by band; ``mask`` marks the texels baked."""
+
+    def __init__(self, shape: tuple[int, int], settings: BakeSettings, indirect: bool):
+        h, w = shape
+        self.shape = shape
+        self.settings = settings
+        self.mask = np.zeros((h, w), bool)
+        self.missed = np.zeros((h, w), bool)  # high-to-low texels whose projection missed
+        self.error = np.zeros((h, w), np.float32)
+        self.indirect_error = np.zeros((h, w), np.float32)
+        self.images: dict[str, np.ndarray] = {}
+        if "ao" in settings.maps:
+            self.images["ao"] = np.full((h, w), BACKGROUND_AO, np.float32)
+        if "bent" in settings.maps:
+            self.images["bent"] = np.zeros((h, w, 4 if settings.bent_cone else 3), np.float32)
+        if "error" in settings.maps:
+            self.images["error"] = self.error  # shares the array; padding fills it too
+        if indirect:
+            self.images["indirect"] = np.zeros((h, w), np.float32)
+        self.texel_count = 0
+        self.overlapped = 0
+
+    def store(self, texels: TexelSet, values: TexelValues) -> None:
+        flat = texels.index
+        if values.error is not None:
+            self.error.reshape(-1)[flat] = values.error
+        if "ao" in self.images:
+            self.images["ao"].reshape(-1)[flat] = values.ao
+        if values.indirect is not None and "indirect" in self.images:
+            self.images["indirect"].reshape(-1)[flat] = values.indirect
+            if values.indirect_error is not None:
+                self.indirect_error.reshape(-1)[flat] = values.indirect_error
+        if values.bent is not None and "bent" in self.images:
+            bent = self.images["bent"].reshape(self.shape[0] * self.shape[1], -1)
+            bent[flat, :3] = values.bent
+            if self.settings.bent_cone:
+                bent[flat, 3] = cone_aperture(values.ao)
+
+    def finish(self, udim: int | None, adaptive: dict | None = None) -> tuple[TileBake, float]:
+        """Pad the charts (texels whose projection missed first take their nearest baked
+        neighbour's values, however far); returns the tile and the seconds padding took."""
+        t = time.perf_counter()
+        chart = self.mask
+        if self.missed.any():
+            chart = self.mask | self.missed
+            _fill_from_neighbours(self.images, self.mask, self.missed)
+        filled = pad(self.images, chart, self.settings.padding)
+        tile = TileBake(udim, self.images, self.mask, filled, self.error, self.texel_count, self.indirect_error,
+                        adaptive)
+        return tile, time.perf_counter() - t
+
+
+#: progress(done, total) of one band's work, or None.
+BandProgress = Callable[[int, int], None] | None
+
+
+class Bands:
+    """Rasterise one tile band by band, once per pass over it.
+
+    transform : callable(texels) -> (texels, missed (j,) int64 linear indices) or None; moves
+        the texels before they are baked (high-to-low projection). The first pass records
+        every rasterised texel in ``images.mask`` and the missed ones in ``images.missed``.
+    progress : callable(done, total) for the whole tile over ``passes`` passes, or None.
+    """
+
+    def __init__(self, mesh: MeshData, tile: RasterTile, settings: BakeSettings, images: TileImages, *,
+                 transform=None, progress=None, passes: int = 1):
+        self.mesh, self.tile, self.settings, self.images = mesh, tile, settings, images
+        self.transform = transform
+        self.progress = progress
+        self.passes = passes
+        h = w = settings.res
+        self.shape = (h, w)
+        # Supersampled bands hold that many more points per texel: keep their memory flat.
+        rows = max(1, BAND_TEXELS // (w * settings.supersample))
+        self.rows = [(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
+        self.raster_s = 0.0
+
+    def __call__(self, pass_index: int = 0) -> Iterator[tuple[TexelSet, BandProgress]]:
+        """(texels, progress of this band) for each band of the tile."""
+        h = self.shape[0]
+        f = self.settings.supersample_factor
+        uv, faces, prepared = self.mesh.uv, self.mesh.faces, self.tile.prepared
+        for r0, r1 in self.rows:
+            t = time.perf_counter()
+            if f > 1:
+                texels = rasterize_supersampled(uv, faces, self.shape, f, (r0, r1), prepared_fine=prepared)
+            else:
+                texels = rasterize(uv, faces, self.shape, rows=(r0, r1), prepared=prepared)
+            if self.tile.faces is not None:
+                texels = texels.on_faces(self.tile.faces)
+            self.raster_s += time.perf_counter() - t
+            if self.transform is not None:
+                texels, missed = self.transform(texels)
+                if pass_index == 0:
+                    self.images.missed.reshape(-1)[missed] = True
+            if pass_index == 0:
+                self.images.overlapped += texels.overlapped
+                self.images.texel_count += texels.count
+                self.images.mask.reshape(-1)[texels.index] = True
+            report = None
+            if self.progress is not None:
+                span = r1 - r0
+                base = pass_index * h + r0
+
+                def report(done, total, base=base, span=span):
+                    self.progress(int(1000 * (base + span * done / max(total, 1))), 1000 * h * self.passes)
+
+            yield texels, report
+
+
+def tile_progress(progress, i: int, n: int):
+    """The progress callback of tile ``i`` of ``n``, on the whole bake's scale."""
+    if progress is None:
+        return None
+
+    def report(done, total):
+        progress(i * total + done, n * total)
+
+    return report
+
+
+def kept_tiles(tiles: list[TileBake]) -> list[TileBake]:
+    """UDIM tiles with no texels are not written (at least one result stays, for the report)."""
+    return [b for b in tiles if b.udim is None or b.texel_count] or tiles[:1]
+
+
+def layout_warnings(mesh: MeshData, tile_warnings: dict, tiles: list[RasterTile], overlapped: int,
+                    *extra: tuple[str, int]) -> dict:
+    """The report's warnings: the mesh's, the UDIM layout's, the raster's, then ``extra``
+    (name, count) pairs; counts of zero are left out."""
+    warnings = {**mesh.warnings, **tile_warnings}
+    first = tiles[0].prepared
+    for key, value in (("overlapping_uv_texels", overlapped),
+                       ("degenerate_uv_faces", sum(t.prepared.degenerate_uv_faces for t in tiles)),
+                       ("faces_with_uv_outside_0_1", first.outside_unit_faces if tiles[0].udim is None else 0),
+                       *extra):
+        if value:
+            warnings[key] = value
+    return warnings
+
+
+def _fill_from_neighbours(images: dict, baked: np.ndarray, holes: np.ndarray) -> None:
+    """Give every ``holes`` texel the values of its nearest ``baked`` texel, in place."""
+    keep = ~(baked | holes)
+    saved = {name: img[keep].copy() for name, img in images.items()}
+    pad(images, baked, None)
+    for name, img in images.items():
+        img[keep] = saved[name]

@@ -1,0 +1,158 @@
+"""Tangent frames at surface points, and vectors into and out of tangent space.
+
+Tangent space is MikkTSpace's: X along the tangent (+u), Y along the bitangent
+sign * cross(N, T) (+v), Z along the normal. "opengl" stores +Y (glTF, Blender, Unity);
+"directx" stores -Y (Unreal, Substance's default); nothing else differs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from aobake.geometry import row_dot, unit_or_zero
+from aobake.settings import CONVENTIONS
+
+# A tangent whose component orthogonal to N is shorter than this (for a unit tangent: closer
+# than 1e-8 rad to +-N) has no reliable direction left; the frame then comes from N alone.
+_PARALLEL_EPS = 1e-8
+# Vectors within this angle of N encode as exactly (0, 0, 1). A float32 copy of a float64
+# unit vector is off by at most ~1e-7 rad, and 1e-6 rad is 30 times below a 16-bit code step
+# (2 / 65535 ~ 3e-5), so the snap changes no code that a real direction would get, while
+# keeping the flat texel off the rounding tie at 127.5 / 32767.5 (see ``to_tangent_space``).
+FLAT_SNAP_RAD = 1e-6
+
+
+def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised ``aobake.sample.orthonormal_basis`` (Duff et al. 2017, JCGT 6(1)).
+
+    n : (k, 3) float64 unit vectors. Returns t, b (k, 3) float64 with (t, b, n) right-handed
+    and orthonormal. Branchless except for the sign; exact at n = (0, 0, +-1).
+    """
+    n = np.asarray(n, dtype=np.float64)
+    nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+    sign = np.copysign(1.0, nz)
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    t = np.stack([1.0 + sign * nx * nx * a, sign * b, -sign * nx], axis=1)
+    bt = np.stack([b, sign + ny * ny * a, -ny], axis=1)
+    return t, bt
+
+
+def _unit_or(v: np.ndarray, fallback: np.ndarray, eps: float = 1e-300) -> tuple[np.ndarray, np.ndarray]:
+    """Normalise the rows of v (k,3); rows with no usable length take ``fallback``'s rows.
+    Returns (unit (k,3), ok (k,) bool: True where v itself was used)."""
+    length = np.sqrt(row_dot(v, v))
+    ok = np.isfinite(length) & (length > eps)
+    safe = np.where(ok, length, 1.0)
+    return np.where(ok[:, None], v / safe[:, None], fallback), ok
+
+
+def texel_frames(tangents: np.ndarray, signs: np.ndarray, normals_corner: np.ndarray, face: np.ndarray,
+                 bary: np.ndarray, *, face_normals: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-texel MikkTSpace frame, as a per-pixel MikkTSpace shader builds it.
+
+    Parameters
+    ----------
+    tangents : (m, 3, 3) float64, per corner (``mesh.tangents.mikktspace``).
+    signs : (m, 3) float64 in {-1, +1}, per corner.
+    normals_corner : (m, 3, 3) float64, the corner normals (``normals[faces]``), the same ones
+        MikkTSpace was given.
+    face : (k,) int, the face of each texel.   bary : (k, 3) float, its barycentrics.
+    face_normals : optional (m, 3) float64 geometric normals, the first fallback for a texel
+        whose interpolated normal vanishes (as the baker's shading normal does).
+
+    Returns
+    -------
+    T, B, N : (k, 3) float64, orthonormal. N = normalize(bary-weighted normal);
+    T = normalize(t - (t.N) N) (Gram-Schmidt of the bary-weighted tangent);
+    B = sign * cross(N, T), with the sign of the corner of largest barycentric weight (all
+    corners of a triangle share the sign in a well-formed mesh; this picks one when not).
+
+    Degenerate cases: a normal of zero length falls back to ``face_normals`` (if given), then
+    to the normal of the corner of largest weight, then to +Z. A tangent that is zero or
+    parallel to N (MikkTSpace leaves (1, 0, 0) on corners it cannot reach) is replaced by the
+    tangent of the branchless basis of N (``orthonormal_basis``), so the frame is always finite.
+    """
+    tangents = np.asarray(tangents, dtype=np.float64)
+    signs = np.asarray(signs, dtype=np.float64)
+    normals_corner = np.asarray(normals_corner, dtype=np.float64)
+    face = np.asarray(face, dtype=np.int64)
+    bary = np.asarray(bary, dtype=np.float64)
+    m = tangents.shape[0]
+    if tangents.shape != (m, 3, 3) or normals_corner.shape != (m, 3, 3) or signs.shape != (m, 3):
+        raise ValueError(f"tangents and normals_corner must be (m, 3, 3) and signs (m, 3); got "
+                         f"{tangents.shape}, {normals_corner.shape}, {signs.shape}")
+    k = face.shape[0]
+    if face.ndim != 1 or bary.shape != (k, 3):
+        raise ValueError(f"face must be (k,) and bary (k, 3); got {face.shape}, {bary.shape}")
+    if k and (face.min() < 0 or face.max() >= m):
+        raise ValueError("face index outside the faces of the tangent data")
+
+    t = np.einsum("kc,kcj->kj", bary, tangents[face])
+    n = np.einsum("kc,kcj->kj", bary, normals_corner[face])
+    corner = np.argmax(bary, axis=1)
+
+    # Normal, with the fallbacks in order (each only where the previous one failed).
+    up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (k, 3))
+    fallback, _ = _unit_or(normals_corner[face, corner], up)
+    if face_normals is not None:
+        fallback, _ = _unit_or(np.asarray(face_normals, dtype=np.float64)[face], fallback)
+    N, _ = _unit_or(n, fallback)
+
+    # Tangent: Gram-Schmidt against N; zero or parallel tangents take the basis of N.
+    onb_t, _ = orthonormal_basis(N)
+    t_unit, t_ok = _unit_or(t, onb_t)
+    t_perp = t_unit - row_dot(t_unit, N)[:, None] * N
+    T, _ = _unit_or(t_perp, onb_t, eps=_PARALLEL_EPS)
+    sign = np.where(signs[face, corner] < 0.0, -1.0, 1.0)
+    B = sign[:, None] * np.cross(N, T)
+    return T, B, N
+
+
+def check_convention(convention: str) -> None:
+    if convention not in CONVENTIONS:
+        raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
+
+
+def to_tangent_space(vectors: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.ndarray,
+                     convention: str = "opengl") -> np.ndarray:
+    """Express world/object-space vectors in a tangent frame, as a normal map stores them.
+
+    vectors, T, B, N : (k, 3) float. Returns (k, 3) float64 unit vectors
+    (v.T, +-v.B, v.N) / |...|, with Y negated for ``convention="directx"``.
+
+    A vector within ``FLAT_SNAP_RAD`` of N (e.g. the bent normal of an unoccluded texel, which
+    the baker sets to the shading normal and stores in float32) gives exactly (0, 0, 1). This
+    matters: 0 encodes to 127.5 before rounding, exactly on a tie, so a component of -1e-17 from
+    rounding would give code 127 instead of 128 in a flat area. A zero vector also gives
+    (0, 0, 1) (no direction: the flat normal). Non-finite input raises ValueError.
+    """
+    check_convention(convention)
+    v = np.asarray(vectors, dtype=np.float64)
+    T, B, N = (np.asarray(a, dtype=np.float64) for a in (T, B, N))
+    if v.ndim != 2 or v.shape[1] != 3 or not (T.shape == B.shape == N.shape == v.shape):
+        raise ValueError(f"vectors, T, B, N must all be (k, 3); got {v.shape}, {T.shape}, {B.shape}, {N.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError("to_tangent_space: vectors contain NaN or infinity")
+    out = np.stack([row_dot(v, T), row_dot(v, B), row_dot(v, N)], axis=1)
+    length = np.sqrt(row_dot(out, out))
+    lateral = np.hypot(out[:, 0], out[:, 1])
+    flat = (length == 0.0) | ((out[:, 2] > 0.0) & (lateral <= FLAT_SNAP_RAD * length))
+    out /= np.where(flat, 1.0, length)[:, None]
+    out[flat] = (0.0, 0.0, 1.0)
+    if convention == "directx":
+        out[:, 1] = -out[:, 1]
+        out[flat, 1] = 0.0  # +0, not -0: the same bits as OpenGL's flat texel
+    return out
+
+
+
+
+def from_tangent_space(vectors: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.ndarray,
+                       convention: str = "opengl") -> np.ndarray:
+    """Inverse of ``to_tangent_space``: (k, 3) tangent-space vectors -> unit object space."""
+    v = np.asarray(vectors, dtype=np.float64)
+    y = -v[:, 1:2] if convention == "directx" else v[:, 1:2]
+    out = v[:, :1] * T + y * B + v[:, 2:3] * N
+    return unit_or_zero(out)

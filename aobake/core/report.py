@@ -1,0 +1,123 @@
+"""The bake report (``<stem>_bake.json``) and the human summary printed from it.
+
+Every method's report starts with the same header (version, method, input, mesh and map
+sizes) and ends with the same footer (threads, timings, error, warnings, settings); between
+them go the method's own figures.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from aobake._version import __version__
+from aobake.core.bands import BakeInput
+from aobake.geometry import MeshData
+from aobake.settings import BakeSettings
+
+
+def report_header(mesh: MeshData, method: str) -> dict:
+    return {
+        "aobake_version": __version__,
+        "method": method,
+        "input": mesh.source,
+        "triangles": int(mesh.face_count),
+        "vertices": int(len(mesh.positions)),
+    }
+
+
+def report_footer(settings: BakeSettings, timings: dict, error: dict, warnings: dict,
+                  thread_seconds: dict | None = None) -> dict:
+    out = {"threads": settings.thread_count, "timings_s": {k: round(v, 4) for k, v in timings.items()}}
+    if thread_seconds is not None:
+        out["thread_seconds"] = {k: round(v, 4) for k, v in thread_seconds.items()}
+    return {**out, "error": error, "warnings": warnings, "settings": settings.to_dict()}
+
+
+def standard_error_summary(se: np.ndarray) -> dict:
+    """The report's AO error from per-texel (or per-vertex) standard errors ``se`` (k,)."""
+    se = np.asarray(se, dtype=np.float64)
+    return {
+        "ao_mean_standard_error": float(se.mean()) if len(se) else 0.0,
+        "ao_p95_standard_error": float(np.percentile(se, 95)) if len(se) else 0.0,
+        "ao_estimated_rmse": float(math.sqrt(np.mean(se * se))) if len(se) else 0.0,
+    }
+
+
+def texture_report(inp: BakeInput, method: str, tiles: list, fields: dict, *, error: dict, warnings: dict,
+                   thread_seconds: dict | None = None) -> dict:
+    """The report of a bake into textures: header, map sizes, the method's ``fields``, footer."""
+    s = inp.settings
+    return {
+        **report_header(inp.mesh, method),
+        "unwrapped": inp.unwrapped,
+        "resolution": [s.res, s.res],
+        "texels_baked": int(sum(t.texel_count for t in tiles)),
+        **fields,
+        **report_footer(s, inp.timings, error, warnings, thread_seconds),
+    }
+
+
+def summary(report: dict) -> str:
+    """A few human lines for stderr."""
+    if report.get("method") == "disks":
+        return _disk_summary(report)
+    t = report["timings_s"]
+    e = report["error"]
+    adaptive = report.get("adaptive")
+    if adaptive and "tiles" in adaptive:
+        adaptive = adaptive["tiles"][0]  # UDIM: the first tile's plan stands for the others
+    if "per_vertex" in report:
+        pv = report["per_vertex"]
+        spp = (f"{report['vertices']:,} vertices fitted ({pv['fit']}) from {pv['surface_points']:,} surface points, "
+               f"{report['samples_per_point']} samples each")
+    elif adaptive:
+        goal = (f"texel error {adaptive['target_error']:g}" if adaptive["target_error"] is not None
+                else f"map RMSE {adaptive['target_rmse']:g}")
+        spp = f"adaptive to {goal} ({adaptive['mean_samples_per_texel']:.1f} samples per texel on average)"
+    else:
+        spp = f"{report['samples_per_texel']} samples"
+    where = ("" if "per_vertex" in report else
+             f"{report['texels_baked']:,} texels at {report['resolution'][0]}x{report['resolution'][1]}, ")
+    if report.get("udim_tiles"):
+        where += f"in {len(report['udim_tiles'])} UDIM tiles, "
+    lines = [
+        f"aobake: {report['input']}: {report['triangles']:,} triangles, {where}{spp}",
+        f"  rays traced {report['rays_traced']:,} (+{report['rays_known_without_tracing']:,} known without tracing), "
+        f"{report['mrays_per_s']} Mrays/s on {report['threads']} threads",
+        "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
+        f"  AO error: estimated RMSE {e['ao_estimated_rmse']:.4f}, mean std. error {e['ao_mean_standard_error']:.4f}, "
+        f"95th percentile {e['ao_p95_standard_error']:.4f}",
+    ]
+    if adaptive:
+        lines.append(f"  adaptive: {adaptive['texels_below_target']:,} of {report['texels_baked']:,} texels below target, "
+                     f"{adaptive['texels_at_max_samples']:,} at --max-samples; a uniform bake of the same RMSE would need "
+                     f"~{adaptive['uniform_samples_per_texel']:.0f} samples per texel "
+                     f"({adaptive['ray_ratio_uniform_over_adaptive']}x the rays)")
+    if report.get("bounce"):
+        b = report["bounce"]
+        lines.append(f"  one bounce (albedo {b['albedo_map'] or b['albedo']}): indirect estimated RMSE "
+                     f"{b['indirect_estimated_rmse']:.4f}, plus the per-vertex AO pre-pass's {b['prepass_ao_rmse']:.4f}"
+                     " at the hits")
+    if report["warnings"]:
+        lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
+    return "\n".join(lines)
+
+
+def _disk_summary(report: dict) -> str:
+    """The human lines for a disk bake."""
+    d = report["disks"]
+    t = report["timings_s"]
+    lines = [
+        f"aobake: {report['input']}: {report['triangles']:,} triangles, {report['texels_baked']:,} texels at "
+        f"{report['resolution'][0]}x{report['resolution'][1]}, method disks ({d['count']:,} disks, "
+        f"{d['passes']} passes, threshold {d['threshold']:g})",
+        f"  disk interactions {sum(d['interactions_per_pass']):,} ({d['interactions_per_disk']} per disk per pass)"
+        + (f", one bounce at albedo {report['albedo']:g}" if report["bounces"] else ""),
+        "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
+        "  AO error: no Monte Carlo noise; a model error instead (measured against rays in docs/methods.md)",
+    ]
+    if report["warnings"]:
+        lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
+    return "\n".join(lines)

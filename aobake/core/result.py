@@ -1,0 +1,201 @@
+"""What a bake produced: ``BakeResult`` (the maps of every tile, the report) and its writers.
+
+Nothing is written until ``BakeResult.save``; every file goes through a temporary name
+(``files.atomic_path``), so an interrupted save leaves no half-written output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from aobake._version import __version__
+from aobake.core.encode import pack, png_values
+from aobake.errors import InputError, OutputError
+from aobake.files import check_writable_dir, write_json
+from aobake.formats.exr import write_exr
+from aobake.formats.images import read_grey
+from aobake.formats.meshes import (
+    export_gltf_with_occlusion,
+    export_mesh,
+    export_vertex_bake,
+)
+from aobake.formats.png import read_png, write_png
+from aobake.geometry import MeshData
+from aobake.names import output_name
+from aobake.settings import BakeSettings
+
+#: Value of background texels (neither baked nor padded): no occlusion, no direction.
+BACKGROUND_AO = 1.0
+
+
+@dataclass
+class TileBake:
+    """One output image set: a UDIM tile (``udim``) or the whole layout (``udim`` None).
+
+    images, mask, filled, error : as in ``BakeResult``.
+    texel_count : texels baked.  indirect_error : (H, W) float32 standard error of the
+    ``indirect`` map (zeros without a bounce).  adaptive : the adaptive plan's figures, or None.
+    """
+
+    udim: int | None
+    images: dict
+    mask: np.ndarray
+    filled: np.ndarray
+    error: np.ndarray
+    texel_count: int = 0
+    indirect_error: np.ndarray | None = None
+    adaptive: dict | None = None
+
+
+def settings_json(settings: BakeSettings) -> str:
+    """The settings as one JSON string, as file headers store them."""
+    return json.dumps(settings.to_dict(), sort_keys=True)
+
+
+@dataclass
+class BakeResult:
+    """What a bake produced.
+
+    images : dict
+        ``"ao"`` (H, W) float32; ``"bent"`` (H, W, 3) float32 unit vectors, in MikkTSpace
+        tangent space unless ``bent_space="object"``, (H, W, 4) with the cone aperture as
+        alpha when ``bent_cone``; ``"error"`` (H, W) float32 standard error of the AO. Only
+        the maps asked for.
+    mask : (H, W) bool
+        Texels baked from the surface (before padding).
+    filled : (H, W) bool
+        Texels holding data after padding.
+    error : (H, W) float32
+        Per-texel standard error of the AO on the baked texels (always computed: the report
+        needs it); the same array as ``images["error"]`` when that map is asked for.
+    report : dict
+        Counts, timings and error estimates (also written as ``<stem>_bake.json``).
+    tiles : list of TileBake
+        One per output image set: the UDIM tiles in order when the UVs span several
+        (``images``, ``mask``... are then the first tile's), else the one layout.
+    """
+
+    images: dict
+    mask: np.ndarray
+    filled: np.ndarray
+    error: np.ndarray
+    report: dict
+    settings: BakeSettings
+    mesh: MeshData
+    unwrapped: bool = False
+    source_suffix: str = ".obj"
+    timings: dict = field(default_factory=dict)
+    tiles: list = field(default_factory=list)
+    #: ``per_vertex`` bakes: the ``pervertex.VertexBake`` (ao, bent, error per vertex).
+    vertex: object = None
+
+    @classmethod
+    def of_tiles(cls, tiles: list["TileBake"], report: dict, settings: BakeSettings, mesh: MeshData, *,
+                 unwrapped: bool, source_suffix: str, timings: dict) -> "BakeResult":
+        """A texture bake's result: ``images``, ``mask``... are the first tile's."""
+        first = tiles[0]
+        return cls(images=first.images, mask=first.mask, filled=first.filled, error=first.error, report=report,
+                   settings=settings, mesh=mesh, unwrapped=unwrapped, source_suffix=source_suffix,
+                   timings=timings, tiles=tiles)
+
+    def save(self, out_dir: str | os.PathLike | None = None, stem: str | None = None) -> dict[str, Path]:
+        """Write the maps asked for, the unwrapped mesh (if any) and ``<stem>_bake.json``.
+
+        Defaults: ``out_dir`` beside the source mesh (else the working directory), ``stem``
+        the mesh's file stem. Returns map name -> path written.
+        """
+
+        if out_dir is None:
+            out_dir = Path(self.mesh.source).parent if self.mesh.source else Path.cwd()
+        out_dir = check_writable_dir(out_dir)
+        stem = stem or self.mesh.name
+        if self.settings.gltf is not None and len(self.tiles) > 1:
+            # Refused before anything is written.
+            raise OutputError(f"{self.settings.gltf}: --gltf binds one occlusion texture, but the UVs span "
+                              f"{len(self.tiles)} UDIM tiles; bake without --gltf, or move the UVs into one tile")
+        t0 = time.perf_counter()
+        attrs = {"aobake:version": __version__, "aobake:settings": settings_json(self.settings)}
+        s = self.settings
+
+        paths: dict[str, Path] = {}
+        if self.vertex is not None:
+            meta = {"aobake:version": __version__, "aobake:settings": s.to_dict()}
+            for ext in ("ply", "glb"):
+                path = out_dir / output_name(s.name, None, stem=stem, map="vertex", ext=ext)
+                export_vertex_bake(self.mesh, self.vertex.ao, self.vertex.bent, path, meta)
+                paths[f"vertex_{ext}"] = path
+        ext = "exr" if s.format == "exr" else "png"
+        tiles = [] if self.vertex is not None else (
+            self.tiles or [TileBake(None, self.images, self.mask, self.filled, self.error)])
+        for tile in tiles:
+            # Keys: the map name, and ".<udim>" after it for UDIM tiles.
+            suffix = "" if tile.udim is None else f".{tile.udim}"
+            tile_attrs = attrs if tile.udim is None else {**attrs, "aobake:udim": str(tile.udim)}
+            for name, img in tile.images.items():
+                path = out_dir / output_name(s.name, tile.udim, stem=stem, map=name, ext=ext)
+                if s.format == "exr":
+                    key = "Y" if img.ndim == 2 else ("RGBA" if img.shape[2] == 4 else "RGB")
+                    extra = {"aobake:map": name}
+                    if name == "bent":
+                        extra.update({"aobake:space": s.bent_space, "aobake:convention": s.normal_convention})
+                    write_exr(path, {key: img}, {**tile_attrs, **extra}, half=not s.float32)
+                else:
+                    write_png(path, png_values(name, img), bits=16 if s.format == "png16" else 8,
+                              text={**tile_attrs, "aobake:map": name})
+                paths[name + suffix] = path
+            if s.pack is not None:
+                paths["pack" + suffix] = self._save_pack(out_dir, stem, tile)
+        if self.unwrapped:
+            suffix = ".glb" if self.source_suffix in (".gltf", ".glb") else ".obj"
+            path = out_dir / f"{stem}_unwrapped{suffix}"
+            export_mesh(self.mesh, path)
+            paths["mesh"] = path
+        if s.gltf is not None:
+            paths["gltf"] = self._save_gltf(Path(s.gltf))
+        self.timings["write"] = time.perf_counter() - t0
+        self.report["timings_s"]["write"] = round(self.timings["write"], 4)
+        self.report["outputs"] = {k: str(v) for k, v in paths.items()}
+        path = out_dir / f"{stem}_bake.json"
+        write_json(path, self.report)
+        paths["report"] = path
+        return paths
+
+
+    def _ao_for_export(self, images=None) -> np.ndarray:
+        images = self.images if images is None else images
+        if "ao" in images:
+            return images["ao"]
+        raise OutputError("--pack and --gltf need the AO map: include ao in --maps")
+
+    def _save_pack(self, out_dir: Path, stem: str, tile: "TileBake") -> Path:
+        s = self.settings
+        extra = {}
+        for key, source in (("roughness", s.roughness_map), ("metallic", s.metallic_map)):
+            if source is not None and tile.udim is not None and "{udim}" in source:
+                source = source.replace("{udim}", str(tile.udim))  # one map per tile
+            if source is not None:
+                img = read_png(source) if str(source).lower().endswith(".png") else read_grey(source)
+                img = img if img.ndim == 2 else img[..., 0]
+                if img.shape != self.mask.shape:
+                    raise InputError(f"{source}: {key} map is {img.shape[1]}x{img.shape[0]}, the bake is "
+                                     f"{self.mask.shape[1]}x{self.mask.shape[0]}; resize it or change --res")
+                extra[key] = img
+        packed = pack(self._ao_for_export(tile.images), s.pack, **extra)
+        path = out_dir / output_name(s.name, tile.udim, stem=stem, map=s.pack, ext="png")
+        write_png(path, np.clip(packed, 0.0, 1.0), bits=16 if s.format == "png16" else 8,
+                  text={"aobake:version": __version__, "aobake:settings": settings_json(s),
+                        "aobake:pack": s.pack})
+        return path
+
+    def _save_gltf(self, path: Path) -> Path:
+        check_writable_dir(path.parent)
+        ao8 = np.clip(np.rint(self._ao_for_export() * 255.0), 0, 255).astype(np.uint8)
+        export_gltf_with_occlusion(self.mesh, ao8, path, extras={"aobake:version": __version__,
+                                                                 "aobake:settings": self.settings.to_dict()})
+        return path

@@ -1,0 +1,89 @@
+"""Reading the texture maps a bake takes as input: normal, albedo, roughness and metallic maps.
+
+Pillow is imported only inside the readers (``png.read_png`` decodes 16-bit colour PNGs that
+Pillow cannot), EXRs go through ``formats.exr``. Every reader turns a failure into one
+``InputError`` that names the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from aobake.errors import InputError
+
+#: Rec. 709 luminance weights of linear RGB: the reflectance of a colour, as one number.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def srgb_to_linear(srgb: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function undone: encoded values in [0, 1] -> linear, same shape."""
+    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+
+
+def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
+    """Read a normal map: (H, W, 3) float image and whether it is signed ([-1, 1]).
+
+    PNG (8/16-bit) and TGA are unsigned encodings n * 0.5 + 0.5; an EXR holds either, and is
+    taken as signed when any value is negative.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: normal map not found; check the path")
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".exr":
+            from aobake.formats.exr import read_exr
+
+            channels, _ = read_exr(p)
+            if not {"R", "G", "B"} <= set(channels):
+                raise InputError(f"{p}: an EXR normal map needs R, G and B channels")
+            img = np.stack([channels[c].astype(np.float64) for c in "RGB"], -1)
+            return img, bool(np.nanmin(img) < 0.0)
+        if suffix == ".png":
+            from aobake.formats.png import read_png
+
+            img = read_png(p)
+        else:
+            from PIL import Image
+
+            with Image.open(p) as im:
+                img = np.asarray(im.convert("RGB"), dtype=np.float64) / 255.0
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"{p}: cannot read the normal map ({exc}); use PNG, EXR or TGA") from exc
+    if img.ndim != 3 or img.shape[2] < 3:
+        raise InputError(f"{p}: a normal map needs three channels (RGB), got shape {img.shape}")
+    return np.asarray(img[..., :3], dtype=np.float64), False
+
+
+def read_grey(path) -> np.ndarray:
+    """(H, W) float64 in [0, 1]: a non-PNG map (TGA, JPEG...) as 8-bit grey."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("L"), dtype=np.float64) / 255.0
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read the map ({exc}); use PNG or TGA") from exc
+
+
+def read_albedo(path) -> np.ndarray:
+    """(H, W) float64 linear reflectance: the luminance of a PNG/JPEG's linearised colour,
+    or an EXR's values as they are."""
+    if str(path).lower().endswith(".exr"):
+        from aobake.formats.exr import read_exr
+
+        channels, _ = read_exr(path)
+        img = next(iter(channels.values())).astype(np.float64)
+        return img if img.ndim == 2 else img[..., :3] @ LUMINANCE
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            rgb = np.asarray(im.convert("RGB"), dtype=np.float64) / 255.0
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read the albedo map ({exc}); use PNG, JPEG or EXR") from exc
+    return srgb_to_linear(rgb) @ LUMINANCE

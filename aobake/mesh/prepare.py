@@ -1,0 +1,40 @@
+"""The mesh a bake starts from: whatever the caller passed, as a checked ``MeshData``."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+
+from aobake.errors import InputError
+from aobake.formats.meshes import load_mesh, mesh_from_trimesh
+from aobake.geometry import MeshData
+
+
+def as_mesh_data(mesh) -> tuple[MeshData, str]:
+    """A path, ``trimesh.Trimesh``/``Scene`` or ``MeshData`` as (MeshData, the file suffix the
+    outputs follow: ".obj" unless a file says otherwise)."""
+    if isinstance(mesh, MeshData):
+        return mesh, ".obj"
+    if isinstance(mesh, (str, os.PathLike)):
+        return load_mesh(mesh), Path(mesh).suffix.lower()
+    return mesh_from_trimesh(mesh), ".obj"
+
+
+def check_finite(data: MeshData) -> MeshData:
+    """Refuse faces on non-finite vertices; drop (with a warning) unused non-finite ones."""
+    bad = ~np.isfinite(data.positions).all(axis=1)
+    if not bad.any():
+        return data
+    bad_faces = np.any(bad[data.faces], axis=1)
+    if bad_faces.any():
+        n = int(bad.sum())
+        raise InputError(f"{data.source or data.name}: {n} {'vertex has' if n == 1 else 'vertices have'} non-finite "
+                         f"(NaN/inf) positions, used by {int(bad_faces.sum())} faces; fix or remove them in the source file")
+    # Unused: harmless once they can no longer poison bounds or frames.
+    positions = data.positions.copy()
+    positions[bad] = positions[data.faces[0, 0]]
+    warnings = {**data.warnings, "non_finite_unused_vertices": int(bad.sum())}
+    return dataclasses.replace(data, positions=positions, warnings=warnings)

@@ -1,0 +1,260 @@
+"""The ray-traced bake of the texels: per tile, band by band, one pass (or the adaptive
+pilot and its fresh pass), every band's texels traced against the ``Occluders``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from aobake.core.bands import (
+    BakeInput,
+    Bands,
+    TexelValues,
+    TileImages,
+    kept_tiles,
+    layout_warnings,
+    tile_progress,
+)
+from aobake.core.project import Projector
+from aobake.core.raster import TexelSet
+from aobake.core.report import standard_error_summary, texture_report
+from aobake.core.result import BakeResult, TileBake
+from aobake.core.shading import Surface
+from aobake.geometry import face_normals, rms, unit_or_zero
+from aobake.methods.rays import adaptive as ad
+from aobake.methods.rays.accumulate import TexelBake, bake_texels
+from aobake.methods.rays.bounce import prepare_bounce
+from aobake.methods.rays.occluders import Occluders
+from aobake.settings import BakeSettings
+from aobake.trace import LocalFrame
+
+
+def bake_rays(inp: BakeInput) -> BakeResult:
+    """The rays method after the raster stage: build the scene(s), trace every tile, report."""
+    data, high, cage, settings, timings = inp.mesh, inp.high, inp.cage, inp.settings, inp.timings
+    t = time.perf_counter()
+    # Bounds of the vertices faces use: isolated vertices must not stretch the frame. Low,
+    # high and cage meshes share one frame, so they meet in the same float32 coordinates.
+    frame = LocalFrame.fit(np.vstack([m.positions[np.unique(m.faces)] for m in (data, high, cage) if m is not None]))
+    local = frame.to_local(data.positions)
+    fn = unit_or_zero(face_normals(local, data.faces))
+    degenerate_faces = int(np.count_nonzero(~np.any(fn != 0.0, axis=1)))
+    projector = None
+    if high is None:
+        occluders = Occluders(data, local, fn, frame, settings)
+    else:
+        high_local = frame.to_local(high.positions)
+        occluders = Occluders(high, high_local, unit_or_zero(face_normals(high_local, high.faces)), frame, settings)
+        projector = Projector(data, local, high, high_local, cage, frame, settings)
+    timings["build"] = time.perf_counter() - t
+    bounce_info = None
+    if settings.bounces:
+        t = time.perf_counter()
+        bounce_info = prepare_bounce(high if high is not None else data, occluders, settings)
+        timings["bounce_prepass"] = time.perf_counter() - t
+    surface = None
+    if settings.needs_tangents:
+        t = time.perf_counter()
+        # MikkTSpace works in float32: give it the re-centred, rescaled positions too.
+        surface = Surface(data, settings, local)
+        timings["tangents"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    baked: list[TileBake] = []
+    runs: list[RayTile] = []
+    pad_s = raster_s = 0.0
+    for i, tile in enumerate(inp.tiles):
+        images = TileImages((settings.res, settings.res), settings, "indirect" in settings.maps)
+        bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
+                      progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1)
+        run = RayTile(occluders, settings, surface)
+        adaptive = run.bake(bands, images)
+        raster_s += bands.raster_s
+        tile_bake, seconds = images.finish(tile.udim, adaptive)
+        pad_s += seconds
+        baked.append(tile_bake)
+        runs.append(run)
+    kept = kept_tiles(baked)
+    runs = [r for b, r in zip(baked, runs) if any(b is k for k in kept)]
+    baked = kept
+    timings["raster"] += raster_s
+    project_s = projector.seconds if projector is not None else 0.0
+    if projector is not None:
+        timings["project"] = project_s
+    timings["trace"] = time.perf_counter() - t - raster_s - project_s - pad_s
+    timings["pad"] = pad_s
+    timings["total"] = time.perf_counter() - inp.t_start
+
+    missed = sum(int(b.missed_count) for b in runs)
+    warnings = layout_warnings(data, inp.tile_warnings, inp.tiles, sum(r.overlapped for r in runs),
+                               ("degenerate_faces", degenerate_faces), ("projection_misses", missed))
+    rays_traced = sum(r.rays_traced for r in runs)
+    thread_seconds: dict[str, float] = {}
+    for r in runs:
+        for key, value in r.thread_seconds.items():
+            thread_seconds[key] = thread_seconds.get(key, 0.0) + value
+    se = np.concatenate([b.error[b.mask] for b in baked])
+    trace_s = timings["trace"]
+    report = texture_report(inp, "rays", baked, {
+        "samples_per_texel": None if settings.adaptive else settings.samples,
+        "replicates": settings.replicate_count,
+        "sampler": settings.sampler,
+        "rays_traced": int(rays_traced),
+        "rays_known_without_tracing": int(sum(r.rays_known for r in runs)),
+        "mrays_per_s": round(rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
+    }, error=standard_error_summary(se), warnings=warnings, thread_seconds=thread_seconds)
+    if inp.tiles[0].udim is not None:
+        report["udim_tiles"] = [{"udim": b.udim, "texels": int(b.texel_count), "ao_estimated_rmse": rms(b.error[b.mask])}
+                                for b in baked]
+    if occluders.ground is not None:
+        report["ground_height"] = occluders.ground_height
+    if projector is not None:
+        report["projection"] = projector.summary(missed)
+    if bounce_info is not None:
+        ind = np.concatenate([b.indirect_error[b.mask] for b in baked])
+        report["bounce"] = {**bounce_info, "indirect_estimated_rmse": rms(ind)}
+    adaptive = [b.adaptive for b in baked if b.adaptive is not None]
+    if adaptive:
+        report["adaptive"] = adaptive[0] if len(adaptive) == 1 else {"tiles": adaptive}
+    return BakeResult.of_tiles(baked, report, settings, data, unwrapped=inp.unwrapped, source_suffix=inp.suffix,
+                               timings=timings)
+
+
+class RayTile:
+    """Trace one tile's texels, band by band, into its ``TileImages``; counts rays."""
+
+    def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None):
+        self.occluders, self.settings, self.surface = occluders, settings, surface
+        self.want_bent = "bent" in settings.maps
+        self.rays_traced = 0
+        self.rays_known = 0
+        self.thread_seconds: dict[str, float] = {}
+        self.overlapped = 0
+        self.missed_count = 0
+
+    def bake(self, bands: Bands, images: TileImages) -> dict | None:
+        """Run the pass(es); returns the adaptive plan's figures, or None."""
+        s = self.settings
+        if not s.adaptive:
+            for texels, report in bands(0):
+                result = self._bake(texels, report, samples=s.samples, replicates=s.replicate_count,
+                                    want_bent=self.want_bent)
+                images.store(texels, _values(result))
+            plan = None
+        else:
+            plan = self._bake_adaptive(bands, images)
+        self.overlapped = images.overlapped
+        self.missed_count = int(images.missed.sum())
+        return plan
+
+    def _bake(self, texels: TexelSet, report, **kw) -> TexelBake:
+        """Bake a band's texels, group by group of occluders; results in ``texels`` order."""
+        groups = self.occluders.groups
+        if len(groups) == 1:
+            (scene, tracer), = groups.values()
+            return self._bake_group(texels, scene, tracer, report, **kw)
+        part = self.occluders.part_of_face[texels.face]
+        k = texels.count
+        want_bent = kw["want_bent"]
+        out = TexelBake(np.empty(k, np.float32), np.empty(k, np.float32),
+                        np.empty((k, 3), np.float32) if want_bent else None,
+                        half_error=np.empty(k) if kw.get("want_half_error") else None)
+        samples = kw.pop("samples")
+        for p, (scene, tracer) in groups.items():
+            sel = np.flatnonzero(part == p)
+            if not len(sel):
+                continue
+            sub = texels.subset(sel)
+            n = samples if np.ndim(samples) == 0 else np.asarray(samples)[sel]
+            # Progress per group is not meaningful enough to show: report band totals only.
+            result = self._bake_group(sub, scene, tracer, None, samples=n, **kw)
+            out.ao[sel], out.error[sel] = result.ao, result.error
+            if want_bent:
+                out.bent[sel] = result.bent
+            if out.half_error is not None:
+                out.half_error[sel] = result.half_error
+        if report is not None:
+            report(k, k)
+        return out
+
+    def _bake_group(self, texels: TexelSet, scene, tracer, report, **kw) -> TexelBake:
+        s = self.settings
+        hook = None
+        if self.surface is not None:
+            surface = self.surface
+
+            # Frames come from the texel's own (low) surface point, also when it bakes a high one.
+            fface = texels.face if texels.frame_face is None else texels.frame_face
+            fbary = texels.bary if texels.frame_bary is None else texels.frame_bary
+
+            def hook(lo, hi):
+                frames = surface.frames(fface[lo:hi], fbary[lo:hi])
+                shading = surface.shading_normals(fface[lo:hi], fbary[lo:hi], frames)
+                return shading, (lambda bent: surface.bent_output(bent, frames))
+
+        result = bake_texels(texels.index, texels.face, texels.bary, scene, tracer, seed=s.seed,
+                             threads=s.thread_count, random_points=s.sampler == "random", chunk_hook=hook,
+                             progress=report, positions=texels.positions, **kw)
+        self.rays_traced += result.rays_traced
+        self.rays_known += result.rays_known
+        for key, value in result.timings.items():
+            self.thread_seconds[key] = self.thread_seconds.get(key, 0.0) + value
+        return result
+
+    def _bake_adaptive(self, bands: Bands, images: TileImages) -> dict:
+        """Pilot everywhere, plan from the whole pilot, then the fresh pass (adaptive.py)."""
+        s = self.settings
+        h, w = images.shape
+        pilot_rays = ad.PILOT_REPLICATES * ad.PILOT_POINTS
+        pilot_ao = np.zeros((h, w), np.float32)
+        pilot_se = np.zeros((h, w), np.float32)
+        full_var = half_var = 0.0
+        for texels, report in bands(0):
+            pilot = self._bake(texels, report, samples=pilot_rays, replicates=ad.PILOT_REPLICATES,
+                               want_bent=False, want_half_error=True, want_indirect=False)
+            pilot_ao.reshape(-1)[texels.index] = pilot.ao
+            pilot_se.reshape(-1)[texels.index] = pilot.error
+            full_var += float(np.sum(pilot.error.astype(np.float64) ** 2))
+            half_var += float(np.sum(pilot.half_error ** 2))
+        gamma = ad.convergence_exponent_from_sums(full_var, half_var)
+        replicates = max(2, s.replicates)
+        per_texel = s.target_error is not None
+        target = s.target_error if per_texel else s.target_rmse
+        mask = images.mask
+        variance = ad.pilot_variance_image(pilot_ao, pilot_se, mask, conservative=per_texel)
+        planner = ad.plan if per_texel else ad.plan_rmse
+        fresh_rays = np.zeros((h, w), np.int64)
+        fresh_rays[mask] = planner(variance[mask], target, s.max_samples, replicates, gamma)
+        for texels, report in bands(1):
+            # Replicate numbers after the pilot's: the fresh rays are independent of the plan.
+            fresh = self._bake(texels, report, samples=fresh_rays.reshape(-1)[texels.index],
+                               replicates=replicates, stream=ad.PILOT_REPLICATES, want_bent=self.want_bent)
+            images.store(texels, _values(fresh))
+        k = images.texel_count
+        se = images.error[mask].astype(np.float64)
+        achieved = math.sqrt(float(np.mean(se * se))) if k else 0.0
+        total_rays = int(fresh_rays.sum()) + pilot_rays * k
+        uniform_spp = ad.uniform_equivalent(pilot_se[mask], pilot_rays, gamma, achieved)
+        uniform_rays = uniform_spp * k
+        return {
+            "target_error": s.target_error,
+            "target_rmse": s.target_rmse,
+            "max_samples": s.max_samples,
+            "pilot_samples_per_texel": pilot_rays,
+            "mean_samples_per_texel": round(total_rays / k, 2) if k else 0.0,
+            "texels_at_max_samples": int(np.count_nonzero(fresh_rays[mask] + pilot_rays >= s.max_samples)),
+            "texels_below_target": int(np.count_nonzero(se <= target)),
+            "achieved_rmse": achieved,
+            "variance_exponent": round(gamma, 3),
+            "uniform_samples_per_texel": round(uniform_spp, 1),
+            "rays_saved_vs_uniform": int(round(uniform_rays - total_rays)),
+            "ray_ratio_uniform_over_adaptive": round(uniform_rays / total_rays, 3) if total_rays else None,
+        }
+
+
+def _values(result: TexelBake) -> TexelValues:
+    # Bent normals are already in the output space (the chunk hook rewrote them).
+    return TexelValues(result.ao, result.error, result.bent, result.indirect, result.indirect_error)

@@ -1,0 +1,64 @@
+"""What the rays can hit: the Embree scene(s) and the occlusion rules of a bake.
+
+One setup for every ray kind: the texel bake, the per-vertex bake, the bounce pre-pass and
+the lighting reference all trace against an ``Occluders``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero
+from aobake.methods.rays.accumulate import RayScene
+from aobake.settings import BakeSettings
+from aobake.trace import LocalFrame, Tracer
+
+
+class Occluders:
+    """What the rays can hit: the Embree scene(s) and the occlusion rules (``RayScene``).
+
+    With ``self_occlusion="same-part"`` each part gets its own Embree scene and scene bounds,
+    and the texels of a part trace only against it (``groups``); otherwise one group.
+    """
+
+    def __init__(self, data: MeshData, local: np.ndarray, fn: np.ndarray, frame: LocalFrame, settings: BakeSettings):
+        """data : the occluding mesh; local : (n, 3) float64 its positions in ``frame``;
+        fn : (m, 3) float64 its unit geometric normals in that frame (zero if degenerate)."""
+        s = settings
+        front = outward_normals(data, fn)
+        self.ground = None
+        self.ground_height = None
+        if s.ground_plane:
+            axis = 1 if s.up == "y" else 2
+            used = data.positions[np.unique(data.faces)]
+            height = float(used[:, axis].min()) if s.ground_height is None else s.ground_height
+            self.ground_height = height
+            up = np.zeros(3)
+            up[axis] = 1.0
+            self.ground = np.array([*up, (height - frame.centre[axis]) * frame.scale])
+        spread = math.sin(math.radians(s.spread_angle) / 2.0) if s.spread_angle < 180.0 else 1.0
+        self.part_of_face = data.part if s.self_occlusion == "same-part" else np.zeros(len(data.faces), np.int32)
+        self.groups: dict[int, tuple] = {}
+        for p in np.unique(self.part_of_face):
+            faces_p = np.flatnonzero(self.part_of_face == p)
+            tracer = Tracer(local, data.faces[faces_p], front[faces_p] if s.ignore_backfaces else None)
+            used = local[np.unique(data.faces[faces_p])]
+            scene = RayScene(local, data.faces, data.normals, fn, used.min(axis=0), used.max(axis=0),
+                             s.max_distance * frame.scale, falloff=s.falloff, cull_backfaces=s.ignore_backfaces,
+                             ground=self.ground, spread=spread)
+            self.groups[int(p)] = (scene, tracer)
+
+    @classmethod
+    def of_mesh(cls, mesh: MeshData, settings: BakeSettings) -> "Occluders":
+        """The occluders of a mesh baked on its own, in a frame fitted to it."""
+        frame = LocalFrame.fit(mesh.positions[np.unique(mesh.faces)])
+        local = frame.to_local(mesh.positions)
+        return cls(mesh, local, unit_or_zero(face_normals(local, mesh.faces)), frame, settings)
+
+    @property
+    def single(self) -> tuple[RayScene, Tracer]:
+        """The one (scene, tracer) group of a bake without same-part occlusion."""
+        (group,) = self.groups.values()
+        return group

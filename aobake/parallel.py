@@ -1,0 +1,29 @@
+"""The one thread-pool loop: chunks of work on worker threads, results as they finish.
+
+The kernels release the GIL (numba ``nogil``, Embree), so threads overlap them. Each chunk
+writes its own slice of preallocated outputs, which is what keeps results independent of
+the thread count and of the order in which chunks finish.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+from typing import Callable, Iterable, Iterator, TypeVar
+
+T = TypeVar("T")
+
+
+def run_chunks(work: Callable[..., T], chunks: Iterable[tuple], threads: int) -> Iterator[T]:
+    """Yield ``work(*chunk)`` for every chunk, in the order they finish, on ``threads``
+    worker threads (at least one).
+
+    On an exception (Ctrl-C included) the chunks not started yet are dropped; the running
+    ones end within their chunk before the exception goes on.
+    """
+    pool = cf.ThreadPoolExecutor(max_workers=max(1, int(threads)))
+    try:
+        futures = [pool.submit(work, *chunk) for chunk in chunks]
+        for fut in cf.as_completed(futures):
+            yield fut.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
