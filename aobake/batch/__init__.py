@@ -34,14 +34,14 @@ import hashlib
 import json
 import os
 import signal
-import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from aobake.batch.manifest import Asset, ManifestError, Resolver, is_manifest, plan
+from aobake.batch.manifest import Asset, ManifestError, Resolver, plan
 from aobake.errors import AobakeError, InputError, OutputError
+from aobake.options.flags import path_fields
 
 __all__ = ["run", "execute", "plan_assets", "BatchResult", "Job", "bake_asset", "plan_workers", "cpu_cores",
            "up_to_date", "ManifestError"]
@@ -163,7 +163,7 @@ def execute(assets: list[Asset], *, workers: int | None = None, scheduler=None, 
     """Bake resolved ``assets`` (see ``run``). ``_worker`` replaces ``bake_asset`` (tests)."""
     worker = _worker or bake_asset
     cores = cpu_cores()
-    path_fields = _path_fields()
+    fields = path_fields()
     info: dict = {"cores": cores}
     if scheduler is not None:
         info.update(mode="dask", scheduler=_scheduler_label(scheduler))
@@ -205,13 +205,13 @@ def execute(assets: list[Asset], *, workers: int | None = None, scheduler=None, 
         if not runnable:
             stream = iter(())
         elif scheduler is not None:
-            jobs = [Job(a, None, skip_existing, path_fields) for a in runnable]
+            jobs = [Job(a, None, skip_existing, fields) for a in runnable]
             stream = _run_dask(jobs, scheduler, worker, info)
         elif info["mode"] == "in-process":
-            jobs = [Job(a, cores, skip_existing, path_fields) for a in runnable]
+            jobs = [Job(a, cores, skip_existing, fields) for a in runnable]
             stream = (worker(job) for job in jobs)
         else:
-            jobs = [Job(a, info["threads_per_worker"], skip_existing, path_fields) for a in runnable]
+            jobs = [Job(a, info["threads_per_worker"], skip_existing, fields) for a in runnable]
             stream = _run_pool(jobs, info["workers"], info["threads_per_worker"], worker)
         for rec in stream:
             emit(rec)
@@ -447,7 +447,7 @@ def up_to_date(asset: Asset) -> bool:
     old = _read_record(asset.record_path)
     if old is None:
         return False
-    inputs = input_hashes(Path(asset.mesh), asset.settings, _path_fields(), _recorded_outputs(asset.record_path, old))
+    inputs = input_hashes(Path(asset.mesh), asset.settings, path_fields(), _recorded_outputs(asset.record_path, old))
     return _current(asset.record_path, old, fingerprint(asset.settings, inputs))
 
 
@@ -473,18 +473,6 @@ def _relative_to(path: str, directory: Path) -> str:
     except ValueError:
         return str(path)
     return str(path) if rel.startswith("..") else Path(rel).as_posix()
-
-
-def _path_fields() -> tuple[str, ...]:
-    """Settings fields whose bake option is a path (``--normal-map``, ``--high``...)."""
-    import click
-
-    from aobake.cli import bake as bake_command
-    from aobake.settings import BakeSettings
-
-    fields = {f.name for f in dataclasses.fields(BakeSettings)}
-    return tuple(p.name for p in bake_command.params
-                 if isinstance(p, click.Option) and isinstance(p.type, click.Path) and p.name in fields)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -762,55 +750,6 @@ def _summary(records: list[dict], total: int, wall: float, info: dict, status: s
     }
 
 
-# ---------------------------------------------------------------------------------------------
-# Command line (``aobake batch``; the click command is in cli.py)
-
-
-def cli_main(ctx, sources, *, workers, scheduler, skip_existing, report, dry_run, quiet) -> None:
-    import click
-    from click.core import ParameterSource
-
-    from aobake.cli import _fail, _terminate_as_interrupt
-
-    resolver = Resolver(ctx)
-    names = resolver.names
-    resolver.base = {n: v for n, v in ctx.params.items() if n in names}
-    resolver.top = {n: v for n, v in resolver.base.items()
-                    if ctx.get_parameter_source(n) is ParameterSource.COMMANDLINE}
-    source = sources[0] if len(sources) == 1 and is_manifest(sources[0]) else [str(s) for s in sources]
-    try:
-        assets = plan(source, resolver)
-        if dry_run:
-            sys.exit(_dry_run(assets, skip_existing))
-        display = _Display(len(assets), quiet)
-        with _terminate_as_interrupt():
-            try:
-                result = execute(assets, workers=workers, scheduler=scheduler, skip_existing=skip_existing,
-                                 report=report, progress=display)
-            finally:
-                display.close()
-    except AobakeError as exc:
-        _fail(exc)
-    if not quiet:
-        click.echo(summary_line(result.summary) + (f"; records in {report}" if report else ""), err=True)
-    sys.exit(result.exit_code)
-
-
-def _dry_run(assets: list[Asset], skip_existing: bool) -> int:
-    import click
-
-    for a in assets:
-        if a.error is not None:
-            click.echo(f"invalid  {a.name}: {a.error}")
-        elif not Path(a.mesh).is_file():
-            click.echo(f"missing  {a.name}: {a.mesh}: no such file")
-        elif skip_existing and up_to_date(a):
-            click.echo(f"current  {a.name}")
-        else:
-            click.echo(f"bake     {a.name} -> {Path(a.out_dir) / a.stem}_*")
-    return 1 if any(a.error or not Path(a.mesh).is_file() for a in assets) else 0
-
-
 def record_line(rec: dict, done: int, total: int) -> str:
     head = f"aobake batch: [{done}/{total}] {rec['status']} {rec['asset']}"
     if rec["status"] == "failed":
@@ -839,31 +778,3 @@ def summary_line(s: dict) -> str:
 
 def _threads(n) -> str:
     return f"{n} thread{'' if n == 1 else 's'}"
-
-
-class _Display:
-    """Progress on stderr: a bar on a terminal, else one line per asset; failures always."""
-
-    def __init__(self, total: int, quiet: bool):
-        import click
-
-        self.quiet = quiet
-        self.tty = sys.stderr.isatty() and not quiet
-        self.bar = None
-        if self.tty and total:
-            self.bar = click.progressbar(length=total, label="Baking", file=sys.stderr, show_pos=True,
-                                         item_show_func=lambda name: name)
-            self.bar.__enter__()
-
-    def __call__(self, rec: dict, done: int, total: int) -> None:
-        import click
-
-        if rec["status"] == "failed" or (not self.quiet and not self.tty):
-            click.echo(("\r\x1b[2K" if self.bar else "") + record_line(rec, done, total), err=True)
-        if self.bar is not None:
-            self.bar.update(1, rec["asset"])
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(None, None, None)
-            self.bar = None

@@ -38,11 +38,12 @@ from aobake.errors import SettingsError
 from aobake.options.config import (
     META_OPTIONS,
     ConfigError,
-    _as_cli,
-    _process,
-    _toml,
+    as_cli_value,
     key_of,
+    process_value,
+    toml_value,
 )
+from aobake.options.flags import BAKE_OPTIONS, bake_settings
 
 #: Keys of an asset entry that are not bake settings.
 ASSET_KEYS = ("mesh", "id", "stem")
@@ -94,13 +95,10 @@ class Resolver:
     """
 
     def __init__(self, ctx: click.Context | None = None, base: dict | None = None, top: dict | None = None):
-        from aobake.cli import bake as bake_command
-
         if ctx is None:
-            ctx = click.Context(bake_command, info_name="batch")
+            ctx = click.Context(click.Command("bake", params=BAKE_OPTIONS), info_name="batch")
         self.ctx = ctx
-        self.params = [p for p in bake_command.params
-                       if isinstance(p, click.Option) and p.expose_value and p.name not in NOT_IN_MANIFEST]
+        self.params = [p for p in BAKE_OPTIONS if p.expose_value and p.name not in NOT_IN_MANIFEST]
         self.by_key = {key_of(p): p for p in self.params}
         if base is None:
             base = {p.name: p.process_value(ctx, p.get_default(ctx)) for p in self.params}
@@ -136,8 +134,8 @@ class Resolver:
             if (base_dir is not None and isinstance(param.type, click.Path) and isinstance(value, str)
                     and value and not os.path.isabs(value)):
                 value = str(base_dir / value)
-            label = f"{where}: {key} = {_toml(value)}"
-            out[param.name] = _process(self.ctx, param, _as_cli(param, value, f"{where}: {key}"), label)
+            label = f"{where}: {key} = {toml_value(value)}"
+            out[param.name] = process_value(self.ctx, param, as_cli_value(param, value, f"{where}: {key}"), label)
         return out
 
     def _unknown(self, key, extra_keys) -> str:
@@ -153,8 +151,6 @@ class Resolver:
 
     def settings(self, *layers: dict):
         """The ``BakeSettings`` and output directory of base < layers... < top."""
-        from aobake.cli import bake_settings
-
         params = dict(self.base)
         for layer in layers:
             params.update(layer)
@@ -290,7 +286,7 @@ def _plan_manifest(doc: dict, label: str, base_dir: Path, resolver: Resolver) ->
         if isinstance(entry, str):
             entry = {"mesh": entry}
         if not isinstance(entry, dict):
-            shown = _toml(entry) if isinstance(entry, (int, float, list)) else type(entry).__name__
+            shown = toml_value(entry) if isinstance(entry, (int, float, list)) else type(entry).__name__
             raise ManifestError(f"{label}: assets[{i}]: must be a table with a mesh, or a mesh path, not {shown}")
         for a in _plan_entry(i, entry, label, base_dir, default_params, resolver):
             a = dataclasses.replace(a, index=len(assets))
@@ -327,7 +323,7 @@ def _plan_entry(i: int, entry: dict, label: str, base_dir: Path, default_params:
             return broken(f"{where}: {key}: must be a non-empty string")
     stem = entry.get("stem")
     if stem is not None and (os.sep in stem or "/" in stem or stem in (".", "..")):
-        return broken(f"{where}: stem = {_toml(stem)}: a file-name stem without directories; use out-dir for those")
+        return broken(f"{where}: stem = {toml_value(stem)}: a file-name stem without directories; use out-dir for those")
     try:
         params = resolver.convert(entry, where, base_dir, extra_keys=ASSET_KEYS)
         settings, out_dir = resolver.settings(default_params, params)
@@ -338,11 +334,11 @@ def _plan_entry(i: int, entry: dict, label: str, base_dir: Path, default_params:
     pattern = mesh if os.path.isabs(mesh) else str(base_dir / mesh)
     if _glob.has_magic(mesh):
         if given_name is not None or stem is not None:
-            return broken(f"{where}: id and stem name one asset, but mesh = {_toml(mesh)} is a glob; "
+            return broken(f"{where}: id and stem name one asset, but mesh = {toml_value(mesh)} is a glob; "
                           "list the asset on its own to name it")
         matches = expand_glob(pattern)
         if not matches:
-            return broken(f"{where}: mesh = {_toml(mesh)} matches no mesh file ({', '.join(MESH_SUFFIXES)})")
+            return broken(f"{where}: mesh = {toml_value(mesh)} matches no mesh file ({', '.join(MESH_SUFFIXES)})")
         return [Asset(index=i, name=_display(m, base_dir), mesh=str(m), stem=m.stem,
                       out_dir=str(_out_dir(out_dir, m, rel)), settings=settings) for m, rel in matches]
     path = Path(pattern)

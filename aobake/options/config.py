@@ -171,13 +171,13 @@ def apply(ctx: click.Context) -> None:
         var = env_name(param)
         text = os.environ.get(var)
         if text:
-            ctx.params[name] = _process(ctx, param, text, f"{var}={text}")
+            ctx.params[name] = process_value(ctx, param, text, f"{var}={text}")
             ctx.set_parameter_source(name, ParameterSource.ENVIRONMENT)
             sources[name] = (f"env {var}", text)
         elif name in table:
             key, value = table[name]
-            ctx.params[name] = _process(ctx, param, _as_cli(param, value, f"{path}: {key}"),
-                                        f"{path}: {key} = {_toml(value)}")
+            ctx.params[name] = process_value(ctx, param, as_cli_value(param, value, f"{path}: {key}"),
+                                        f"{path}: {key} = {toml_value(value)}")
             ctx.set_parameter_source(name, ParameterSource.DEFAULT_MAP)
             sources[name] = (f"config {path}", value)
         else:
@@ -185,7 +185,7 @@ def apply(ctx: click.Context) -> None:
     state["sources"] = sources
 
 
-def _process(ctx: click.Context, param: click.Parameter, value, where: str):
+def process_value(ctx: click.Context, param: click.Parameter, value, where: str):
     try:
         return param.process_value(ctx, value)
     except click.UsageError as exc:  # BadParameter included
@@ -239,7 +239,7 @@ def load_config(path: str | os.PathLike, params: list[click.Option]) -> dict[str
     return out
 
 
-def _as_cli(param: click.Parameter, value, where: str):
+def as_cli_value(param: click.Parameter, value, where: str):
     """A TOML value as the text one would type after the flag (so it gets the flag's exact
     validation: ``res = 10.5`` is refused, not truncated); a list is a comma list, or several
     values for an option that takes several."""
@@ -258,7 +258,7 @@ def _scalar(value, where: str) -> str:
     if isinstance(value, (int, str)):
         return str(value)
     if isinstance(value, (list, dict)):
-        raise ConfigError(f"{where}: expected a value or a list of values, got {_toml(value)}")
+        raise ConfigError(f"{where}: expected a value or a list of values, got {toml_value(value)}")
     return value.isoformat()  # TOML dates and times
 
 
@@ -304,17 +304,17 @@ def _toml_of(ctx, param, value, raw) -> str | None:
             return None
         items = value if isinstance(value, (list, tuple)) else [value]
         paths = [os.path.abspath(os.fspath(v)) for v in items]
-        return _toml(paths if isinstance(value, (list, tuple)) else paths[0])
+        return toml_value(paths if isinstance(value, (list, tuple)) else paths[0])
     for candidate in (_natural(value), _natural(raw)):
         if candidate is None:
             continue
         try:
-            again = param.process_value(ctx, _as_cli(param, candidate, ""))
+            again = param.process_value(ctx, as_cli_value(param, candidate, ""))
         except (click.UsageError, ConfigError):
             continue
         if again == value:
-            return _toml(candidate)
-    return None if value is None else _toml(str(value))
+            return toml_value(candidate)
+    return None if value is None else toml_value(str(value))
 
 
 def _natural(value):
@@ -328,7 +328,7 @@ def _natural(value):
     return None
 
 
-def _toml(value) -> str:
+def toml_value(value) -> str:
     """A TOML literal (bool, int, float, str, list of those)."""
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -343,10 +343,10 @@ def _toml(value) -> str:
     if isinstance(value, str):
         return '"' + "".join(_escape(c) for c in value) + '"'
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
-    return _toml(str(value))
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
+    return toml_value(str(value))
 
 
 def _escape(c: str) -> str:

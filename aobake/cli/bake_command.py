@@ -1,0 +1,59 @@
+"""``aobake MESH [OPTIONS]``: the bake command, a thin parser over ``aobake.bake()``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from aobake.cli.exits import fail, terminate_as_interrupt
+from aobake.cli.group import main
+from aobake.errors import AobakeError
+from aobake.files import check_writable_dir
+from aobake.options.config import ConfigCommand
+from aobake.options.flags import BAKE_OPTIONS, bake_settings
+
+MESH = click.Argument(["mesh"], required=False, metavar="MESH", type=click.Path(dir_okay=True, path_type=Path))
+
+
+@main.command(cls=ConfigCommand, context_settings={"show_default": True}, params=[MESH, *BAKE_OPTIONS])
+def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, ground_height, cage_distance, out_dir,
+         quiet, **options):
+    """Bake MESH (OBJ, glTF/GLB, PLY, STL, OFF) into <stem>_ao.exr and <stem>_bent.exr.
+
+    Bent normals are in MikkTSpace tangent space by default (--bent-space object for object
+    space).
+
+    Also writes <stem>_bake.json (counts, timings, estimated error) and, when the mesh is
+    unwrapped, <stem>_unwrapped.obj (or .glb) whose UVs the maps follow.
+    """
+    try:
+        settings = bake_settings(max_distance=max_distance, target_error=target_error, target_rmse=target_rmse,
+                                 fmt=fmt, ground=ground, ground_height=ground_height, cage_distance=cage_distance,
+                                 **options)
+        target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
+        with terminate_as_interrupt():
+            result = run_bake(mesh, settings, quiet)
+            result.save(target)
+    except AobakeError as exc:
+        fail(exc)
+    if not quiet:
+        from aobake.core.report import summary
+
+        click.echo(summary(result.report), err=True)
+
+
+def run_bake(mesh, settings, quiet):
+    """``pipeline.bake`` with a progress bar on a terminal."""
+    from aobake.pipeline.bake import bake
+
+    show_bar = not quiet and sys.stderr.isatty()
+    if not show_bar:
+        return bake(mesh, settings)
+    with click.progressbar(length=1, label="Tracing", file=sys.stderr) as bar:
+        def progress(done, total):
+            bar.length = total
+            bar.update(done - bar.pos)
+
+        return bake(mesh, settings, progress=progress)

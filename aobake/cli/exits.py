@@ -1,0 +1,50 @@
+"""How the commands end: one line and exit status 1 for bad input, 130/143 when interrupted.
+
+Outputs are written to temporary names and renamed (``files.atomic_path``), so an
+interrupted command leaves no partial file; these helpers only turn the signal into the
+right exit status after every cleanup handler has run.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+import click
+
+from aobake.errors import AobakeError
+
+
+def fail(exc: AobakeError):
+    """Report a library error in one line on stderr and exit with its status (1)."""
+    click.echo(f"Error: {exc}", err=True)
+    sys.exit(exc.exit_code)
+
+
+class terminate_as_interrupt:
+    """Turn SIGTERM into an exit with status 143 that still runs every cleanup handler."""
+
+    def __enter__(self):
+        def handler(signum, frame):
+            raise _Terminated()
+
+        try:
+            self._old = signal.signal(signal.SIGTERM, handler)
+        except ValueError:  # not the main thread (embedded use): leave signals alone
+            self._old = None
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+        if exc_type is _Terminated:
+            click.echo("aobake: terminated; no partial output was left", err=True)
+            sys.exit(143)
+        if exc_type is KeyboardInterrupt:
+            click.echo("aobake: interrupted; no partial output was left", err=True)
+            sys.exit(130)
+        return False
+
+
+class _Terminated(BaseException):
+    pass

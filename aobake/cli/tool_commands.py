@@ -1,0 +1,250 @@
+"""The tool commands beside the bake: ``convergence``, ``compose-normals``, ``light``, ``preview``."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import click
+
+from aobake.cli.exits import fail, terminate_as_interrupt
+from aobake.cli.group import main
+from aobake.errors import AobakeError
+from aobake.files import check_writable_dir
+from aobake.options.flags import parse_ground, parse_padding
+from aobake.settings import BakeSettings
+
+
+def _sample_list(ctx, param, value: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        counts = ()
+    if not counts or min(counts) < 1:
+        raise click.BadParameter(f"{value!r}: give a comma list of positive sample counts, e.g. 4,16,64,256")
+    return counts
+
+
+@main.command(context_settings={"show_default": True})
+@click.argument("mesh", type=click.Path(dir_okay=True, path_type=Path))
+@click.option("--res", type=click.IntRange(1, 16384), default=256, help="Texture width and height in texels.")
+@click.option("--samples", default="4,8,16,32,64,128,256,512,1024", callback=_sample_list,
+              help="Comma list of samples per texel to bake.")
+@click.option("--reference-samples", type=click.IntRange(min=1), default=None,
+              help="Samples per texel of the reference bake.  [default: 4 x the largest count]", show_default=False)
+@click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Ignore occluders farther than this, in scene units.  [default: unlimited]", show_default=False)
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
+@click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores.")
+@click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where to write the CSV, JSON and plot.  [default: beside the mesh]", show_default=False)
+@click.option("--plot/--no-plot", default=True, help="Write the log-log PNG plot (needs aobake[plot]).")
+def convergence(mesh: Path, res, samples, reference_samples, max_distance, seed, threads, unwrap, out_dir, plot):
+    """Bake MESH at increasing sample counts and report error against time.
+
+    Prints samples, wall seconds, rays, measured RMSE against a high-sample reference,
+    reported (estimated) RMSE and the 95th-percentile texel error; writes the same as
+    <stem>_convergence.csv and .json, and a log-log plot <stem>_convergence.png.
+    """
+    from aobake.pipeline.convergence import convergence as run
+    from aobake.pipeline.convergence import table, write_outputs
+
+    try:
+        settings = BakeSettings(res=res, max_distance=math.inf if max_distance is None else max_distance,
+                                seed=seed, threads=threads, unwrap=unwrap)
+        target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
+        if plot:
+            _require_matplotlib()
+        with terminate_as_interrupt():
+            report = run(mesh, samples, reference_samples=reference_samples, settings=settings,
+                         progress=lambda msg: click.echo(f"aobake convergence: {msg}", err=True))
+            paths = write_outputs(report, target, Path(mesh).stem, plot=plot)
+    except AobakeError as exc:
+        fail(exc)
+    click.echo(table(report))
+    for path in paths.values():
+        click.echo(f"wrote {path}", err=True)
+
+
+@main.command("compose-normals", context_settings={"show_default": True})
+@click.argument("base", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("detail", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--tiling", type=click.FloatRange(min=0, min_open=True), default=1.0, help="UV repeat of DETAIL over BASE.")
+@click.option("--method", type=click.Choice(["basis", "rnm"]), default="basis",
+              help="Re-orthonormalised second perturbation, or reoriented normal mapping.")
+@click.option("--convention", type=click.Choice(["opengl", "directx"]), default="opengl", help="Green channel of all maps.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Combined map: .png (16-bit) or .exr.")
+def compose_normals(base: Path, detail: Path, tiling, method, convention, output: Path):
+    """Combine a BASE and a tiled DETAIL tangent-space normal map into one map."""
+    import numpy as np
+
+    from aobake.core.normalmap import compose_normal_maps
+    from aobake.formats.images import read_normal_image
+
+    try:
+        if output.suffix.lower() not in (".png", ".exr"):
+            raise click.UsageError(f"{output}: the output must be .png or .exr")
+        check_writable_dir(output.parent if str(output.parent) else Path("."))
+        b, b_signed = read_normal_image(base)
+        d, d_signed = read_normal_image(detail)
+        # compose_normal_maps works on [0, 1] encodings.
+        b = b * 0.5 + 0.5 if b_signed else b
+        d = d * 0.5 + 0.5 if d_signed else d
+        out = compose_normal_maps(b, d, tiling, method, convention)
+        if output.suffix.lower() == ".png":
+            from aobake.formats.png import write_png
+
+            write_png(output, out, bits=16)
+        else:
+            from aobake.formats.exr import write_exr
+
+            write_exr(output, {"RGB": np.asarray(out, np.float32) * 2 - 1}, {"aobake:method": method}, half=False)
+    except AobakeError as exc:
+        fail(exc)
+    click.echo(f"wrote {output}", err=True)
+
+
+def _parsed(parse_name):
+    """A click callback running ``aobake.preview.<parse_name>`` (imported only when used)."""
+    def callback(ctx, param, value):
+        from aobake.lighting import preview
+
+        try:
+            return getattr(preview, parse_name)(value)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc)) from None
+
+    return callback
+
+
+def _lighting_options(res_default: int):
+    """The options ``light`` and ``preview`` share: environment, maps, and the bake of them."""
+    options = [
+        click.argument("mesh", type=click.Path(dir_okay=True, path_type=Path)),
+        click.option("--env", "env_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
+                     help="Equirectangular environment map of linear radiance: .exr or Radiance .hdr "
+                          "(row 0 = zenith, image centre = -Z for --up y, +Y for --up z)."),
+        click.option("--up", type=click.Choice(["y", "z"]), default="y",
+                     help="The mesh's up axis: the environment's zenith (and the ground plane's normal)."),
+        click.option("--rotate", type=float, default=0.0, metavar="DEG",
+                     help="Turn the environment about the up axis (counter-clockwise seen from above)."),
+        click.option("--ao", "ao_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                     help="AO map of an earlier bake of MESH (with --bent); else AO and bent normals are baked now.",
+                     show_default=False),
+        click.option("--bent", "bent_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                     help="Bent-normal map of that bake (its header gives tangent/object space).", show_default=False),
+        click.option("--res", type=click.IntRange(1, 16384), default=res_default, help="Bake: texture size in texels."),
+        click.option("--samples", type=click.IntRange(min=1), default=64, help="Bake: rays per texel."),
+        click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None, show_default=False,
+                     help="Bake: ignore occluders farther than this, in scene units.  [default: unlimited]"),
+        click.option("--ground-plane", "ground", is_flag=False, flag_value="auto", default=None, metavar="[HEIGHT]",
+                     callback=parse_ground, show_default=False,
+                     help="Bake: an infinite ground plane along --up at HEIGHT (default: the mesh's lowest point)."),
+        click.option("--ignore-backfaces", is_flag=True, help="Bake: hits on the back of a face do not occlude."),
+        click.option("--unwrap", is_flag=True, help="Bake: unwrap with xatlas even if the mesh has UVs."),
+        click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling."),
+        click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores."),
+    ]
+
+    def decorate(f):
+        for option in reversed(options):
+            f = option(f)
+        return f
+
+    return decorate
+
+
+def _lighting_inputs(mesh, env_path, up, rotate, ao_path, bent_path, ground, **bake_options):
+    """(environment, settings) for ``light`` and ``preview``; raises AobakeError/UsageError."""
+    from aobake.lighting.envlight import read_env
+
+    if (ao_path is None) != (bent_path is None):
+        raise click.UsageError("--ao and --bent: give both maps of an earlier bake, or neither to bake them now")
+    max_distance = bake_options.pop("max_distance")
+    settings = BakeSettings(max_distance=math.inf if max_distance is None else max_distance, up=up,
+                            ground_plane=ground is not None, ground_height=None if ground in (None, "auto") else ground,
+                            **bake_options)
+    return read_env(env_path, up=up, rotate=rotate), settings
+
+
+@main.command(context_settings={"show_default": True})
+@_lighting_options(res_default=1024)
+@click.option("--padding", default="8", callback=parse_padding, help="Texels of padding around charts, or 'full'.")
+@click.option("--reference/--no-reference", default=True,
+              help="Also trace the lighting by rays (the ground truth) and report the approximation's error.")
+@click.option("--reference-samples", type=click.IntRange(min=1), default=256, help="Rays per texel of the reference.")
+@click.option("--float32", is_flag=True, help="Write full-float EXRs instead of half floats.")
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None, show_default=False,
+              help="Where to write the outputs.  [default: beside the mesh]")
+@click.option("-q", "--quiet", is_flag=True, help="No summary.")
+def light(mesh: Path, env_path, up, rotate, ao_path, bent_path, ground, reference, reference_samples, out_dir, quiet,
+          **bake_options):
+    """Bake diffuse environment lighting per texel: <stem>_light.exr = A x E(bent) / pi.
+
+    The radiance leaving a white Lambertian surface (environment units), with E the order-2
+    spherical-harmonics irradiance of ENV at the bent normal and A the accessibility. With
+    --reference (default) also <stem>_light_reference.exr, traced by rays (visibility x
+    environment, cosine-weighted), <stem>_light_error.exr (approximation - reference) and the
+    error's RMSE and 95th percentile in <stem>_light.json.
+    """
+    try:
+        env, settings = _lighting_inputs(mesh, env_path, up, rotate, ao_path, bent_path, ground, **bake_options)
+        target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
+        from aobake.lighting.light import bake_light, summary
+
+        with terminate_as_interrupt():
+            result = bake_light(mesh, env, settings, ao=ao_path, bent=bent_path, reference=reference,
+                                reference_samples=reference_samples)
+            paths = result.save(target, stem=mesh.stem)
+    except AobakeError as exc:
+        fail(exc)
+    if not quiet:
+        click.echo(summary(result.report), err=True)
+        for path in paths.values():
+            click.echo(f"wrote {path}", err=True)
+
+
+@main.command(context_settings={"show_default": True})
+@_lighting_options(res_default=512)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True, help="The PNG to write.")
+@click.option("--view", default="30,20", callback=_parsed("parse_view"), metavar="AZ,EL",
+              help="Camera azimuth and elevation in degrees about the up axis (0,0 looks from +Z for --up y, "
+                   "from -Y for --up z); the camera frames the mesh's bounding sphere.")
+@click.option("--size", default="512x512", callback=_parsed("parse_size"), metavar="WxH",
+              help="Size of each of the three panels in pixels (the PNG is 3W x H).")
+@click.option("--background", default="transparent", callback=_parsed("parse_background"),
+              help="'transparent', '#rrggbb' or R,G,B in 0..1.")
+@click.option("--supersample", type=click.IntRange(1, 8), default=2, help="Rays per pixel along each side.")
+def preview(mesh: Path, env_path, up, rotate, ao_path, bent_path, ground, output: Path, view, size, background,
+            supersample, **bake_options):
+    """Render MESH side by side with a constant ambient, with AO, and with bent-normal
+    environment lighting (A x E(bent) / pi) into one PNG."""
+    try:
+        if output.suffix.lower() != ".png":
+            raise click.UsageError(f"{output}: the preview is written as .png")
+        check_writable_dir(output.parent if str(output.parent) else Path("."))
+        env, settings = _lighting_inputs(mesh, env_path, up, rotate, ao_path, bent_path, ground, **bake_options)
+        from aobake._version import __version__
+        from aobake.lighting.light import bake_maps, read_maps
+        from aobake.lighting.preview import render
+
+        with terminate_as_interrupt():
+            maps = bake_maps(mesh, settings) if ao_path is None else read_maps(mesh, ao_path, bent_path)
+            image = render(maps, env, view=view, size=size, supersample=supersample, background=background, up=up)
+            image.save(output, text={"aobake:version": __version__, "aobake:view": f"{view[0]:g},{view[1]:g}",
+                                     "aobake:panels": "constant ambient, AO, A*E(bent)/pi"})
+    except AobakeError as exc:
+        fail(exc)
+    click.echo(f"wrote {output}", err=True)
+
+
+def _require_matplotlib():
+    # Checked before the bake: a missing plot library should not cost a whole bake.
+    import importlib.util
+
+    from aobake.errors import OutputError
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise OutputError("the convergence plot needs matplotlib: pip install 'aobake[plot]', or pass --no-plot")

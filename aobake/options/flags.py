@@ -1,0 +1,202 @@
+"""The bake options, declared once.
+
+Every bake option is a click parameter here, with its type, default and help: the ``aobake``
+bake command and ``aobake batch`` take them as flags, ``options/config.py`` reads the same
+parameters from TOML files and ``AOBAKE_*`` variables, and batch manifests through
+``batch/manifest.py``. ``bake_settings`` turns their converted values into ``BakeSettings``;
+an option not named as its settings field is translated there, in one place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import click
+
+from aobake.options.config import remember
+from aobake.settings import MAP_NAMES, BakeSettings
+
+
+def parse_maps(ctx, param, value: str) -> tuple[str, ...]:
+    names = tuple(v.strip() for v in value.split(",") if v.strip())
+    bad = [n for n in names if n not in MAP_NAMES]
+    if bad or not names:
+        raise click.BadParameter(f"{', '.join(bad) or 'nothing'} is not a map; choose a comma list of {', '.join(MAP_NAMES)}")
+    return names
+
+
+def parse_ground(ctx, param, value):
+    """``--ground-plane`` alone -> "auto" (the lowest point); with a value -> that height."""
+    if value is None or str(value).lower() in ("auto", "true"):
+        return None if value is None else "auto"
+    if str(value).lower() == "false":
+        return None
+    try:
+        height = float(value)
+    except ValueError:
+        height = math.nan
+    if not math.isfinite(height):
+        raise click.BadParameter(f"{value!r}: give a height in scene units, e.g. --ground-plane 0 "
+                                 "(negative: --ground-height -0.5)")
+    return height
+
+
+def parse_cage_distance(ctx, param, value):
+    """``FRONT`` or ``FRONT,REAR`` in scene units -> (front, rear)."""
+    if value is None:
+        return None
+    try:
+        parts = [float(v) for v in str(value).split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or not all(math.isfinite(v) and v >= 0 for v in parts):
+        raise click.BadParameter(f"{value!r}: give FRONT or FRONT,REAR, distances >= 0 in scene units, e.g. 0.05,0.02")
+    return parts[0], parts[-1]
+
+
+def parse_padding(ctx, param, value: str) -> int | None:
+    if value == "full":
+        return None
+    try:
+        n = int(value)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise click.BadParameter(f"{value!r}: give a number of texels (0 or more) or 'full'")
+    return n
+
+
+@click.command()
+@click.option("--config", type=click.Path(path_type=Path), metavar="FILE", default=None, expose_value=False,
+              callback=remember, show_default=False,
+              help="TOML file of option values (keys = long flag names); flags and AOBAKE_* variables "
+                   "override it.  [default: $AOBAKE_CONFIG]")
+@click.option("--print-config", is_flag=True, expose_value=False, callback=remember,
+              help="Print the effective settings as TOML, with where each came from, and exit.")
+@click.option("--res", type=click.IntRange(1, 16384), default=2048, help="Texture width and height in texels.")
+@click.option("--samples", type=click.IntRange(min=1), default=64, help="Rays per texel.")
+@click.option("--maps", default="ao,bent", callback=parse_maps, help=f"Maps to compute and write: a comma list of {', '.join(MAP_NAMES)}.")
+@click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Ignore occluders farther than this, in scene units.  [default: unlimited]", show_default=False)
+@click.option("--target-error", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=None,
+              help="Adaptive: give each texel rays until its AO standard error is below this (e.g. 0.01); "
+                   "--samples is then ignored.", show_default=False)
+@click.option("--target-rmse", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=None,
+              help="Adaptive: share rays among texels to reach this AO map RMSE with the fewest rays.",
+              show_default=False)
+@click.option("--max-samples", type=click.IntRange(min=1), default=1024, help="Adaptive: most rays per texel.")
+@click.option("--sampler", type=click.Choice(["sobol", "random"]), default="sobol",
+              help="Scrambled Sobol' points, or independent random points (for comparisons).")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
+@click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
+@click.option("--padding", default="8", callback=parse_padding, help="Texels of padding around charts, or 'full' to fill the background.")
+@click.option("--bent-space", type=click.Choice(["tangent", "object"]), default="tangent",
+              help="Bent normals in MikkTSpace tangent space (X = +u, Y = bitangent, Z = normal) or object space.")
+@click.option("--normal-convention", type=click.Choice(["opengl", "directx"]), default="opengl",
+              help="Green channel of tangent-space outputs: OpenGL Y+ or DirectX Y-.")
+@click.option("--bent-cone", is_flag=True, help="Also store the bent cone aperture (sin^2 a = AO) as alpha / (pi/2).")
+@click.option("--normal-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Tangent-space normal map (PNG, EXR, TGA) tilting each texel's hemisphere.")
+@click.option("--normal-map-convention", type=click.Choice(["opengl", "directx"]), default="opengl",
+              help="Green channel of the input normal maps.")
+@click.option("--detail-normal-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="A second, tiled normal map applied on top of --normal-map.")
+@click.option("--detail-tiling", type=click.FloatRange(min=0, min_open=True), default=1.0, help="UV repeat of the detail map.")
+@click.option("--detail-blend", type=click.Choice(["basis", "rnm"]), default="basis",
+              help="Re-orthonormalised second perturbation, or reoriented normal mapping.")
+@click.option("--format", "fmt", type=click.Choice(["exr", "png16", "png8"]), default="exr",
+              help="Map file format; PNGs are linear, vectors encoded n*0.5+0.5.")
+@click.option("--pack", type=click.Choice(["gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask"]), default=None,
+              help="Also write AO packed into the channel layout an engine expects.", show_default=False)
+@click.option("--roughness-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Roughness to merge into --pack (else 1.0).", show_default=False)
+@click.option("--metallic-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Metallic to merge into --pack (else 0.0).", show_default=False)
+@click.option("--gltf", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write this GLB: the mesh, its UVs and the AO bound as occlusionTexture.", show_default=False)
+@click.option("--float32", is_flag=True, help="Write full-float EXRs instead of half floats.")
+@click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
+@click.option("--supersample", type=click.Choice(["1", "4", "16"]), default="1", callback=lambda c, p, v: int(v),
+              help="Surface points per texel (a 2x2 or 4x4 sub-grid), sharing the texel's rays: smooths "
+                   "fine UV detail and chart silhouettes.")
+@click.option("--ignore-backfaces", is_flag=True,
+              help="Hits on the back of a face do not occlude (floating geometry, open shells).")
+@click.option("--ground-plane", "ground", is_flag=False, flag_value="auto", default=None, metavar="[HEIGHT]",
+              callback=parse_ground,
+              help="Add an infinite ground plane under the mesh along --up, at HEIGHT (scene units; "
+                   "default: the mesh's lowest point).", show_default=False)
+@click.option("--ground-height", type=float, default=None, metavar="HEIGHT", show_default=False,
+              help="The ground plane at this height, negative ones too (implies --ground-plane).")
+@click.option("--up", type=click.Choice(["y", "z"]), default="y", help="Up axis of the ground plane (glTF: y).")
+@click.option("--falloff", type=click.Choice(["none", "linear", "smooth"]), default="none",
+              help="How occlusion fades with hit distance out to --max-distance (which it needs).")
+@click.option("--self-occlusion", type=click.Choice(["all", "same-part"]), default="all",
+              help="Whether every part of the file occludes the others, or each part only itself.")
+@click.option("--spread-angle", type=click.FloatRange(0, 180, min_open=True), default=180.0, metavar="DEG",
+              help="Apex angle of the cone of rays around the normal; 180 = the whole hemisphere.")
+@click.option("--high", type=click.Path(dir_okay=False, path_type=Path), default=None, show_default=False,
+              help="High-to-low: bake this high-poly mesh's AO and bent normals into MESH's UVs.")
+@click.option("--cage-distance", "cage_distance", default=None, metavar="FRONT[,REAR]", callback=parse_cage_distance,
+              show_default=False,
+              help="High-to-low: look for the high surface this far in front of / behind MESH (scene "
+                   "units).  [default: 2% of MESH's bounding-box diagonal; REAR = FRONT]")
+@click.option("--cage", type=click.Path(dir_okay=False, path_type=Path), default=None, show_default=False,
+              help="High-to-low: cast the rays from this cage (MESH with moved vertices) towards MESH.")
+@click.option("--match-names", is_flag=True, help="High-to-low: X_low parts project only onto X_high parts.")
+@click.option("--per-vertex", is_flag=True,
+              help="Bake per vertex instead (no UVs needed): <stem>_vertex.ply and .glb with AO as vertex "
+                   "colour plus ao/bent attributes.")
+@click.option("--vertex-fit", type=click.Choice(["least-squares", "area"]), default="least-squares",
+              help="Per-vertex: least-squares fit to surface samples (Kavan et al. 2011) or area-weighted mean.")
+@click.option("--bounces", type=click.IntRange(0, 1), default=0,
+              help="1: also bake one bounce of light off the occluders (<stem>_indirect.exr; AO + indirect = total).")
+@click.option("--albedo", type=click.FloatRange(0, 1), default=0.8, help="Reflectance of the occluders for --bounces.")
+@click.option("--albedo-map", type=click.Path(dir_okay=False), default=None, show_default=False,
+              help="Reflectance texture in the occluders' UVs (e.g. the base-colour map) for --bounces, or "
+                   "'material' for the mesh file's own base colour (glTF baseColor, OBJ map_Kd/Kd).")
+@click.option("--method", type=click.Choice(["rays", "disks"]), default="rays",
+              help="rays: Embree, Monte Carlo. disks: Bunnell's disk-based AO (no rays, no noise, a model error; "
+                   "docs/methods.md).")
+@click.option("--disk-passes", type=click.IntRange(1, 16), default=2,
+              help="Disks: shadowing passes; each weights the shadow casters by their accessibility from the last.")
+@click.option("--disk-threshold", type=click.FloatRange(min=0, min_open=True), default=16.0,
+              help="Disks: a tree node stands in for its disks beyond distance^2 = this x its area.")
+@click.option("--name", default=None, metavar="TEMPLATE", show_default=False,
+              help="Output file names from {stem}, {map}, {udim}, {ext}.  [default: {stem}_{map}.{ext}, "
+                   "or {stem}_{map}.{udim}.{ext} when the UVs span several UDIM tiles]")
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where to write the outputs.  [default: beside the mesh]", show_default=False)
+@click.option("-q", "--quiet", is_flag=True, help="No summary and no progress bar.")
+def _declared(**options):
+    """Holds the declarations above; never run."""
+
+
+#: Every bake option in ``--help`` order (``--config`` and ``--print-config`` first,
+#: ``--out-dir`` and ``--quiet`` last): the parameters of the bake and batch commands.
+BAKE_OPTIONS: list[click.Option] = list(_declared.params)
+
+#: Options that are about the run, not the bake: no manifest entry or asset holds them.
+RUN_OPTIONS = ("config", "print_config", "quiet")
+
+
+def path_fields() -> tuple[str, ...]:
+    """Settings fields whose bake option is a path (``--normal-map``, ``--high``...)."""
+    fields = {f.name for f in dataclasses.fields(BakeSettings)}
+    return tuple(p.name for p in BAKE_OPTIONS if isinstance(p.type, click.Path) and p.name in fields)
+
+
+def bake_settings(*, max_distance, target_error, target_rmse, fmt, ground, ground_height, cage_distance, **options):
+    """The ``BakeSettings`` of the bake command's converted parameters (all but mesh, out_dir
+    and quiet). ``bake`` and every asset of ``batch`` build their settings here, so an option
+    whose parameter is not named as its BakeSettings field is translated in this one place."""
+    if target_error is not None and target_rmse is not None:
+        raise click.UsageError("--target-error and --target-rmse: choose one")
+    # Every other option is named as its BakeSettings field.
+    return BakeSettings(max_distance=math.inf if max_distance is None else max_distance,
+                        target_error=target_error, target_rmse=target_rmse, format=fmt,
+                        ground_plane=ground is not None or ground_height is not None,
+                        ground_height=ground_height if ground in (None, "auto") else ground,
+                        cage_front=cage_distance[0] if cage_distance else None,
+                        cage_rear=cage_distance[1] if cage_distance else None, **options)
