@@ -13,6 +13,7 @@ import os
 from dataclasses import dataclass
 
 from aobake.errors import SettingsError
+from aobake.names import check_template
 
 #: Maps the bake can write. ``error`` is the per-texel standard error of the AO.
 MAP_NAMES = ("ao", "bent", "error", "indirect")
@@ -57,7 +58,7 @@ class BakeSettings:
         estimated (see docs/accuracy.md). Clamped to ``samples``.
     target_error : float or None
         Adaptive sampling: give each texel rays until the standard error of its AO is
-        expected below this (see ``adaptive.py``); ``samples`` is then ignored.
+        expected below this (see ``methods/rays/adaptive.py``); ``samples`` is then ignored.
     target_rmse : float or None
         Adaptive sampling to a map-level target: share rays among texels so that the AO
         map's expected RMSE reaches this with the fewest rays (``adaptive.plan_rmse``).
@@ -111,7 +112,7 @@ class BakeSettings:
         into, cosine-weighted; 180 = the hemisphere.
     high : str or None
         High-to-low: bake the AO and bent normal of this high-poly mesh's surface, found
-        along the (low) mesh's normals, into the low mesh's UVs (``project.py``).
+        along the (low) mesh's normals, into the low mesh's UVs (``core/project.py``).
     cage : str or None
         High-to-low: a cage mesh (the low mesh with moved vertices) the rays start from.
     cage_front, cage_rear : float or None
@@ -123,7 +124,7 @@ class BakeSettings:
     per_vertex : bool
         Bake per vertex instead of per texel (no UVs needed): AO and bent normal (object
         space) fitted to every vertex from surface samples, written as ``{stem}_vertex.ply``
-        and ``{stem}_vertex.glb`` (``pervertex.py``).
+        and ``{stem}_vertex.glb`` (``methods/rays/pervertex.py``).
     vertex_fit : str
         ``"least-squares"`` (Kavan et al. 2011: the per-triangle linear field closest to the
         samples) or ``"area"`` (area-weighted average of the samples around each vertex).
@@ -138,7 +139,7 @@ class BakeSettings:
         colour textures and factors, per part (``load.material_albedo``).
     method : str
         ``"rays"`` (Embree, the default) or ``"disks"``: Bunnell's disk-based AO (GPU Gems 2,
-        ch. 14; ``disks.py``), no rays, no sampling noise, a model error instead
+        ch. 14; ``methods/disks.py``), no rays, no sampling noise, a model error instead
         (docs/methods.md). Disks support ao, bent and the bounce (with ``albedo``), not the
         ray-only options (refused here, with the reason).
     disk_passes : int
@@ -148,7 +149,7 @@ class BakeSettings:
         Disks: a tree node stands in for its disks when distance^2 > this x its area.
     name : str or None
         Output file name template with ``{stem}``, ``{map}``, ``{udim}`` and ``{ext}``
-        (``udim.py``); default ``{stem}_{map}.{ext}``, or ``{stem}_{map}.{udim}.{ext}`` when
+        (``mesh/udim.py``); default ``{stem}_{map}.{ext}``, or ``{stem}_{map}.{udim}.{ext}`` when
         the UVs span several UDIM tiles.
     """
 
@@ -203,97 +204,83 @@ class BakeSettings:
     name: str | None = None
 
     def __post_init__(self) -> None:
-        for name in ("res", "samples", "seed", "threads", "replicates", "max_samples", "padding", "supersample",
-                     "bounces"):
+        self._check_numbers()
+        self._check_names()
+        self._check_maps()
+        self._check_combinations()
+
+    def _check_numbers(self) -> None:
+        """Each number on its own: integers in range, reals in their domain, stored as int/float."""
+        for name, lo, hi in (("res", 1, 16384), ("samples", 1, 1 << 20), ("seed", 0, (1 << 63) - 1),
+                             ("threads", 0, 1024), ("replicates", 1, 64), ("padding", 0, 1 << 16),
+                             ("max_samples", 1, 1 << 20), ("bounces", 0, 1), ("disk_passes", 1, 16)):
             value = getattr(self, name)
+            if value is None and name == "padding":  # None: pad the whole background
+                continue
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):
                 object.__setattr__(self, name, int(value))
-        _check_int("res", self.res, 1, 16384)
-        _check_int("samples", self.samples, 1, 1 << 20)
-        _check_int("seed", self.seed, 0, (1 << 63) - 1)
-        _check_int("threads", self.threads, 0, 1024)
-        _check_int("replicates", self.replicates, 1, 64)
-        if self.padding is not None:
-            _check_int("padding", self.padding, 0, 1 << 16)
+            _check_int(name, getattr(self, name), lo, hi)
+        if self.supersample not in SUPERSAMPLES:
+            raise SettingsError(f"supersample: must be 1, 4 or 16 points per texel, got {self.supersample!r}")
+        object.__setattr__(self, "supersample", int(self.supersample))
+        for name in ("target_error", "target_rmse"):
+            self._real(name, lambda e: 0 < e < 1, "a standard error between 0 and 1 (e.g. 0.01)", optional=True)
+        self._real("detail_tiling", lambda t: math.isfinite(t) and t > 0, "a positive number")
+        self._real("max_distance", lambda d: d > 0, "a positive number of scene units or inf")
+        self._real("spread_angle", lambda a: 0 < a <= 180, "a cone angle in degrees, more than 0 and at most 180")
+        if self._real("ground_height", math.isfinite, "a finite height in scene units", optional=True) is not None:
+            object.__setattr__(self, "ground_plane", True)
+        self._real("albedo", lambda a: 0 <= a <= 1, "a reflectance between 0 and 1")
+        self._real("disk_threshold", lambda t: math.isfinite(t) and t > 0, "a positive number (distance^2 / area)")
+        for name in ("cage_front", "cage_rear"):
+            self._real(name, lambda v: math.isfinite(v) and v >= 0, "a distance >= 0 in scene units", optional=True)
+        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex"):
+            object.__setattr__(self, name, bool(getattr(self, name)))
+
+    def _check_names(self) -> None:
+        """Choices among names, paths as strings, the output name template."""
+        for name, allowed in (("sampler", SAMPLERS), ("bent_space", BENT_SPACES), ("normal_convention", CONVENTIONS),
+                              ("normal_map_convention", CONVENTIONS), ("detail_blend", DETAIL_BLENDS),
+                              ("format", FORMATS), ("up", UP_AXES), ("falloff", FALLOFFS),
+                              ("self_occlusion", SELF_OCCLUSION), ("method", METHODS), ("vertex_fit", VERTEX_FITS)):
+            if getattr(self, name) not in allowed:
+                raise SettingsError(f"{name}: unknown {getattr(self, name)!r}; choose from {', '.join(allowed)}")
+        if self.pack is not None and self.pack not in PACK_TARGETS:
+            raise SettingsError(f"pack: unknown {self.pack!r}; choose from {', '.join(PACK_TARGETS)}")
+        for name in ("normal_map", "detail_normal_map", "roughness_map", "metallic_map", "gltf", "albedo_map",
+                     "high", "cage"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, os.fspath(value))
+        if self.name is not None:
+            check_template(str(self.name))
+
+    def _check_maps(self) -> None:
         maps = tuple(self.maps)
         if not maps:
             raise SettingsError(f"maps: choose at least one of {', '.join(MAP_NAMES)}")
         for name in maps:
             if name not in MAP_NAMES:
                 raise SettingsError(f"maps: unknown map {name!r}; choose from {', '.join(MAP_NAMES)}")
+        if self.bounces:
+            maps = (*maps, "indirect")  # the bounce is what was asked for: its map is written
+        elif "indirect" in maps:
+            raise SettingsError("maps: indirect needs bounces=1 (--bounces 1)")
         # Keep the canonical order so settings compare and serialise the same way.
         object.__setattr__(self, "maps", tuple(m for m in MAP_NAMES if m in maps))
-        for name in ("target_error", "target_rmse"):
-            e = getattr(self, name)
-            if e is None:
-                continue
-            if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 < e < 1:
-                raise SettingsError(f"{name}: must be a standard error between 0 and 1 (e.g. 0.01), got {e!r}")
-            object.__setattr__(self, name, float(e))
+
+    def _check_combinations(self) -> None:
+        """Options that need, or exclude, each other."""
         if self.target_error is not None and self.target_rmse is not None:
             raise SettingsError("target_error and target_rmse: choose one (per texel or for the whole map)")
-        _check_int("max_samples", self.max_samples, 1, 1 << 20)
-        for name, allowed in (("sampler", SAMPLERS), ("bent_space", BENT_SPACES), ("normal_convention", CONVENTIONS),
-                              ("normal_map_convention", CONVENTIONS), ("detail_blend", DETAIL_BLENDS),
-                              ("format", FORMATS), ("up", UP_AXES), ("falloff", FALLOFFS),
-                              ("self_occlusion", SELF_OCCLUSION)):
-            if getattr(self, name) not in allowed:
-                raise SettingsError(f"{name}: unknown {getattr(self, name)!r}; choose from {', '.join(allowed)}")
-        if self.pack is not None and self.pack not in PACK_TARGETS:
-            raise SettingsError(f"pack: unknown {self.pack!r}; choose from {', '.join(PACK_TARGETS)}")
-        t = self.detail_tiling
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not (math.isfinite(t) and t > 0):
-            raise SettingsError(f"detail_tiling: must be a positive number, got {t!r}")
-        object.__setattr__(self, "detail_tiling", float(t))
         if self.detail_normal_map is not None and self.normal_map is None:
             raise SettingsError("detail_normal_map: needs a base normal_map as well")
-        for name in ("normal_map", "detail_normal_map", "roughness_map", "metallic_map", "gltf"):
-            value = getattr(self, name)
-            if value is not None:
-                object.__setattr__(self, name, os.fspath(value))
-        d = self.max_distance
-        if not isinstance(d, (int, float)) or math.isnan(d) or d <= 0:
-            raise SettingsError(f"max_distance: must be a positive number of scene units or inf, got {d!r}")
-        object.__setattr__(self, "max_distance", float(d))
-        if self.supersample not in SUPERSAMPLES:
-            raise SettingsError(f"supersample: must be 1, 4 or 16 points per texel, got {self.supersample!r}")
         if self.falloff != "none" and math.isinf(self.max_distance):
             raise SettingsError(f"falloff: {self.falloff!r} fades occlusion out to max_distance; give a max_distance too")
-        a = self.spread_angle
-        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 < a <= 180:
-            raise SettingsError(f"spread_angle: must be a cone angle in degrees, more than 0 and at most 180, got {a!r}")
-        object.__setattr__(self, "spread_angle", float(a))
-        h = self.ground_height
-        if h is not None:
-            if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h):
-                raise SettingsError(f"ground_height: must be a finite height in scene units, got {h!r}")
-            object.__setattr__(self, "ground_height", float(h))
-            object.__setattr__(self, "ground_plane", True)
-        _check_int("bounces", self.bounces, 0, 1)
-        a = self.albedo
-        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 <= a <= 1:
-            raise SettingsError(f"albedo: must be a reflectance between 0 and 1, got {a!r}")
-        object.__setattr__(self, "albedo", float(a))
-        if self.albedo_map is not None:
-            object.__setattr__(self, "albedo_map", os.fspath(self.albedo_map))
-        if self.bounces and "indirect" not in maps:
-            # The bounce is what was asked for: its map is written.
-            object.__setattr__(self, "maps", tuple(m for m in MAP_NAMES if m in (*maps, "indirect")))
-        if "indirect" in self.maps and not self.bounces:
-            raise SettingsError("maps: indirect needs bounces=1 (--bounces 1)")
         if self.bounces:
             for name, bad in (("ground_plane", True), ("self_occlusion", "same-part"), ("per_vertex", True)):
                 if getattr(self, name) == bad:
                     raise SettingsError(f"bounces with {name}: not built yet; bake the bounce without it")
-        if self.method not in METHODS:
-            raise SettingsError(f"method: unknown {self.method!r}; choose from {', '.join(METHODS)}")
-        if isinstance(self.disk_passes, numbers.Integral) and not isinstance(self.disk_passes, bool):
-            object.__setattr__(self, "disk_passes", int(self.disk_passes))
-        _check_int("disk_passes", self.disk_passes, 1, 16)
-        t = self.disk_threshold
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not (math.isfinite(t) and t > 0):
-            raise SettingsError(f"disk_threshold: must be a positive number (distance^2 / area), got {t!r}")
-        object.__setattr__(self, "disk_threshold", float(t))
         if self.method == "disks":
             # Options that need rays (docs/methods.md, "What the disk method does not do").
             bad = [f"{name} ({why})" for name, on, why in (
@@ -307,11 +294,9 @@ class BakeSettings:
                 ("falloff", self.falloff != "none", "not built for disks"),
                 ("self_occlusion same-part", self.self_occlusion != "all", "not built for disks"),
                 ("spread_angle", self.spread_angle < 180.0, "not built for disks"),
-                ("ignore_backfaces", bool(self.ignore_backfaces), "disks shadow from their back faces only")) if on]
+                ("ignore_backfaces", self.ignore_backfaces, "disks shadow from their back faces only")) if on]
             if bad:
                 raise SettingsError("method disks: not with " + "; ".join(bad) + "; use method rays for these")
-        if self.vertex_fit not in VERTEX_FITS:
-            raise SettingsError(f"vertex_fit: unknown {self.vertex_fit!r}; choose from {', '.join(VERTEX_FITS)}")
         if self.per_vertex:
             for name, why in (("high", "high-to-low writes textures"), ("normal_map", "normal maps need texels"),
                               ("pack", "packs are textures"), ("gltf", "it writes its own GLB")):
@@ -323,22 +308,6 @@ class BakeSettings:
             if self.adaptive:
                 raise SettingsError("per_vertex with a target error: per-vertex bakes use --samples rays per "
                                     "surface point; drop --target-error/--target-rmse")
-        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex"):
-            object.__setattr__(self, name, bool(getattr(self, name)))
-        for name in ("high", "cage"):
-            if getattr(self, name) is not None:
-                object.__setattr__(self, name, os.fspath(getattr(self, name)))
-        for name in ("cage_front", "cage_rear"):
-            v = getattr(self, name)
-            if v is None:
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-                raise SettingsError(f"{name}: must be a distance >= 0 in scene units, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        if self.name is not None:
-            from aobake.names import check_template
-
-            check_template(str(self.name))
         if self.high is None:
             for name in ("cage", "cage_front", "cage_rear"):
                 if getattr(self, name) is not None:
@@ -348,6 +317,17 @@ class BakeSettings:
         elif self.normal_map is not None:
             raise SettingsError("normal_map with a high mesh: the high mesh's own normals carry the detail; "
                                 "bake one or the other")
+
+    def _real(self, name: str, ok, what: str, *, optional: bool = False) -> float | None:
+        """Check that field ``name`` is a real number (not a bool) for which ``ok`` holds, and
+        store it as a float; None passes when ``optional``. Returns the value."""
+        value = getattr(self, name)
+        if value is None and optional:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or not ok(value):
+            raise SettingsError(f"{name}: must be {what}, got {value!r}")
+        object.__setattr__(self, name, float(value))
+        return float(value)
 
     @property
     def thread_count(self) -> int:

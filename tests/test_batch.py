@@ -343,7 +343,7 @@ def fake_worker(job):
     if job.asset.stem == "boom":
         os._exit(3)
     time.sleep(0.2)
-    return batch._record(job.asset, "ok", worker=str(os.getpid()))
+    return batch.asset_record(job.asset, "ok", worker=str(os.getpid()))
 
 
 def test_a_dying_worker_fails_only_its_asset(tree):

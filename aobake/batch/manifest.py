@@ -6,7 +6,7 @@ and an ``assets`` array; each asset names a ``mesh`` (a path or a glob), optiona
 globs on the command line is a manifest without a file.
 
 Every setting goes through the click parameter of the ``bake`` command's flag (through
-``config.py``'s conversion, ``Parameter.process_value``), so a value gets exactly the checks
+``options/config.py``'s conversion, ``Parameter.process_value``), so a value gets exactly the checks
 of the flag, and options added to ``bake`` later are accepted without an edit here. The
 settings object is then built by ``cli.bake_settings``, the same function the bake command
 uses.

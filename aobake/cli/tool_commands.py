@@ -107,7 +107,7 @@ def compose_normals(base: Path, detail: Path, tiling, method, convention, output
 
 
 def _parsed(parse_name):
-    """A click callback running ``aobake.preview.<parse_name>`` (imported only when used)."""
+    """A click callback running ``lighting/preview.<parse_name>`` (imported only when used)."""
     def callback(ctx, param, value):
         from aobake.lighting import preview
 

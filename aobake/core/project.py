@@ -371,7 +371,7 @@ DEFAULT_CAGE_FRACTION = 0.02
 
 
 class Projector:
-    """High-to-low: moves each band's low texels onto the high mesh (``project.py``)."""
+    """High-to-low: moves each band's low texels onto the high mesh (``project``, above)."""
 
     def __init__(self, low: MeshData, low_local, high: MeshData, high_local, cage: MeshData | None, frame,
                  settings: BakeSettings):

@@ -1,7 +1,7 @@
 """Tangent frames on the baked texels, normal maps that tilt the hemisphere, and bent
 normals in tangent space.
 
-One ``Surface`` per bake: MikkTSpace tangents (``tangents.py``) are computed once for the
+One ``Surface`` per bake: MikkTSpace tangents (``mesh/tangents.py``) are computed once for the
 mesh, then each band of texels gets its per-texel frame the way a per-pixel MikkTSpace
 shader builds it (``frames.texel_frames``). With a normal map, a texel's rays are spread
 around Normal' = n1.x T + n1.y B + n1.z N; a detail map perturbs again, after

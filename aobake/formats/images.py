@@ -87,3 +87,19 @@ def read_albedo(path) -> np.ndarray:
     except (OSError, ValueError) as exc:
         raise InputError(f"{path}: cannot read the albedo map ({exc}); use PNG, JPEG or EXR") from exc
     return srgb_to_linear(rgb) @ LUMINANCE
+
+
+def bilinear_repeat(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``image`` (H, W) or (H, W, C) at UVs (k, 2), v up (row 0 = top),
+    repeat addressing: (k,) or (k, C)."""
+    h, w = image.shape[:2]
+    x = uv[:, 0] * w - 0.5
+    y = (1.0 - uv[:, 1]) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    if image.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
+    x0, y0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
+    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
+    return ((1 - fx) * (1 - fy) * image[y0, x0] + fx * (1 - fy) * image[y0, x1]
+            + (1 - fx) * fy * image[y1, x0] + fx * fy * image[y1, x1])

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from aobake.errors import InputError
+from aobake.formats.images import LUMINANCE, srgb_to_linear
 from aobake.geometry import MeshData, smooth_normals, unit_or_zero
 
 SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
@@ -77,7 +78,6 @@ def material_albedo(path: str | os.PathLike) -> list[tuple[np.ndarray | None, fl
     path = Path(path)
     kw = {"split_objects": True, "split_groups": True} if path.suffix.lower() == ".obj" else {}
     scene = trimesh.load_scene(str(path), process=False, **kw)
-    weights = np.array([0.2126, 0.7152, 0.0722])
     out = []
     for _node, _transform, _name, geom in _mesh_parts(scene, trimesh):
         material = getattr(geom.visual, "material", None)
@@ -85,23 +85,19 @@ def material_albedo(path: str | os.PathLike) -> list[tuple[np.ndarray | None, fl
         if hasattr(material, "baseColorTexture"):
             image = material.baseColorTexture
             if material.baseColorFactor is not None:
-                factor = float(np.asarray(material.baseColorFactor[:3], np.float64) / 255.0 @ weights)
+                factor = float(np.asarray(material.baseColorFactor[:3], np.float64) / 255.0 @ LUMINANCE)
         elif material is not None:
             image = getattr(material, "image", None)
             # trimesh gives texture-less OBJ materials a tiny placeholder image: use Kd then.
             if image is not None and min(image.size) <= 2:
                 image = None
             if image is None and getattr(material, "diffuse", None) is not None:
-                factor = float(np.asarray(material.diffuse[:3], np.float64) / 255.0 @ weights)
+                factor = float(np.asarray(material.diffuse[:3], np.float64) / 255.0 @ LUMINANCE)
         if image is not None:
             rgb = np.asarray(image.convert("RGB"), dtype=np.float64) / 255.0
-            image = _linear(rgb) @ weights
+            image = srgb_to_linear(rgb) @ LUMINANCE
         out.append((image, factor))
     return out
-
-
-def _linear(srgb: np.ndarray) -> np.ndarray:
-    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
 
 
 def _flatten(scene, path: Path, trimesh) -> MeshData:

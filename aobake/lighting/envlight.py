@@ -81,9 +81,6 @@ _C2 = 0.5 * math.sqrt(15.0 / math.pi)
 _C20 = 0.25 * math.sqrt(5.0 / math.pi)
 _C22 = 0.25 * math.sqrt(15.0 / math.pi)
 
-#: Rec. 709 luminance weights (linear RGB).
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
-
 ENV_SUFFIXES = (".exr", ".hdr", ".pic")
 
 

@@ -46,9 +46,10 @@ from aobake.core.shading import Surface
 from aobake.errors import InputError, SettingsError
 from aobake.files import check_writable_dir, write_json
 from aobake.formats.exr import read_exr, write_exr
+from aobake.formats.images import LUMINANCE
 from aobake.formats.meshes import export_mesh
 from aobake.geometry import MeshData, unit_or_zero
-from aobake.lighting.envlight import LUMINANCE, EnvMap, irradiance
+from aobake.lighting.envlight import EnvMap, irradiance
 from aobake.mesh.prepare import as_mesh_data
 from aobake.methods.rays.accumulate import (
     GROUND_TOLERANCE,

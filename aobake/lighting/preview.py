@@ -6,7 +6,7 @@ Panels, left to right, each the radiance leaving a white Lambertian surface:
    what a constant ambient term gives);
 2. AO: the same constant ambient times the baked accessibility A;
 3. environment lighting: A * E(bent) / pi with E the order-2 SH irradiance of the
-   environment (``aobake.light``), the bent normal's approximation.
+   environment (``lighting/light.py``), the bent normal's approximation.
 
 Primary rays go through ``Tracer.intersect``; a hit's triangle and barycentrics give its UV,
 where the baked AO and bent-normal textures are read bilinearly (repeat addressing; the
@@ -33,7 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aobake.lighting.envlight import LUMINANCE, EnvMap, map_to_object
+from aobake.formats.images import LUMINANCE, bilinear_repeat
+from aobake.lighting.envlight import EnvMap, irradiance, map_to_object
 
 FOV_DEGREES = 30.0
 MARGIN = 1.1
@@ -98,22 +99,6 @@ def bounding_sphere(positions: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, float(np.sqrt(np.max(np.sum((positions - centre) ** 2, axis=1))))
 
 
-def sample_bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear lookup with repeat addressing: img (H, W) or (H, W, C), uv (k, 2) v up."""
-    h, w = img.shape[:2]
-    x = uv[:, 0] * w - 0.5
-    y = (1.0 - uv[:, 1]) * h - 0.5
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = x - x0, y - y0
-    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
-    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
-    x0, y0 = x0 % w, y0 % h
-    if img.ndim == 3:
-        fx, fy = fx[:, None], fy[:, None]
-    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
-            + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
-
-
 @dataclass
 class Preview:
     """rgba : (H, 3W, 4) uint8 (or (H, 3W, 3) with a background colour), the PNG's pixels.
@@ -176,12 +161,10 @@ def render(maps, env: EnvMap, view=(30.0, 20.0), size=(512, 512), supersample: i
     bary = np.stack([1.0 - hits.u[hit] - hits.v[hit], hits.u[hit], hits.v[hit]], axis=1).astype(np.float64)
     uv = np.einsum("kc,kcj->kj", bary, mesh.uv[mesh.faces[prim]])
     ao_img, bent_img = texture_images(maps)
-    a = np.clip(sample_bilinear(ao_img, uv), 0.0, 1.0)
-    b = sample_bilinear(bent_img, uv)
+    a = np.clip(bilinear_repeat(ao_img, uv), 0.0, 1.0)
+    b = bilinear_repeat(bent_img, uv)
     length = np.linalg.norm(b, axis=1, keepdims=True)
     b = np.where(length > 1e-12, b / np.where(length > 1e-12, length, 1.0), 0.0)
-    from aobake.lighting.envlight import irradiance
-
     mean = env.mean_radiance()
     n = len(dirs)
     panels = np.zeros((3, n, 3))

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aobake.errors import InputError
-from aobake.formats.images import read_albedo
+from aobake.formats.images import bilinear_repeat, read_albedo
 from aobake.formats.meshes import material_albedo
 from aobake.geometry import MeshData, rms
 from aobake.methods.rays.occluders import Occluders
@@ -64,27 +64,14 @@ class Bounce:
                     rho[sel] = factor
                 else:
                     uv = np.einsum("kj,kjc->kc", w[sel], self.uv[f[sel]])
-                    rho[sel] = factor * _bilinear_repeat(image, uv)
+                    rho[sel] = factor * bilinear_repeat(image, uv)
         elif self.albedo_image is None:
             rho = self.albedo
         else:
             uv = np.einsum("kj,kjc->kc", w, self.uv[f])
-            rho = _bilinear_repeat(self.albedo_image, uv)
+            rho = bilinear_repeat(self.albedo_image, uv)
         out[hit] = rho * np.clip(a, 0.0, 1.0)
         return out
-
-
-def _bilinear_repeat(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear samples of ``image`` (H, W) at UVs (k, 2) (v up, repeat addressing)."""
-    h, w = image.shape
-    x = uv[:, 0] * w - 0.5
-    y = (1.0 - uv[:, 1]) * h - 0.5
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = x - x0, y - y0
-    x0, y0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
-    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
-    return ((1 - fx) * (1 - fy) * image[y0, x0] + fx * (1 - fy) * image[y0, x1]
-            + (1 - fx) * fy * image[y1, x0] + fx * fy * image[y1, x1])
 
 
 #: ``albedo_map`` value that takes the reflectance from the mesh file's own materials.

@@ -1,0 +1,347 @@
+"""Where assets bake: ``bake_asset`` (one asset, never raising for a bad one) in this
+process, in the processes of a local pool, or as tasks on a Dask cluster.
+
+Pool workers are ``spawn``ed (the bake runs threads and numba, and forking a process that
+has threads is unsafe); a worker that dies is replaced and the assets it was running are
+retried one at a time, so only the one that kills its worker again fails.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from aobake.batch.manifest import Asset
+from aobake.batch.records import (
+    asset_record,
+    fingerprint,
+    input_hashes,
+    is_current,
+    read_record,
+    recorded_outputs,
+    resolve_output,
+    write_record,
+)
+from aobake.errors import AobakeError, InputError, OutputError
+
+
+def cpu_cores() -> int:
+    """Cores this process may run on (the affinity mask, else the CPU count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+#: Environment variables that size other libraries' thread pools in a pool worker.
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+@dataclass(frozen=True)
+class Job:
+    """What a worker needs to bake one asset (picklable, small)."""
+
+    asset: Asset
+    threads: int | None = None  # bake threads when the settings say 0; None: decide on the worker
+    skip_existing: bool = False
+    path_fields: tuple[str, ...] = ()  # settings fields that name files (hashed when they are inputs)
+    host_threads: dict = field(default_factory=dict)  # Dask: host -> task slots on it
+
+
+_BUSY = False  # a pool worker is inside bake_asset (its SIGTERM then interrupts the bake)
+
+
+def bake_asset(job: Job) -> dict:
+    """Bake, save and record one asset; never raises for a bad asset (returns its record)."""
+    global _BUSY
+    a = job.asset
+    t0 = time.perf_counter()
+    rec = asset_record(a, "failed")
+    _BUSY = True
+    try:
+        settings = a.settings
+        threads = settings.threads or job.threads or _dask_threads(job.host_threads)
+        settings = dataclasses.replace(settings, threads=threads)
+        rec["threads"] = threads
+        mesh = Path(a.mesh)
+        if not mesh.exists():
+            raise InputError(f"{mesh}: no such file; check the path")
+        old = read_record(a.record_path)
+        t = time.perf_counter()
+        inputs = input_hashes(mesh, settings, job.path_fields, exclude=recorded_outputs(a.record_path, old))
+        rec["timings_s"] = {"hash": round(time.perf_counter() - t, 4)}
+        if job.skip_existing and old is not None and is_current(a.record_path, old, fingerprint(settings, inputs)):
+            rec.update(status="skipped", outputs={k: str(resolve_output(a.record_path, v["path"]))
+                                                  for k, v in old["outputs"].items()})
+            return rec
+        try:
+            a.record_path.unlink()  # from here until the new record is written, the asset is not done
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise OutputError(f"{a.record_path}: cannot remove the old inputs record ({exc.strerror})") from exc
+
+        from aobake.pipeline.bake import bake
+
+        result = bake(mesh, settings)
+        paths = {k: str(v) for k, v in result.save(a.out_dir, a.stem).items()}
+        written = {os.path.abspath(p) for p in paths.values()}
+        inputs = {k: v for k, v in inputs.items() if os.path.abspath(v["path"]) not in written}
+        paths["inputs"] = str(a.record_path)
+        write_record(a, settings, inputs, paths)
+        rep = result.report
+        err = rep.get("error") or {}
+        rec.update(status="ok", outputs=paths, rays_traced=int(rep.get("rays_traced") or 0),
+                   mrays_per_s=rep.get("mrays_per_s"), ao_estimated_rmse=err.get("ao_estimated_rmse"),
+                   ao_p95_standard_error=err.get("ao_p95_standard_error"), texels_baked=rep.get("texels_baked"),
+                   triangles=rep.get("triangles"), warnings=rep.get("warnings", {}),
+                   timings_s={**rec["timings_s"], **rep.get("timings_s", {})})
+        for key in ("adaptive", "udim_tiles", "per_vertex"):
+            if key in rep:
+                rec[key] = rep[key]
+    except AobakeError as exc:
+        rec.update(status="failed", error=str(exc), error_type=type(exc).__name__)
+    except Exception as exc:  # a bug or an unexpected library error: still only this asset
+        import traceback
+
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        rec.update(status="failed", error=f"{type(exc).__name__}: {first}".rstrip(": "),
+                   error_type=type(exc).__name__, traceback=traceback.format_exc(limit=-6))
+    finally:
+        _BUSY = False
+        rec["seconds"] = round(time.perf_counter() - t0, 4)
+        rec["worker"] = _worker_label()
+    return rec
+
+
+def _worker_label() -> str:
+    import socket
+
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+# The local process pool
+
+
+def _init_worker(threads: int) -> None:
+    """Pool worker start: size other libraries' thread pools; SIGINT is the parent's to
+    handle, SIGTERM (sent by the parent to stop) interrupts a running bake cleanly."""
+    for name in THREAD_ENV:
+        os.environ[name] = str(threads)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def on_term(signum, frame):
+        if _BUSY:
+            raise KeyboardInterrupt  # atomic writes remove their temporary files
+        raise SystemExit(143)
+
+    signal.signal(signal.SIGTERM, on_term)
+    warm_up()
+
+
+def warm_up() -> None:
+    """Import the bake's libraries and load its compiled kernels with a tiny bake (two
+    textured quads at 8x8, saved to a temporary directory), so that each asset's timings
+    are its own, not the worker's start-up. Best effort: a failure here is the bake's to
+    report."""
+    try:
+        import tempfile
+
+        import numpy as np
+        import trimesh
+
+        from aobake.pipeline.bake import bake
+
+        v = np.array([[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1], [0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+        f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7]])
+        uv = np.array([[0, 0], [.5, 0], [.5, .5], [0, .5], [.5, .5], [1, .5], [1, 1], [.5, 1]])
+        mesh = trimesh.Trimesh(v, f, visual=trimesh.visual.TextureVisuals(uv=uv), process=False)
+        result = bake(mesh, res=8, samples=4, threads=1)
+        with tempfile.TemporaryDirectory(prefix="aobake-warm-") as tmp:
+            result.save(tmp, "warm")
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def run_pool(jobs: list[Job], workers: int, threads: int, worker):
+    """Yield records from a spawn-context process pool with at most ``workers`` assets in
+    flight. A pool whose worker died is replaced; the assets in flight then are retried one
+    at a time, and one that kills its worker again fails."""
+    import concurrent.futures as cf
+    import multiprocessing
+    from concurrent.futures.process import BrokenProcessPool
+
+    context = multiprocessing.get_context("spawn")
+
+    def new_pool():
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
+                                      initargs=(threads,))
+
+    pending = deque(jobs)
+    suspects: deque[Job] = deque()
+    in_flight: dict = {}
+    pool = new_pool()
+    fresh_pools = 0  # pools replaced in a row without a record coming back
+    try:
+        while pending or suspects or in_flight:
+            broken = False
+            try:
+                if suspects:
+                    if not in_flight:
+                        f = pool.submit(worker, suspects[0])
+                        in_flight[f] = (suspects.popleft(), True)
+                else:
+                    while pending and len(in_flight) < workers:
+                        f = pool.submit(worker, pending[0])
+                        in_flight[f] = (pending.popleft(), False)
+            except BrokenProcessPool:
+                broken = True
+            done = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)[0] if in_flight and not broken else set()
+            for f in done:
+                job, alone = in_flight.pop(f)
+                try:
+                    rec = f.result()
+                except BrokenProcessPool:
+                    broken = True
+                    if alone:
+                        fresh_pools = 0
+                        yield _died(job)
+                    else:
+                        suspects.append(job)
+                    continue
+                except Exception as exc:  # e.g. a job that cannot be pickled
+                    rec = asset_record(job.asset, "failed", error=f"{type(exc).__name__}: {exc}",
+                                  error_type=type(exc).__name__)
+                fresh_pools = 0
+                yield rec
+            if broken:
+                # Every other future of a broken pool fails too: keep those that finished in
+                # time, bake the rest again one at a time.
+                for f, (job, alone) in list(in_flight.items()):
+                    if f.done() and not f.cancelled() and f.exception() is None:
+                        fresh_pools = 0
+                        yield f.result()
+                    else:
+                        suspects.append(job)
+                in_flight.clear()
+                pool.shutdown(wait=False, cancel_futures=True)
+                fresh_pools += 1
+                if fresh_pools > 3:
+                    for job in [*suspects, *pending]:
+                        yield asset_record(job.asset, "failed", error_type="WorkerDied",
+                                      error="the worker processes keep dying before they bake anything; "
+                                            "run with --workers 0 to see why")
+                    return
+                pool = new_pool()
+    except BaseException:  # KeyboardInterrupt, SIGTERM, or the consumer closed us
+        _stop(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _died(job: Job) -> dict:
+    return asset_record(job.asset, "failed", error_type="WorkerDied",
+                   error=f"{job.asset.mesh}: the worker process died while baking this asset (a crash, or killed "
+                         "by the system, e.g. out of memory); try fewer --workers or a lower --res")
+
+
+def _stop(pool) -> None:
+    """Stop a pool now: no new assets; SIGTERM every worker (a running bake stops and removes
+    its temporary files); wait a little; kill what is left."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + 15.0
+    for p in processes:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+
+
+# ---------------------------------------------------------------------------------------------
+# Dask distributed
+
+
+def scheduler_label(scheduler) -> str:
+    if isinstance(scheduler, str):
+        return scheduler
+    return getattr(scheduler, "scheduler_address", None) or type(scheduler).__name__
+
+
+def run_dask(jobs: list[Job], scheduler, worker, info: dict):
+    try:
+        import distributed
+    except ImportError:
+        raise AobakeError("--scheduler needs dask's distributed: pip install 'aobake[dask]'") from None
+    own = not isinstance(scheduler, distributed.Client)
+    try:
+        client = distributed.Client(scheduler, timeout="20s") if own else scheduler
+    except (OSError, TimeoutError) as exc:
+        raise AobakeError(f"{scheduler_label(scheduler)}: cannot reach the Dask scheduler ({exc}); start it "
+                          "with `dask scheduler` and check the address") from None
+    try:
+        try:
+            client.wait_for_workers(1, timeout=60)
+        except (TimeoutError, OSError):
+            raise AobakeError(f"{scheduler_label(scheduler)}: no Dask worker connected within 60 s; start some "
+                              "with `dask worker ADDRESS`") from None
+        workers = client.scheduler_info().get("workers", {})
+        hosts: dict[str, int] = {}
+        for w in workers.values():
+            host = _host(w.get("host") or w.get("address", ""))
+            hosts[host] = hosts.get(host, 0) + int(w.get("nthreads", 1))
+        info.update(workers=len(workers), task_slots=sum(int(w.get("nthreads", 1)) for w in workers.values()),
+                    hosts=len(hosts), scheduler=client.scheduler_info().get("address", info["scheduler"]))
+        jobs = [dataclasses.replace(j, host_threads=hosts) for j in jobs]
+        try:
+            client.run(warm_up)  # on every worker, so that each asset's timings are its own
+        except Exception:  # noqa: BLE001 - best effort; the tasks report real problems
+            pass
+        futures = {}
+        token = os.urandom(4).hex()
+        for job in jobs:
+            f = client.submit(worker, job, key=f"aobake-{token}-{job.asset.index}", pure=False)
+            futures[f] = job
+        try:
+            for f in distributed.as_completed(list(futures)):
+                job = futures[f]
+                try:
+                    yield f.result()
+                except Exception as exc:  # KilledWorker, a lost connection...
+                    yield asset_record(job.asset, "failed", error=f"{type(exc).__name__}: {exc}",
+                                  error_type=type(exc).__name__)
+        except BaseException:
+            client.cancel(list(futures))  # queued assets stop; running ones finish, atomically
+            raise
+    finally:
+        if own:
+            client.close()
+
+
+def _host(address: str) -> str:
+    from urllib.parse import urlparse
+
+    if "://" in address:
+        return urlparse(address).hostname or address
+    return address.rsplit(":", 1)[0] if address.count(":") == 1 else address
+
+
+def _dask_threads(host_threads: dict) -> int:
+    """Bake threads of a Dask task: this machine's cores shared by the task slots of all the
+    workers on it (known when the batch started), else by this worker's own."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+    except (ImportError, ValueError):
+        return cpu_cores()
+    state = getattr(w, "state", w)
+    slots = host_threads.get(_host(w.address)) or getattr(state, "nthreads", None) or 1
+    return max(1, cpu_cores() // int(slots))
