@@ -18,6 +18,7 @@ from aobake.names import check_template
 #: Maps the bake can write. ``error`` is the per-texel standard error of the AO.
 MAP_NAMES = ("ao", "bent", "error", "indirect")
 SAMPLERS = ("sobol", "random")
+ESTIMATORS = ("net", "replicates")
 BENT_SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
 DETAIL_BLENDS = ("basis", "rnm")
@@ -53,9 +54,15 @@ class BakeSettings:
         Write full float EXRs instead of half.
     unwrap : bool
         Unwrap with xatlas even when the mesh has UVs.
+    estimator : str
+        How a texel's rays are drawn and its error estimated (docs/accuracy.md, "The
+        estimator"): ``"net"`` (the default) draws all of them from one Owen-scrambled Sobol'
+        sequence and rescales the spread of its four blocks by the convergence rate measured
+        on the map; ``"replicates"`` draws ``replicates`` independently scrambled sequences
+        and takes their spread as it is (no model, but about 1.4 times the error at equal rays).
     replicates : int
-        Independently scrambled point sets per texel, from which the standard error is
-        estimated (see docs/accuracy.md). Clamped to ``samples``.
+        Independently scrambled sequences per texel for ``estimator="replicates"``. Clamped
+        to ``samples``.
     target_error : float or None
         Adaptive sampling: give each texel rays until the standard error of its AO is
         expected below this (see ``methods/rays/adaptive.py``); ``samples`` is then ignored.
@@ -162,6 +169,7 @@ class BakeSettings:
     padding: int | None = 8
     float32: bool = False
     unwrap: bool = False
+    estimator: str = "net"
     replicates: int = 4
     target_error: float | None = None
     target_rmse: float | None = None
@@ -239,7 +247,7 @@ class BakeSettings:
 
     def _check_names(self) -> None:
         """Choices among names, paths as strings, the output name template."""
-        for name, allowed in (("sampler", SAMPLERS), ("bent_space", BENT_SPACES), ("normal_convention", CONVENTIONS),
+        for name, allowed in (("sampler", SAMPLERS), ("estimator", ESTIMATORS), ("bent_space", BENT_SPACES), ("normal_convention", CONVENTIONS),
                               ("normal_map_convention", CONVENTIONS), ("detail_blend", DETAIL_BLENDS),
                               ("format", FORMATS), ("up", UP_AXES), ("falloff", FALLOFFS),
                               ("self_occlusion", SELF_OCCLUSION), ("method", METHODS), ("vertex_fit", VERTEX_FITS)):

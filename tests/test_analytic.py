@@ -37,7 +37,8 @@ def test_plane_under_sphere_matches_analytic_ao(sphere_bake):
     assert res.mask.sum() == 64 * 64  # the sphere's faces own no texels
     z = z_mean_bias(ao, truth, se)
     assert abs(z) < Z_LIMIT, z
-    ratio = np.mean((ao - truth) ** 2) / np.mean(se.astype(float) ** 2)
+    # Reported over measured RMSE within the band docs/accuracy.md promises.
+    ratio = np.sqrt(np.mean(se.astype(float) ** 2) / np.mean((ao - truth) ** 2))
     assert 0.8 < ratio < 1.25, ratio
 
 
@@ -89,7 +90,8 @@ def test_cup_floor_matches_view_factor():
     se = res.error[rows[inner], cols[inner]]
     z = z_mean_bias(ao, truth, se)
     assert abs(z) < Z_LIMIT, z
-    ratio = np.mean((ao - truth) ** 2) / np.mean(se.astype(float) ** 2)
+    # Reported over measured RMSE within the band docs/accuracy.md promises.
+    ratio = np.sqrt(np.mean(se.astype(float) ** 2) / np.mean((ao - truth) ** 2))
     assert 0.8 < ratio < 1.25, ratio
     # The floor centre: A = R^2 / (R^2 + H^2).
     c = rho[inner] < 0.1

@@ -25,12 +25,12 @@ def _sphere_errors(mesh, **kw):
 
 @pytest.mark.parametrize("samples", [16, 64, 256])
 def test_reported_rmse_is_calibrated(sphere_scene, samples):
-    """Reported RMSE within +-25% of the RMSE measured against the analytic answer."""
+    """Reported RMSE within [0.8, 1.25] of the RMSE measured against the analytic answer."""
     res, ao, truth, se = _sphere_errors(sphere_scene, samples=samples)
     measured = np.sqrt(np.mean((ao - truth) ** 2))
     reported = res.report["error"]["ao_estimated_rmse"]
     assert np.isclose(reported, np.sqrt(np.mean(se**2)), rtol=1e-6)
-    assert 0.75 < reported / measured < 1.25, (reported, measured)
+    assert 0.8 < reported / measured < 1.25, (reported, measured)
 
 
 def test_cup_error_is_calibrated():
@@ -42,7 +42,7 @@ def test_cup_error_is_calibrated():
     ao = res.images["ao"][rows[inner], cols[inner]].astype(np.float64)
     se = res.error[rows[inner], cols[inner]].astype(np.float64)
     measured = np.sqrt(np.mean((ao - cup_floor_ao(rho[inner])) ** 2))
-    assert 0.75 < np.sqrt(np.mean(se**2)) / measured < 1.25
+    assert 0.8 < np.sqrt(np.mean(se**2)) / measured < 1.25
 
 
 def test_binomial_formula_would_not_be_calibrated(sphere_scene):

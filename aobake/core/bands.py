@@ -88,16 +88,20 @@ class BakeInput:
 class TexelValues:
     """What a method computed for a band's texels, aligned with ``TexelSet.index``.
 
-    ao : (k,) float in [0, 1].  error : (k,) float standard error of ``ao``, or None (no
-    Monte Carlo error).  bent : (k, 3) float unit vectors in the output space, or None.
-    indirect, indirect_error : (k,) float one-bounce light and its standard error, or None.
+    ao : (k,) float in [0, 1].  bent : (k, 3) float unit vectors in the output space, or None.
+    spread, coarse : (k,) float64 spreads of the AO estimate (``accumulate.TexelBake``), or
+    None (no Monte Carlo error); the standard error follows from them once the whole map is
+    baked (``TileImages.set_error``).  indirect : (k,) float one-bounce light, or None, with
+    its ``indirect_spread`` and ``indirect_coarse``.
     """
 
     ao: np.ndarray
-    error: np.ndarray | None = None
     bent: np.ndarray | None = None
+    spread: np.ndarray | None = None
+    coarse: np.ndarray | None = None
     indirect: np.ndarray | None = None
-    indirect_error: np.ndarray | None = None
+    indirect_spread: np.ndarray | None = None
+    indirect_coarse: np.ndarray | None = None
 
 
 class TileImages:
@@ -122,22 +126,39 @@ class TileImages:
             self.images["indirect"] = np.zeros((h, w), np.float32)
         self.texel_count = 0
         self.overlapped = 0
+        #: (H, W) float64 spreads of the estimates (``TexelValues``), where a method gives them.
+        self.spreads: dict[str, np.ndarray] = {}
 
     def store(self, texels: TexelSet, values: TexelValues) -> None:
         flat = texels.index
-        if values.error is not None:
-            self.error.reshape(-1)[flat] = values.error
+        for name in ("spread", "coarse", "indirect_spread", "indirect_coarse"):
+            v = getattr(values, name)
+            if v is not None:
+                self.spreads.setdefault(name, np.zeros(self.shape)).reshape(-1)[flat] = v
         if "ao" in self.images:
             self.images["ao"].reshape(-1)[flat] = values.ao
         if values.indirect is not None and "indirect" in self.images:
             self.images["indirect"].reshape(-1)[flat] = values.indirect
-            if values.indirect_error is not None:
-                self.indirect_error.reshape(-1)[flat] = values.indirect_error
         if values.bent is not None and "bent" in self.images:
             bent = self.images["bent"].reshape(self.shape[0] * self.shape[1], -1)
             bent[flat, :3] = values.bent
             if self.settings.bent_cone:
                 bent[flat, 3] = cone_aperture(values.ao)
+
+    def spread_sum(self, name: str) -> float:
+        """Sum of spread ``name`` over the baked texels, in texel order (any band size gives
+        the same float)."""
+        v = self.spreads.get(name)
+        return float(v[self.mask].sum()) if v is not None else 0.0
+
+    def set_error(self, factor: float, indirect_factor: float) -> None:
+        """The standard errors from the spreads: sqrt(spread x factor), the factor from the
+        rate measured on the whole map (``accumulate.net_variance_factor``)."""
+        m = self.mask
+        if "spread" in self.spreads:
+            self.error[m] = np.sqrt(self.spreads["spread"][m] * factor)
+        if "indirect_spread" in self.spreads:
+            self.indirect_error[m] = np.sqrt(self.spreads["indirect_spread"][m] * indirect_factor)
 
     def finish(self, udim: int | None, adaptive: dict | None = None) -> tuple[TileBake, float]:
         """Pad the charts (texels whose projection missed first take their nearest baked

@@ -707,7 +707,7 @@ class _VertexValues:
             if self.surface is not None:
                 b = self.surface.bent_output(b, self.surface.frames(texels.face, texels.bary))
         indirect = None if self.indirect is None else _texel_values(self.mesh, texels, points, self.indirect)
-        return TexelValues(ao, None, b, indirect)
+        return TexelValues(ao, b, indirect=indirect)
 
 
 def _report(inp: BakeInput, disks: Disks, result: DiskResult, baked: list, warnings: dict) -> dict:

@@ -89,6 +89,12 @@ def parse_padding(ctx, param, value: str) -> int | None:
 @click.option("--max-samples", type=click.IntRange(min=1), default=1024, help="Adaptive: most rays per texel.")
 @click.option("--sampler", type=click.Choice(["sobol", "random"]), default="sobol",
               help="Scrambled Sobol' points, or independent random points (for comparisons).")
+@click.option("--estimator", type=click.Choice(["net", "replicates"]), default="net",
+              help="All of a texel's rays in one scrambled net (error from its blocks, rescaled by the "
+                   "measured convergence rate), or --replicates independent sets (a model-free error bar, "
+                   "about 1.4x the error at equal rays).")
+@click.option("--replicates", type=click.IntRange(2, 64), default=4,
+              help="Independent point sets per texel with --estimator replicates.")
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
 @click.option("--padding", default="8", callback=parse_padding, help="Texels of padding around charts, or 'full' to fill the background.")

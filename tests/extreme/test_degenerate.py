@@ -90,17 +90,17 @@ def test_fully_occluded_texels_get_ao_zero_and_their_normal():
 
 
 def test_one_open_ray_gives_a_finite_unit_bent_normal():
-    from aobake.methods.rays.accumulate import _finalize
+    from aobake.methods.rays.accumulate import _finalize, _spreads
 
     n_rep = np.array([[4, 4, 4, 4]], np.int32)
     open_rep = np.array([[1, 0, 0, 0]], np.float64)
     d = np.array([[0.0, 0.6, 0.8]])
-    ao, err, bent = np.empty(1, np.float32), np.empty(1, np.float32), np.empty((1, 3), np.float32)
-    _finalize(n_rep, open_rep, d.copy(), np.array([[0.0, -0.3, 9.0]]), np.array([[0.0, 0.0, 1.0]]), True, 2 / 3, ao, err,
+    ao, bent = np.empty(1, np.float32), np.empty((1, 3), np.float32)
+    _finalize(n_rep, open_rep, d.copy(), np.array([[0.0, -0.3, 9.0]]), np.array([[0.0, 0.0, 1.0]]), True, 2 / 3, ao,
               bent)
-    assert ao[0] == 1 / 16 and err[0] > 0
+    spread, coarse = _spreads(open_rep, n_rep, 1, 4)
+    assert ao[0] == 1 / 16 and spread[0] > 0 and coarse[0] > 0
     assert np.allclose(bent[0], [0, 0.6, 0.8], atol=1e-6)
     # A degenerate sum (tiny length) falls back to the shading normal, never divides by ~0.
-    _finalize(n_rep, open_rep, np.zeros((1, 3)), np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), True, 2 / 3, ao, err,
-              bent)
+    _finalize(n_rep, open_rep, np.zeros((1, 3)), np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), True, 2 / 3, ao, bent)
     assert np.allclose(bent[0], [0, 0, 1])

@@ -72,26 +72,36 @@ def mean_cosine(spread: float) -> float:
     return 2.0 * (1.0 - (1.0 - s2) ** 1.5) / (3.0 * s2)
 
 
+#: Blocks of the "net" estimator (``settings.ESTIMATORS``, docs/accuracy.md): all of a
+#: texel's rays are one scrambled Sobol' sequence, cut into this many consecutive blocks.
+NET_BLOCKS = 4
+
+
 @dataclass
 class TexelBake:
     """Per-texel results, aligned with ``TexelSet.index``.
 
-    ao : (k,) float32 in [0, 1].  error : (k,) float32 >= 0, standard error of ``ao``.
-    bent : (k, 3) float32 unit vectors, or None when not asked for.
+    ao : (k,) float32 in [0, 1].  bent : (k, 3) float32 unit vectors, or None when not asked
+    for.  spread : (k,) float64, the variance of the AO's mean as if its groups of rays (the
+    net's blocks, or the replicates) were independent: s^2 / g over the g group means.
+    coarse : (k,) float64, the same from coarser groups (the net's two halves, or the first
+    halves of the replicates); ``spread`` and ``coarse`` summed over a map measure the
+    convergence rate (``net_exponent``).  error : (k,) float32, sqrt(spread): the standard
+    error for the replicates estimator; for the net, ``calibrated_error`` turns it into one.
     """
 
     ao: np.ndarray
     error: np.ndarray
     bent: np.ndarray | None
+    spread: np.ndarray | None = None
+    coarse: np.ndarray | None = None
     rays_traced: int = 0
     rays_known: int = 0
     timings: dict = field(default_factory=dict)
-    #: (k,) float64 standard error of the AO from the first half of every replicate's points,
-    #: or None; the adaptive pilot compares it with ``error`` to measure the convergence rate.
-    half_error: np.ndarray | None = None
-    #: (k,) float32 one-bounce light and its standard error (``Bounce``), or None.
+    #: (k,) float32 one-bounce light, with the ``spread`` and ``coarse`` of its mean, or None.
     indirect: np.ndarray | None = None
-    indirect_error: np.ndarray | None = None
+    indirect_spread: np.ndarray | None = None
+    indirect_coarse: np.ndarray | None = None
 
 
 @dataclass
@@ -128,19 +138,20 @@ class RayScene:
 
 
 def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *, samples,
-                replicates: int, seed: int, want_bent: bool, threads: int, stream: int = 0,
-                random_points: bool = False, want_half_error: bool = False, chunk_hook=None,
-                progress=None, positions=None, want_indirect: bool = True) -> TexelBake:
-    """Bake AO, its standard error and (optionally) the bent normal of every texel.
+                seed: int, want_bent: bool, threads: int, estimator: str = "net", replicates: int = 4,
+                stream: int = 0, random_points: bool = False, chunk_hook=None, progress=None, positions=None,
+                want_indirect: bool = True) -> TexelBake:
+    """Bake AO, the spread of its estimate and (optionally) the bent normal of every texel.
 
     texel_index : (k,) int64 linear texel index (drives the per-texel scrambling).
     texel_face : (k,) int64.  texel_bary : (k, 3) float64.
-    samples : int or (k,) int64, rays per texel, split over ``replicates`` point sets.
-    stream : first replicate number; passes that must be independent of each other (the
-        adaptive pilot and its follow-up) use disjoint replicate numbers.
+    samples : int or (k,) int64, rays per texel.
+    estimator : "net" (one scrambled sequence per texel, in ``NET_BLOCKS`` blocks) or
+        "replicates" (``replicates`` independently scrambled sequences).
+    stream : the first sequence number; passes that must be independent of each other (the
+        adaptive pilot and its follow-up) use disjoint sequence numbers.
     random_points : independent uniform points instead of scrambled Sobol' sets (for
         comparisons only; same estimator).
-    want_half_error : also return ``half_error``.
     chunk_hook : callable(lo, hi) -> (shading, finish) or None, run on the worker thread for
         each chunk of texels [lo, hi): ``shading`` is (hi - lo, 3) float64 unit normals to
         spread the rays around (a normal map's) or None for the interpolated vertex normals
@@ -151,21 +162,23 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     progress : callable(done, total) or None, called from this thread.
     positions : None, or ``raster.SurfacePoints``: several surface points per texel
         (supersampling); texel j's rays are shared out over points
-        start[j]..start[j+1]-1 in consecutive blocks of each replicate's point set, so each
-        point gets a well-spread prefix-like run of directions. ``texel_face``/``texel_bary``
+        start[j]..start[j+1]-1 in consecutive runs of each sequence, so each point gets a
+        well-spread run of directions. ``texel_face``/``texel_bary``
         then only serve the chunk hook. Default: one point per texel, its own.
     want_indirect : with ``scene.bounce``, also estimate the one-bounce light (``indirect``
         and ``indirect_error`` of the result); the rays are then intersected, not only tested.
     """
     k = len(texel_index)
     samples = np.broadcast_to(np.asarray(samples, dtype=np.int64), (k,))
+    sets, parts = (1, NET_BLOCKS) if estimator == "net" else (max(1, int(replicates)), 2)
     ao = np.empty(k, np.float32)
-    err = np.empty(k, np.float32)
+    spread = np.empty(k, np.float64)
+    coarse = np.empty(k, np.float64)
     bent = np.empty((k, 3), np.float32) if want_bent else None
-    half_err = np.empty(k, np.float64) if want_half_error else None
     bounce = scene.bounce if want_indirect else None
     indirect = np.empty(k, np.float32) if bounce is not None else None
-    indirect_err = np.empty(k, np.float32) if bounce is not None else None
+    ind_spread = np.empty(k, np.float64) if bounce is not None else None
+    ind_coarse = np.empty(k, np.float64) if bounce is not None else None
     if positions is None:
         pos_start = np.arange(k + 1, dtype=np.int64)
         pos_face, pos_bary = texel_face, texel_bary
@@ -190,10 +203,9 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         ray_tex = np.empty(cap, np.int32)
         ray_rep = np.empty(cap, np.int32)
         ray_limit = np.empty(cap if weigh_ground else 0, np.float64)
-        n_rep = np.zeros((c, replicates), np.int32)
-        # Open rays per replicate (a falloff makes them fractional); columns R..2R-1 count
-        # those among the first half of each replicate's points.
-        open_rep = np.zeros((c, 2 * replicates), np.float64)
+        # Rays and open rays (a falloff makes them fractional) per run of each sequence.
+        n_rep = np.zeros((c, sets * parts), np.int32)
+        open_rep = np.zeros((c, sets * parts), np.float64)
         open_dir = np.zeros((c, 3), np.float64)
         occ_dir = np.zeros((c, 3), np.float64)
         shading_out = np.empty((c, 3), np.float64)
@@ -202,13 +214,13 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         p_lo, p_hi = pos_start[lo], pos_start[hi]
         n = _generate(texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi],
                       scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
-                      replicates, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
+                      sets, parts, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
                       weigh_ground, falloff, scene.tmax, origins, dirs, ray_tex, ray_rep, ray_limit, n_rep,
                       open_rep, open_dir, occ_dir, shading_out)
         t1 = time.perf_counter()
         ind_rep = None
         if bounce is not None:
-            ind_rep = np.zeros((c, replicates), np.float64)
+            ind_rep = np.zeros((c, sets * parts), np.float64)
         if not n:
             weight = np.zeros(0)
         elif bounce is not None:
@@ -226,13 +238,12 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
             weight = tracer.occluded(origins[:n], dirs[:n], scene.tmax)
         t2 = time.perf_counter()
         _accumulate(weight, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir)
-        _finalize(n_rep, open_rep[:, :replicates], open_dir, occ_dir, shading_out, want_bent, mean_cos, ao[lo:hi],
-                  err[lo:hi], bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
-        if half_err is not None:
-            half_err[lo:hi] = _replicate_error(open_rep[:, replicates:], n_rep // 2)
+        _finalize(n_rep, open_rep, open_dir, occ_dir, shading_out, want_bent, mean_cos, ao[lo:hi],
+                  bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
+        spread[lo:hi], coarse[lo:hi] = _spreads(open_rep, n_rep, sets, parts)
         if ind_rep is not None:
             indirect[lo:hi] = ind_rep.sum(axis=1) / n_rep.sum(axis=1)
-            indirect_err[lo:hi] = _replicate_error(ind_rep, n_rep)
+            ind_spread[lo:hi], ind_coarse[lo:hi] = _spreads(ind_rep, n_rep, sets, parts)
         if finish is not None and want_bent:
             bent[lo:hi] = finish(bent[lo:hi])
         t3 = time.perf_counter()
@@ -245,19 +256,86 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         done += c
         if progress is not None:
             progress(done, k)
-    return TexelBake(ao, err, bent, rays_traced=int(stats[0]), rays_known=int(stats[1]),
+    return TexelBake(ao, np.sqrt(spread).astype(np.float32), bent, spread, coarse, rays_traced=int(stats[0]),
+                     rays_known=int(stats[1]),
                      timings={"generate_thread_s": stats[2], "embree_thread_s": stats[3],
-                              "accumulate_thread_s": stats[4]}, half_error=half_err, indirect=indirect,
-                     indirect_error=indirect_err)
+                              "accumulate_thread_s": stats[4]}, indirect=indirect, indirect_spread=ind_spread,
+                     indirect_coarse=ind_coarse)
 
 
-def _replicate_error(opened: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Standard error of the mean of replicate fractions ``opened / counts``, both (k, R)."""
+def _spreads(sums: np.ndarray, counts: np.ndarray, sets: int, parts: int) -> tuple[np.ndarray, np.ndarray]:
+    """(spread, coarse) (k,) float64 of per-run ``sums`` over ``counts`` rays, both (k, sets * parts).
+
+    One sequence (``sets`` 1): its ``parts`` blocks, and its two halves. Several sequences:
+    the sequences, and their first parts.
+    """
+    k = len(sums)
+    if sets == 1:
+        half = parts // 2
+        coarse_s = np.stack([sums[:, :half].sum(axis=1), sums[:, half:].sum(axis=1)], axis=1)
+        coarse_n = np.stack([counts[:, :half].sum(axis=1), counts[:, half:].sum(axis=1)], axis=1)
+        return _mean_variance(sums, counts), _mean_variance(coarse_s, coarse_n)
+    by_set = sums.reshape(k, sets, parts)
+    n_by_set = counts.reshape(k, sets, parts)
+    return (_mean_variance(by_set.sum(axis=2), n_by_set.sum(axis=2)),
+            _mean_variance(by_set[:, :, 0], n_by_set[:, :, 0]))
+
+
+def _mean_variance(sums: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """s^2 / g of the g group means ``sums / counts`` (both (k, G)) that have rays, as if the
+    groups were independent; with fewer than two such groups, the Bernoulli worst case
+    1 / (4 n) of n rays."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        means = np.where(counts > 0, opened / np.maximum(counts, 1), np.nan)
-    r = np.sum(counts > 0, axis=1)
-    var = np.nanvar(means, axis=1, ddof=1) if means.shape[1] > 1 else np.zeros(len(means))
-    return np.where(r >= 2, np.sqrt(np.nan_to_num(var) / np.maximum(r, 1)), 0.0)
+        means = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    g = np.sum(counts > 0, axis=1)
+    var = np.nanvar(means, axis=1, ddof=1) if means.shape[1] > 1 and (g >= 2).any() else np.zeros(len(means))
+    worst = 0.25 / np.maximum(counts.sum(axis=1), 1)
+    return np.where(g >= 2, np.nan_to_num(var) / np.maximum(g, 1), worst)
+
+
+def net_exponent(spread_sum: float, coarse_sum: float) -> float:
+    """The rate gamma in var ~ n^-gamma of a map of net estimates, from the summed ``spread``
+    (four blocks) and ``coarse`` (two halves) of its texels (docs/accuracy.md).
+
+    With block means of variance C m^-gamma, E[s_g^2 / g] = C n^-gamma (g^gamma - 1) / (g - 1)
+    for g consecutive blocks of one sequence, so coarse / spread = 3 / (2^gamma + 1). Clamped
+    to [1, 3] (Monte Carlo to a smooth integrand in 2-D); 1.5 when nothing varies.
+    """
+    if spread_sum <= 0.0 or coarse_sum <= 0.0:
+        return DEFAULT_NET_EXPONENT
+    return float(np.clip(math.log2(max(3.0 * spread_sum / coarse_sum - 1.0, 1e-300)), 1.0, 3.0))
+
+
+def calibrated_error(spread: np.ndarray, coarse: np.ndarray, estimator: str) -> tuple[np.ndarray, float]:
+    """(standard error (k,) float64, the rate gamma) of estimates whose ``spread`` and
+    ``coarse`` (k,) come from ``bake_texels``, all taken together (a whole map: the rate is
+    measured on them). Replicates are independent: their spread is the variance already."""
+    spread = np.asarray(spread, np.float64)
+    coarse = np.asarray(coarse, np.float64)
+    if estimator == "net":
+        gamma = net_exponent(float(spread.sum()), float(coarse.sum()))
+        return np.sqrt(spread * net_variance_factor(gamma)), gamma
+    return np.sqrt(spread), replicate_exponent(float(spread.sum()), float(coarse.sum()))
+
+
+def replicate_exponent(spread_sum: float, coarse_sum: float) -> float:
+    """The rate gamma of independent replicates, from their ``spread`` and the ``coarse``
+    spread of their first halves: half the points give 2^gamma times the variance. Clamped
+    to [1, 2]; 1 when nothing varies."""
+    if spread_sum <= 0.0 or coarse_sum <= 0.0:
+        return 1.0
+    return float(np.clip(math.log2(coarse_sum / spread_sum), 1.0, 2.0))
+
+
+#: Scrambled-net variance of an indicator with a smooth boundary in 2-D falls as n^-1.5
+#: (He and Wang 2015): the rate when a map gives nothing to measure it by.
+DEFAULT_NET_EXPONENT = 1.5
+
+
+def net_variance_factor(gamma: float, blocks: int = NET_BLOCKS) -> float:
+    """var(mean of all n rays) / spread for ``blocks`` consecutive blocks of one sequence at
+    rate ``gamma``: (g - 1) / (g^gamma - 1); 1 for independent groups (gamma = 1)."""
+    return (blocks - 1) / (blocks**gamma - 1.0)
 
 
 def _chunks(samples: np.ndarray) -> list[tuple[int, int]]:
@@ -366,13 +444,16 @@ _PX, _PY, _PZ, _GX, _GY, _GZ, _SX, _SY, _SZ, _OX, _OY, _OZ, _TX, _TY, _TZ, _BX, 
 
 @njit
 def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals, box,
-              samples, replicates, stream, seed32, random_points, want_bent, shading_in, spread, ground,
+              samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
               weigh_ground, falloff, tmax, origins, dirs, ray_tex, ray_rep, ray_limit, n_rep, open_rep,
               open_dir, occ_dir, shading):
     """Write the rays that must be traced; count the ones whose answer is known.
 
-    Texel k's rays leave the surface points pos_start[k]..pos_start[k+1]-1. Returns the
-    number of rays written to ``origins``/``dirs``.
+    Texel k's rays leave the surface points pos_start[k]..pos_start[k+1]-1. They come from
+    ``sets`` independently scrambled sequences (an equal share each), each cut into ``parts``
+    consecutive runs; run p of set r is column r * parts + p of ``n_rep``/``open_rep`` and the
+    ``ray_rep`` code of its traced rays. Returns the number of rays written to
+    ``origins``/``dirs``.
     """
     bits = np.empty(3, np.float32)
     ibits = bits.view(np.int32)
@@ -418,11 +499,11 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
         t = texel_index[k]
         texel_seed = hash_combine(hash_combine(seed32, t & 0xFFFFFFFF), (t >> 32) & 0xFFFFFFFF)
         n_k = samples[k]
-        for r in range(replicates):
-            # Replicate r takes an equal share of the texel's rays: points 0, 1, 2, ... of its set.
-            count = (n_k - r + replicates - 1) // replicates
-            half = count // 2
-            n_rep[k, r] = count
+        for r in range(sets):
+            # Set r takes an equal share of the texel's rays: points 0, 1, 2, ... of its sequence.
+            count = (n_k - r + sets - 1) // sets
+            for p in range(parts):
+                n_rep[k, r * parts + p] = ((p + 1) * count) // parts - (p * count) // parts
             rep_seed = hash_combine(texel_seed, stream + r)
             s_x, s_y = scramble_seeds(rep_seed)
             for i in range(count):
@@ -463,11 +544,11 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
                             limit = t_ground
                 if known < 0.0 and point[j, _OPEN] > 0.0:
                     known = 0.0
+                # The run of the set this point falls in: p with (p * count) // parts <= i.
+                col = r * parts + ((i + 1) * parts - 1) // count
                 if known >= 0.0:
                     opened = 1.0 - known
-                    open_rep[k, r] += opened
-                    if i < half:
-                        open_rep[k, replicates + r] += opened
+                    open_rep[k, col] += opened
                     if want_bent:
                         open_dir[k, 0] += opened * dx
                         open_dir[k, 1] += opened * dy
@@ -479,7 +560,7 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
                     origins[w, 0], origins[w, 1], origins[w, 2] = point[j, _OX], point[j, _OY], point[j, _OZ]
                     dirs[w, 0], dirs[w, 1], dirs[w, 2] = dx, dy, dz
                     ray_tex[w] = k
-                    ray_rep[w] = r + replicates if i < half else r
+                    ray_rep[w] = col
                     if weigh_ground:
                         ray_limit[w] = limit
                     w += 1
@@ -488,22 +569,16 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
 
 @njit
 def _accumulate(weight, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir):
-    """Add the traced rays into the texel sums; ``ray_rep`` >= R marks first-half points.
+    """Add the traced rays into the texel sums of their runs (``ray_rep``).
 
     weight : (n,) bool (occluded or not) or float64 occlusion weight in [0, 1].
     """
-    reps = open_rep.shape[1] // 2
     for w in range(weight.shape[0]):
         k = ray_tex[w]
         blocked = np.float64(weight[w])
         opened = 1.0 - blocked
         if opened > 0.0:
-            code = ray_rep[w]
-            if code >= reps:
-                open_rep[k, code] += opened
-                open_rep[k, code - reps] += opened
-            else:
-                open_rep[k, code] += opened
+            open_rep[k, ray_rep[w]] += opened
         if want_bent:
             if blocked > 0.0:
                 occ_dir[k, 0] += blocked * dirs[w, 0]
@@ -517,16 +592,14 @@ def _accumulate(weight, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, o
 
 @njit
 def _accumulate_indirect(value, ray_tex, ray_rep, ind_rep):
-    """Add each traced ray's bounce ``value`` into its texel's replicate sum."""
-    reps = ind_rep.shape[1]
+    """Add each traced ray's bounce ``value`` into its texel's run sum."""
     for w in range(value.shape[0]):
-        code = ray_rep[w]
-        ind_rep[ray_tex[w], code - reps if code >= reps else code] += value[w]
+        ind_rep[ray_tex[w], ray_rep[w]] += value[w]
 
 
 @njit
-def _finalize(n_rep, open_rep, open_dir, occ_dir, shading, want_bent, mean_cos, ao, err, bent):
-    """Per texel: AO = pooled open fraction; error from the replicate means; bent normal.
+def _finalize(n_rep, open_rep, open_dir, occ_dir, shading, want_bent, mean_cos, ao, bent):
+    """Per texel: AO = pooled open fraction of all its rays; bent normal.
 
     The bent normal estimates E[V w] (then normalised) with whichever of two unbiased
     estimators has less variance here: the mean of the open directions when most rays are
@@ -541,21 +614,7 @@ def _finalize(n_rep, open_rep, open_dir, occ_dir, shading, want_bent, mean_cos, 
         for r in range(reps):
             total += n_rep[k, r]
             opened += open_rep[k, r]
-        a = opened / total
-        ao[k] = a
-        if reps >= 2:
-            mean = 0.0
-            for r in range(reps):
-                mean += open_rep[k, r] / n_rep[k, r]
-            mean /= reps
-            ss = 0.0
-            for r in range(reps):
-                d = open_rep[k, r] / n_rep[k, r] - mean
-                ss += d * d
-            err[k] = math.sqrt(ss / (reps * (reps - 1)))
-        else:
-            # One replicate cannot show its own spread: report the Bernoulli worst case.
-            err[k] = 0.5 / math.sqrt(total)
+        ao[k] = opened / total
         if not want_bent:
             continue
         sx, sy, sz = shading[k, 0], shading[k, 1], shading[k, 2]

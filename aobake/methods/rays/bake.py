@@ -25,7 +25,8 @@ from aobake.core.result import BakeResult, TileBake
 from aobake.core.shading import Surface
 from aobake.geometry import face_normals, rms, unit_or_zero
 from aobake.methods.rays import adaptive as ad
-from aobake.methods.rays.accumulate import TexelBake, bake_texels
+from aobake.methods.rays.accumulate import (TexelBake, bake_texels, calibrated_error, net_exponent,
+                                            net_variance_factor, replicate_exponent)
 from aobake.methods.rays.bounce import prepare_bounce
 from aobake.methods.rays.occluders import Occluders
 from aobake.settings import BakeSettings
@@ -63,20 +64,25 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         timings["tangents"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    baked: list[TileBake] = []
     runs: list[RayTile] = []
     pad_s = raster_s = 0.0
     for i, tile in enumerate(inp.tiles):
         images = TileImages((settings.res, settings.res), settings, "indirect" in settings.maps)
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1)
-        run = RayTile(occluders, settings, surface)
-        adaptive = run.bake(bands, images)
+        run = RayTile(occluders, settings, surface, images)
+        run.bake(bands)
         raster_s += bands.raster_s
-        tile_bake, seconds = images.finish(tile.udim, adaptive)
+        runs.append(run)
+    baked: list[TileBake] = []
+    for tile, run in zip(inp.tiles, runs):
+        # The error estimate's convergence rate is measured on the whole image: each UDIM
+        # tile's errors are those of a bake of that tile alone.
+        run.calibration = calibrate(run.images, settings.estimator)
+        run.images.set_error(run.calibration["factor"], run.calibration["indirect_factor"])
+        tile_bake, seconds = run.images.finish(tile.udim, run.adaptive_summary())
         pad_s += seconds
         baked.append(tile_bake)
-        runs.append(run)
     kept = kept_tiles(baked)
     runs = [r for b, r in zip(baked, runs) if any(b is k for k in kept)]
     baked = kept
@@ -100,15 +106,19 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     trace_s = timings["trace"]
     report = texture_report(inp, "rays", baked, {
         "samples_per_texel": None if settings.adaptive else settings.samples,
-        "replicates": settings.replicate_count,
+        "estimator": settings.estimator,
+        "replicates": settings.replicate_count if settings.estimator == "replicates" else None,
         "sampler": settings.sampler,
         "rays_traced": int(rays_traced),
         "rays_known_without_tracing": int(sum(r.rays_known for r in runs)),
         "mrays_per_s": round(rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
     }, error=standard_error_summary(se), warnings=warnings, thread_seconds=thread_seconds)
+    # The rate gamma of var ~ n^-gamma the error estimate was scaled with, per image.
     if inp.tiles[0].udim is not None:
-        report["udim_tiles"] = [{"udim": b.udim, "texels": int(b.texel_count), "ao_estimated_rmse": rms(b.error[b.mask])}
-                                for b in baked]
+        report["udim_tiles"] = [{"udim": b.udim, "texels": int(b.texel_count), "ao_estimated_rmse": rms(b.error[b.mask]),
+                                 "variance_exponent": round(r.calibration["gamma"], 3)} for b, r in zip(baked, runs)]
+    else:
+        report["variance_exponent"] = round(runs[0].calibration["gamma"], 3)
     if occluders.ground is not None:
         report["ground_height"] = occluders.ground_height
     if projector is not None:
@@ -123,35 +133,51 @@ def bake_rays(inp: BakeInput) -> BakeResult:
                                timings=timings)
 
 
+def calibrate(images: TileImages, estimator: str) -> dict:
+    """The factor that turns each texel's spread into its variance, for the AO and the
+    indirect light, from the rate measured on the whole image (``accumulate``)."""
+    out = {}
+    for key, spread, coarse in (("", "spread", "coarse"), ("indirect_", "indirect_spread", "indirect_coarse")):
+        s, c = images.spread_sum(spread), images.spread_sum(coarse)
+        if estimator == "net":
+            gamma = net_exponent(s, c)
+            out[key + "factor"], out[key + "gamma"] = net_variance_factor(gamma), gamma
+        else:
+            out[key + "factor"], out[key + "gamma"] = 1.0, replicate_exponent(s, c)
+    return out
+
+
 class RayTile:
     """Trace one tile's texels, band by band, into its ``TileImages``; counts rays."""
 
-    def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None):
-        self.occluders, self.settings, self.surface = occluders, settings, surface
+    def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None, images: TileImages):
+        self.occluders, self.settings, self.surface, self.images = occluders, settings, surface, images
         self.want_bent = "bent" in settings.maps
         self.rays_traced = 0
         self.rays_known = 0
         self.thread_seconds: dict[str, float] = {}
         self.overlapped = 0
         self.missed_count = 0
+        self._plan: dict | None = None
+        self.calibration: dict = {}
 
-    def bake(self, bands: Bands, images: TileImages) -> dict | None:
-        """Run the pass(es); returns the adaptive plan's figures, or None."""
+    def bake(self, bands: Bands) -> None:
+        """Run the pass(es): the spreads go into ``images``, the errors follow once the whole
+        map is baked (``calibrate``)."""
         s = self.settings
         if not s.adaptive:
             for texels, report in bands(0):
-                result = self._bake(texels, report, samples=s.samples, replicates=s.replicate_count,
-                                    want_bent=self.want_bent)
-                images.store(texels, _values(result))
-            plan = None
+                result = self._bake(texels, report, samples=s.samples, want_bent=self.want_bent)
+                self.images.store(texels, _values(result))
         else:
-            plan = self._bake_adaptive(bands, images)
-        self.overlapped = images.overlapped
-        self.missed_count = int(images.missed.sum())
-        return plan
+            self._bake_adaptive(bands)
+        self.overlapped = self.images.overlapped
+        self.missed_count = int(self.images.missed.sum())
 
     def _bake(self, texels: TexelSet, report, **kw) -> TexelBake:
         """Bake a band's texels, group by group of occluders; results in ``texels`` order."""
+        s = self.settings
+        kw = {"estimator": s.estimator, "replicates": s.replicate_count, **kw}
         groups = self.occluders.groups
         if len(groups) == 1:
             (scene, tracer), = groups.values()
@@ -160,8 +186,7 @@ class RayTile:
         k = texels.count
         want_bent = kw["want_bent"]
         out = TexelBake(np.empty(k, np.float32), np.empty(k, np.float32),
-                        np.empty((k, 3), np.float32) if want_bent else None,
-                        half_error=np.empty(k) if kw.get("want_half_error") else None)
+                        np.empty((k, 3), np.float32) if want_bent else None, np.empty(k), np.empty(k))
         samples = kw.pop("samples")
         for p, (scene, tracer) in groups.items():
             sel = np.flatnonzero(part == p)
@@ -172,10 +197,9 @@ class RayTile:
             # Progress per group is not meaningful enough to show: report band totals only.
             result = self._bake_group(sub, scene, tracer, None, samples=n, **kw)
             out.ao[sel], out.error[sel] = result.ao, result.error
+            out.spread[sel], out.coarse[sel] = result.spread, result.coarse
             if want_bent:
                 out.bent[sel] = result.bent
-            if out.half_error is not None:
-                out.half_error[sel] = result.half_error
         if report is not None:
             report(k, k)
         return out
@@ -204,40 +228,53 @@ class RayTile:
             self.thread_seconds[key] = self.thread_seconds.get(key, 0.0) + value
         return result
 
-    def _bake_adaptive(self, bands: Bands, images: TileImages) -> dict:
+    def _bake_adaptive(self, bands: Bands) -> None:
         """Pilot everywhere, plan from the whole pilot, then the fresh pass (adaptive.py)."""
-        s = self.settings
+        s, images = self.settings, self.images
         h, w = images.shape
+        net = s.estimator == "net"
         pilot_rays = ad.PILOT_REPLICATES * ad.PILOT_POINTS
         pilot_ao = np.zeros((h, w), np.float32)
-        pilot_se = np.zeros((h, w), np.float32)
-        full_var = half_var = 0.0
+        pilot_spread = np.zeros((h, w))
+        pilot_coarse = np.zeros((h, w))
         for texels, report in bands(0):
             pilot = self._bake(texels, report, samples=pilot_rays, replicates=ad.PILOT_REPLICATES,
-                               want_bent=False, want_half_error=True, want_indirect=False)
+                               want_bent=False, want_indirect=False)
             pilot_ao.reshape(-1)[texels.index] = pilot.ao
-            pilot_se.reshape(-1)[texels.index] = pilot.error
-            full_var += float(np.sum(pilot.error.astype(np.float64) ** 2))
-            half_var += float(np.sum(pilot.half_error ** 2))
-        gamma = ad.convergence_exponent_from_sums(full_var, half_var)
-        replicates = max(2, s.replicates)
+            pilot_spread.reshape(-1)[texels.index] = pilot.spread
+            pilot_coarse.reshape(-1)[texels.index] = pilot.coarse
+        mask = images.mask
+        se, gamma = calibrated_error(pilot_spread[mask], pilot_coarse[mask], s.estimator)
+        pilot_se = np.zeros((h, w), np.float32)
+        pilot_se[mask] = se
+        # A net of R blocks of M points has the variance the plan gives R replicates of M.
+        replicates = ad.PILOT_REPLICATES if net else max(2, s.replicates)
         per_texel = s.target_error is not None
         target = s.target_error if per_texel else s.target_rmse
-        mask = images.mask
         variance = ad.pilot_variance_image(pilot_ao, pilot_se, mask, conservative=per_texel)
         planner = ad.plan if per_texel else ad.plan_rmse
         fresh_rays = np.zeros((h, w), np.int64)
         fresh_rays[mask] = planner(variance[mask], target, s.max_samples, replicates, gamma)
         for texels, report in bands(1):
-            # Replicate numbers after the pilot's: the fresh rays are independent of the plan.
-            fresh = self._bake(texels, report, samples=fresh_rays.reshape(-1)[texels.index],
-                               replicates=replicates, stream=ad.PILOT_REPLICATES, want_bent=self.want_bent)
+            # Sequences numbered after the pilot's: the fresh rays are independent of the plan.
+            fresh = self._bake(texels, report, samples=fresh_rays.reshape(-1)[texels.index], replicates=replicates,
+                               stream=1 if net else ad.PILOT_REPLICATES, want_bent=self.want_bent)
             images.store(texels, _values(fresh))
+        self._plan = {"fresh_rays": fresh_rays, "pilot_se": pilot_se, "gamma": gamma, "pilot_rays": pilot_rays,
+                      "target": target}
+
+    def adaptive_summary(self) -> dict | None:
+        """The adaptive plan's figures, once the errors are set (None without a target)."""
+        if self._plan is None:
+            return None
+        s, images, p = self.settings, self.images, self._plan
+        mask = images.mask
         k = images.texel_count
         se = images.error[mask].astype(np.float64)
         achieved = math.sqrt(float(np.mean(se * se))) if k else 0.0
-        total_rays = int(fresh_rays.sum()) + pilot_rays * k
-        uniform_spp = ad.uniform_equivalent(pilot_se[mask], pilot_rays, gamma, achieved)
+        pilot_rays = p["pilot_rays"]
+        total_rays = int(p["fresh_rays"].sum()) + pilot_rays * k
+        uniform_spp = ad.uniform_equivalent(p["pilot_se"][mask], pilot_rays, p["gamma"], achieved)
         uniform_rays = uniform_spp * k
         return {
             "target_error": s.target_error,
@@ -245,10 +282,10 @@ class RayTile:
             "max_samples": s.max_samples,
             "pilot_samples_per_texel": pilot_rays,
             "mean_samples_per_texel": round(total_rays / k, 2) if k else 0.0,
-            "texels_at_max_samples": int(np.count_nonzero(fresh_rays[mask] + pilot_rays >= s.max_samples)),
-            "texels_below_target": int(np.count_nonzero(se <= target)),
+            "texels_at_max_samples": int(np.count_nonzero(p["fresh_rays"][mask] + pilot_rays >= s.max_samples)),
+            "texels_below_target": int(np.count_nonzero(se <= p["target"])),
             "achieved_rmse": achieved,
-            "variance_exponent": round(gamma, 3),
+            "variance_exponent": round(p["gamma"], 3),
             "uniform_samples_per_texel": round(uniform_spp, 1),
             "rays_saved_vs_uniform": int(round(uniform_rays - total_rays)),
             "ray_ratio_uniform_over_adaptive": round(uniform_rays / total_rays, 3) if total_rays else None,
@@ -257,4 +294,5 @@ class RayTile:
 
 def _values(result: TexelBake) -> TexelValues:
     # Bent normals are already in the output space (the chunk hook rewrote them).
-    return TexelValues(result.ao, result.error, result.bent, result.indirect, result.indirect_error)
+    return TexelValues(result.ao, result.bent, result.spread, result.coarse, result.indirect, result.indirect_spread,
+                       result.indirect_coarse)

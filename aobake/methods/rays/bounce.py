@@ -85,7 +85,7 @@ def prepare_bounce(mesh: MeshData, occluders: Occluders, settings: BakeSettings)
     """Per-vertex AO of the occluder mesh (``pervertex``), then ``RayScene.bounce``; returns
     the report's figures of the pre-pass."""
     scene, tracer = occluders.single
-    vb = bake_vertices(mesh, scene, tracer, samples=BOUNCE_PREPASS_SAMPLES, replicates=4,
+    vb = bake_vertices(mesh, scene, tracer, samples=BOUNCE_PREPASS_SAMPLES, estimator=settings.estimator,
                        seed=settings.seed ^ 0x5EED, threads=settings.thread_count)
     image = parts = None
     if settings.albedo_map is not None:

@@ -209,18 +209,19 @@ def fit_vertex_values(positions: np.ndarray, faces: np.ndarray, face: np.ndarray
     return system.fit(values, errors)
 
 
-def bake_vertices(data: MeshData, scene, tracer, *, samples, replicates: int, seed: int, threads: int,
-                  method: str = "least-squares", per_area: float | None = None,
+def bake_vertices(data: MeshData, scene, tracer, *, samples, seed: int, threads: int, estimator: str = "net",
+                  replicates: int = 4, method: str = "least-squares", per_area: float | None = None,
                   smoothness: float = SMOOTHNESS, min_per_face: int = MIN_POINTS_PER_FACE) -> VertexBake:
     """Bake AO, its standard error and the bent normal of every vertex of ``data``.
 
     scene : ``accumulate.RayScene`` and tracer : ``trace.Tracer``, built as ``pipeline.bake``
         builds them (local-frame positions of ``data``).
-    samples : rays per surface point (split over ``replicates``).
+    samples : rays per surface point.  estimator, replicates : as in ``accumulate.bake_texels``;
+        the net's rate is measured on all the surface points together.
     per_area : surface points per unit area (``data``'s units); default
         ``default_per_area`` (about ``DEFAULT_POINTS_PER_VERTEX`` points per vertex).
     """
-    from aobake.methods.rays.accumulate import bake_texels
+    from aobake.methods.rays.accumulate import bake_texels, calibrated_error
 
     t0 = time.perf_counter()
     if per_area is None:
@@ -230,8 +231,9 @@ def bake_vertices(data: MeshData, scene, tracer, *, samples, replicates: int, se
     t1 = time.perf_counter()
     if s:
         baked = bake_texels(np.arange(s, dtype=np.int64), face, bary, scene, tracer, samples=samples,
-                            replicates=replicates, seed=seed, want_bent=True, threads=threads)
-        ao_s, se_s, bent_s = baked.ao.astype(np.float64), baked.error.astype(np.float64), baked.bent
+                            estimator=estimator, replicates=replicates, seed=seed, want_bent=True, threads=threads)
+        ao_s, bent_s = baked.ao.astype(np.float64), baked.bent
+        se_s, _ = calibrated_error(baked.spread, baked.coarse, estimator)
         traced, known = baked.rays_traced, baked.rays_known
     else:
         ao_s, se_s, bent_s = np.zeros(0), np.zeros(0), np.zeros((0, 3))
@@ -519,8 +521,9 @@ def bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_sta
     scene, tracer = occluders.single
     timings["build"] = time.perf_counter() - t
     t = time.perf_counter()
-    vb = bake_vertices(data, scene, tracer, samples=settings.samples, replicates=settings.replicate_count,
-                       seed=settings.seed, threads=settings.thread_count, method=settings.vertex_fit)
+    vb = bake_vertices(data, scene, tracer, samples=settings.samples, estimator=settings.estimator,
+                       replicates=settings.replicate_count, seed=settings.seed, threads=settings.thread_count,
+                       method=settings.vertex_fit)
     timings["trace"] = vb.timings["trace_s"]
     timings["fit"] = vb.timings["fit_s"] + vb.timings["points_s"]
     timings["total"] = time.perf_counter() - t_start
