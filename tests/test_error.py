@@ -23,10 +23,11 @@ def _sphere_errors(mesh, **kw):
     return res, ao, truth, se
 
 
+@pytest.mark.parametrize("estimator", ["net", "replicates"])
 @pytest.mark.parametrize("samples", [16, 64, 256])
-def test_reported_rmse_is_calibrated(sphere_scene, samples):
+def test_reported_rmse_is_calibrated(sphere_scene, samples, estimator):
     """Reported RMSE within [0.8, 1.25] of the RMSE measured against the analytic answer."""
-    res, ao, truth, se = _sphere_errors(sphere_scene, samples=samples)
+    res, ao, truth, se = _sphere_errors(sphere_scene, samples=samples, estimator=estimator)
     measured = np.sqrt(np.mean((ao - truth) ** 2))
     reported = res.report["error"]["ao_estimated_rmse"]
     assert np.isclose(reported, np.sqrt(np.mean(se**2)), rtol=1e-6)

@@ -112,7 +112,8 @@ def test_padding_fills_around_charts():
     assert set(np.unique(some.images["ao"][some.filled & ~some.mask])) <= baked
 
 
-@pytest.mark.parametrize("kw", [{"samples": 16}, {"target_error": 0.05}, {"method": "disks"}])
+@pytest.mark.parametrize("kw", [{"samples": 16, "maps": ("ao", "bent", "error")},
+                                {"target_error": 0.05, "maps": ("ao", "error")}, {"method": "disks"}])
 def test_banding_does_not_change_the_result(monkeypatch, kw):
     # Both methods run through the one band loop: patching it covers them all.
     import aobake.core.bands as bands
