@@ -1,16 +1,277 @@
-"""The one place numba is imported.
+"""The one place numba is imported, and where its compiled kernels are cached.
 
-Kernels are compiled once and cached on disk (``cache=True``), release the GIL
-(``nogil=True``) so worker threads overlap them with Embree, and use strict IEEE maths
-(no ``fastmath``) because the ray offsets depend on exact float behaviour.
+Kernels release the GIL (``nogil=True``) so worker threads overlap them with Embree, and use
+strict IEEE maths (no ``fastmath``) because the ray offsets depend on exact float behaviour.
 
-Numba's on-disk cache is keyed on the source file of each compiled function only: after
-editing ``sample.py``, whose small functions are inlined into the kernels of other modules,
-delete the ``*.nbi``/``*.nbc`` files under ``__pycache__`` (an install of a new release
-rewrites every file, so users never see a stale kernel).
+The on-disk cache is placed once, at import, before any kernel is defined, in the first of
+these where a probe file can be created (``cache_location()`` says which, and why not the
+earlier ones):
+
+1. ``$NUMBA_CACHE_DIR/aobake/<version>-<key>``, when the user set ``NUMBA_CACHE_DIR``;
+2. the per-user cache directory: ``$XDG_CACHE_HOME`` or ``~/.cache`` (Linux and other
+   POSIX), ``~/Library/Caches`` (macOS), ``%LOCALAPPDATA%`` (Windows), then
+   ``aobake/<version>-<key>``;
+3. ``<temp dir>/aobake-<uid>/<version>-<key>``, a directory only this user can write (numba's
+   cache files are pickles: loading someone else's would run their code);
+4. nowhere: kernels compile in every process (``cache=False``). Baking still works.
+
+``<key>`` hashes every ``.py`` file of the package. numba invalidates a cached function only
+when its own source file changes, so without the key a release that changes ``sample.py``,
+whose functions are inlined into other modules' kernels, would keep running the old code.
+The package's own ``__pycache__`` is never used: a shared install is read-only.
+
+The location is handed to numba (``numba.config.CACHE_DIR``) only while an aobake kernel is
+being defined, which is when numba fixes a function's cache path, so the caller's own numba
+functions are not moved. Time spent compiling aobake kernels is recorded from numba's event
+API (``compile_seconds()``, ``compiled_kernels()``).
 """
 
-import numba
+from __future__ import annotations
 
-njit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
-njit_inline = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy", inline="always")
+import hashlib
+import importlib
+import os
+import stat
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+from numba.core import event
+
+_PACKAGE = __name__.partition(".")[0]
+
+_OPTIONS = dict(nogil=True, fastmath=False, error_model="numpy")
+
+
+@dataclass(frozen=True)
+class CacheLocation:
+    """Where compiled kernels are cached, and why there.
+
+    path : the directory, or None when nothing is cached.
+    source : ``"NUMBA_CACHE_DIR"``, ``"user"``, ``"temp"`` or ``"none"``.
+    rejected : one line per earlier candidate that could not be used, with the reason.
+    """
+
+    path: Path | None
+    source: str
+    rejected: tuple[str, ...] = ()
+
+    def as_dict(self) -> dict:
+        return {"path": None if self.path is None else str(self.path), "source": self.source,
+                "rejected": list(self.rejected)}
+
+
+def source_key(package_dir: Path) -> str:
+    """16 hex digits of SHA-256 over every ``.py`` file below ``package_dir`` (path and bytes)."""
+    digest = hashlib.sha256()
+    for path in sorted(package_dir.rglob("*.py"), key=lambda p: p.relative_to(package_dir).as_posix()):
+        digest.update(path.relative_to(package_dir).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes())
+        digest.update(b"\0")
+    return digest.hexdigest()[:16]
+
+
+def user_cache_root() -> Path:
+    """The platform's per-user cache directory (raises RuntimeError or KeyError without a home)."""
+    if sys.platform == "win32":
+        local = os.environ.get("LOCALAPPDATA")
+        if not local:
+            raise KeyError("LOCALAPPDATA is not set")
+        return Path(local)
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Caches"
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    # The XDG spec says to ignore a relative value.
+    return Path(xdg) if os.path.isabs(xdg) else Path.home().absolute() / ".cache"
+
+
+def writable_dir(directory: Path) -> str | None:
+    """Create ``directory`` (private to this user where it is new) and prove it writable.
+
+    Returns None when a probe file could be created and removed there, else the reason.
+    """
+    try:
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".aobake-probe.", dir=directory)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
+
+
+def _private_temp_root() -> Path:
+    """``<temp dir>/aobake-<uid>``, created 0700; refused if another user owns it."""
+    base = Path(tempfile.gettempdir())
+    if not hasattr(os, "getuid"):  # Windows: the temp dir is already per user
+        return base / "aobake"
+    root = base / f"aobake-{os.getuid()}"
+    try:
+        root.mkdir(mode=0o700)
+    except FileExistsError:
+        pass
+    st = os.lstat(root)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o022:
+        raise PermissionError(f"{root} is not a directory private to this user")
+    return root
+
+
+def choose_cache_location(package_dir: Path, version: str, environ=os.environ) -> CacheLocation:
+    """The first usable cache directory in the order of the module docstring."""
+    rejected = []
+    try:
+        leaf = Path("aobake") / f"{version}-{source_key(package_dir)}"
+    except OSError as exc:
+        return CacheLocation(None, "none", (f"cannot read the package sources ({exc.strerror or exc})",))
+    candidates = []
+    if environ.get("NUMBA_CACHE_DIR"):
+        candidates.append(("NUMBA_CACHE_DIR", lambda: Path(environ["NUMBA_CACHE_DIR"]).expanduser().absolute() / leaf))
+    candidates.append(("user", lambda: user_cache_root() / leaf))
+    candidates.append(("temp", lambda: _private_temp_root() / leaf.name))
+    for source, where in candidates:
+        try:
+            path = where()
+        except OSError as exc:
+            rejected.append(f"{source}: {exc.filename}: not usable ({exc.strerror or exc})")
+            continue
+        except (RuntimeError, KeyError) as exc:  # no home directory
+            rejected.append(f"{source}: {exc}")
+            continue
+        reason = writable_dir(path)
+        if reason is None:
+            return CacheLocation(path, source, tuple(rejected))
+        rejected.append(f"{source}: {path}: not writable ({reason})")
+    return CacheLocation(None, "none", tuple(rejected))
+
+
+def _package_dir_and_version() -> tuple[Path, str]:
+    package = importlib.import_module(_PACKAGE)
+    return Path(package.__file__).resolve().parent, package.__version__
+
+
+_LOCATION = choose_cache_location(*_package_dir_and_version())
+_DEFINE_LOCK = threading.Lock()
+_KERNELS: list = []
+
+
+def cache_location() -> CacheLocation:
+    """Where this process caches compiled kernels (decided at import)."""
+    return _LOCATION
+
+
+def _define(func, **options):
+    """A numba dispatcher for ``func``, cached in ``_LOCATION`` where numba accepts it."""
+    if _LOCATION.path is not None:
+        with _DEFINE_LOCK:
+            saved = numba.config.CACHE_DIR
+            numba.config.CACHE_DIR = str(_LOCATION.path)
+            try:
+                dispatcher = numba.njit(cache=True, **_OPTIONS, **options)(func)
+            except RuntimeError:
+                # "no locator available": numba refused the directory after all (e.g. a
+                # source file it cannot stat). Compiling without a cache still works.
+                dispatcher = None
+            finally:
+                numba.config.CACHE_DIR = saved
+        if dispatcher is not None:
+            _KERNELS.append(dispatcher)
+            return dispatcher
+    dispatcher = numba.njit(cache=False, **_OPTIONS, **options)(func)
+    _KERNELS.append(dispatcher)
+    return dispatcher
+
+
+def njit(func):
+    """Decorator: an aobake kernel (compiled on first call, cached as described above)."""
+    return _define(func)
+
+
+def njit_inline(func):
+    """Decorator: a kernel that numba inlines into the kernels calling it."""
+    return _define(func, inline="always")
+
+
+def kernels() -> list:
+    """Every aobake dispatcher defined so far in this process."""
+    return list(_KERNELS)
+
+
+def has_machine_code(dispatcher) -> bool:
+    """True if calling ``dispatcher`` needs no compilation: compiled in this process, or an
+    entry for this numba version and source file in its on-disk cache (not checked: the
+    argument types and the CPU, which numba also keys on)."""
+    if dispatcher.overloads:
+        return True
+    cache = dispatcher._cache
+    if not hasattr(cache, "_cache_file"):  # NullCache: caching is off
+        return False
+    try:
+        return bool(cache._cache_file._load_index())
+    except Exception:  # a damaged or foreign index: numba would recompile too
+        return False
+
+
+def _kernel_name(data) -> str | None:
+    """``module.function`` of the aobake kernel a compile event is about, else None (the
+    listener sees every numba compilation of the process, and must never raise)."""
+    func = getattr(data.get("dispatcher") if isinstance(data, dict) else None, "py_func", None)
+    module = getattr(func, "__module__", None) or ""
+    if module.partition(".")[0] != _PACKAGE:
+        return None
+    return f"{module}.{func.__qualname__}"
+
+
+class _CompileRecorder(event.Listener):
+    """Seconds numba spends compiling aobake kernels, per kernel and in total.
+
+    numba compiles one function at a time (under its global compiler lock), and compiling a
+    kernel compiles the kernels it calls inside it: a stack turns the nested events into
+    exclusive times, so the per-kernel figures add up to the total.
+    """
+
+    def __init__(self):
+        self.stack = []
+        self.seconds = {}
+        self.first_compile_hooks = []
+
+    def on_start(self, ev):
+        name = _kernel_name(ev.data)
+        if name is not None and self.first_compile_hooks:
+            hooks, self.first_compile_hooks = self.first_compile_hooks, []
+            for hook in hooks:
+                hook()
+        self.stack.append([name, time.perf_counter(), 0.0])
+
+    def on_end(self, ev):
+        name, t0, nested = self.stack.pop()
+        spent = time.perf_counter() - t0
+        if name is None:
+            # Not ours (the caller's own function, or numba's): pass our nested time up.
+            spent = nested
+        else:
+            self.seconds[name] = self.seconds.get(name, 0.0) + spent - nested
+        if self.stack:
+            self.stack[-1][2] += spent
+
+
+_RECORDER = _CompileRecorder()
+event.register("numba:compile", _RECORDER)
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent compiling aobake kernels so far (0.0: all from cache)."""
+    return sum(_RECORDER.seconds.values())
+
+
+def compiled_kernels() -> dict[str, float]:
+    """``module.function`` -> seconds spent compiling it (exclusive of the kernels it calls)."""
+    return dict(_RECORDER.seconds)
+
+
+def on_first_compile(hook) -> None:
+    """Call ``hook()`` once, just before this process first compiles an aobake kernel."""
+    _RECORDER.first_compile_hooks.append(hook)
