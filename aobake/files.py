@@ -1,13 +1,73 @@
-"""Writing files so that nothing is ever lost: temporary name, then an atomic rename."""
+"""Writing files so that nothing is ever lost: temporary name, fsync, atomic rename, fsync.
+
+Safe from several threads at once: nothing here reads or sets process-wide state (the umask
+is applied by the kernel when the temporary file is created, not by ``os.umask``).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import secrets
+import sys
 import tempfile
 from pathlib import Path
 
 from .errors import OutputError
+
+_WINDOWS = sys.platform == "win32"
+# O_EXCL: never open a file someone else created under the name. O_BINARY: Windows only.
+_CREATE = os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+# Filesystems that cannot sync (some network and virtual ones) answer these; the rename
+# itself still happened, so they are not an error.
+_SYNC_UNSUPPORTED = {errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP}
+
+
+def _create_temp(path: Path) -> Path:
+    """Create an empty file beside ``path`` with a fresh hidden name and the usual mode.
+
+    Mode 0666 is given to ``open``, so the kernel applies the umask (and any default ACL)
+    exactly as for a file created in place; mkstemp's 0600 would need a chmod, and reading
+    the umask needs ``os.umask``, which sets it for every thread of the process.
+    """
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(8)}.tmp")
+        try:
+            fd = os.open(tmp, _CREATE, 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        return tmp
+    raise FileExistsError(errno.EEXIST, "no free temporary name", str(path.parent))
+
+
+def _fsync_file(path: Path) -> None:
+    """Flush ``path``'s data to the disk (written by other handles, e.g. a C library's)."""
+    # fsync needs a writable handle on Windows; POSIX syncs the file through any handle,
+    # and read-only also works when the umask left the owner without write permission.
+    fd = os.open(path, (os.O_RDWR | os.O_BINARY) if _WINDOWS else os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in _SYNC_UNSUPPORTED:
+            raise
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename in ``directory`` durable (POSIX; Windows cannot open a directory)."""
+    if _WINDOWS:
+        return
+    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in _SYNC_UNSUPPORTED:
+            raise
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager
@@ -17,20 +77,21 @@ def atomic_path(path: str | os.PathLike):
     The temporary file lives in the same directory (so the rename is atomic on POSIX and
     Windows) and is removed if the body raises, including on KeyboardInterrupt, so an
     interrupted bake leaves neither a half-written file nor a clobbered earlier output.
+    The body writes the file by name and closes it; then its data is synced to the disk
+    before the rename, and the directory after it, so a power loss leaves the old file or
+    the complete new one, never a renamed empty one. The new file's mode is 0666 less the
+    umask, as for any file created in place.
     """
     path = Path(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        tmp = _create_temp(path)
     except OSError as exc:
         raise OutputError(f"{path}: cannot write here ({exc.strerror}); choose another --out-dir") from exc
-    os.close(fd)
-    # mkstemp creates the file 0600; outputs get the usual permissions (0666 less umask).
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
     try:
-        yield tmp
+        yield str(tmp)
+        _fsync_file(tmp)
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     except OSError as exc:
         raise OutputError(f"{path}: cannot write ({exc.strerror}); check the disk and permissions") from exc
     finally:
