@@ -1,0 +1,165 @@
+"""Compile every numba kernel into the cache ahead of time: for image builds and farm installs.
+
+``warm_up()`` bakes a tiny scene made in memory (a plane under a sphere, 16x16 texels) once
+along every path that calls kernels of its own, so that each kernel is compiled for the
+argument types real bakes pass it, and stored where ``_jit.cache_location()`` says. Any
+later process with the same cache location, the same aobake and numba, and the same CPU
+model (numba keys its cache on all three) then loads them instead of compiling.
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import _jit
+
+#: Extra seconds of a run that compiles what the README's first command calls (raster,
+#: tangents, rays, padding), for the line "compiling kernels once, about N s". Measured
+#: with ``benchmarks/compile_cost.py`` and three cold/warm pairs of that command (empty
+#: NUMBA_CACHE_DIR, then again): cold minus warm 11.1, 13.6 and 14.3 s, of which compiling
+#: (``_jit.compile_seconds()``) 10.4 to 14.2 s, on 2 cores shared with other work, numba
+#: 0.68.1, Python 3.11.7. Other paths compile other kernels: see ``WARM_UP_SECONDS``.
+FIRST_RUN_COMPILE_SECONDS = 12
+
+#: What ``warm_up()`` takes with an empty cache (every kernel, for every argument type the
+#: CLI and the library pass): 42.7 and 49.3 s, measured as above; 1.5 s once warm.
+WARM_UP_SECONDS = 50
+
+#: How a module that defines kernels imports the decorators (``from ._jit import njit``, or
+#: ``from .._jit import ...`` in a subpackage; also inside a function, for lazy kernels).
+_USES_JIT = re.compile(r"^\s*from \.+(\w+\.)*_jit import ", re.M)
+
+
+@dataclass(frozen=True)
+class WarmUp:
+    """What ``warm_up`` did: wall seconds, of which compiling; kernels compiled; the cache."""
+
+    seconds: float
+    compile_seconds: float
+    compiled: int
+    cache: _jit.CacheLocation
+
+
+def kernel_modules() -> list[str]:
+    """The package's modules that define kernels, found by their import of ``_jit``."""
+    package = __name__.rpartition(".")[0]
+    root = Path(__file__).resolve().parent
+    names = []
+    for path in sorted(root.rglob("*.py")):
+        if path.name != "_jit.py" and _USES_JIT.search(path.read_text(encoding="utf-8")):
+            parts = path.relative_to(root).with_suffix("").parts
+            names.append(".".join((package, *parts[:-1])) if parts[-1] == "__init__" else ".".join((package, *parts)))
+    return names
+
+
+def _define_all_kernels() -> list:
+    """Import every kernel module (cheap: numba compiles on first call) and return the
+    dispatchers that are compiled on their own (inlined ones live in their callers).
+    A kernel defined on first use (the 16-bit PNG reader) is counted once it exists."""
+    for name in kernel_modules():
+        importlib.import_module(name)
+    return [k for k in _jit.kernels() if k.targetoptions.get("inline", "never") == "never"]
+
+
+def compile_needed() -> bool:
+    """True if some kernel has no compiled code, neither in this process nor in the cache.
+
+    False after ``warm_up()`` (in any process using the same cache), so the CLI can say
+    "compiling kernels once" before a run that will. It checks each kernel, not each
+    argument type or the CPU, so a cache filled on another CPU model reads as warm.
+    """
+    return _jit.cache_location().path is None or not all(map(_jit.has_machine_code, _define_all_kernels()))
+
+
+def scene():
+    """A 4 x 4 plane (UVs in the middle of the texture) under a sphere of radius 1 (UVs of
+    zero area: an occluder that owns no texels), as ``MeshData``."""
+    import trimesh
+
+    from .geometry import MeshData, smooth_normals
+
+    n = 4
+    t = np.linspace(0.0, 1.0, n + 1)
+    x, y = np.meshgrid(t, t, indexing="xy")
+    plane_v = np.stack([x * 4 - 2, y * 4 - 2, np.zeros_like(x)], -1).reshape(-1, 3)
+    plane_uv = np.stack([x, y], -1).reshape(-1, 2) * 0.75 + 0.125  # background around it: padding
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]
+    plane_f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    sphere_v = np.asarray(sphere.vertices) + [0.0, 0.0, 1.5]
+    sphere_f = np.asarray(sphere.faces) + len(plane_v)
+    positions = np.vstack([plane_v, sphere_v])
+    faces = np.vstack([plane_f, sphere_f]).astype(np.int64)
+    uv = np.vstack([plane_uv, np.zeros((len(sphere_v), 2))])
+    part = np.concatenate([np.zeros(len(plane_f), np.int32), np.ones(len(sphere_f), np.int32)])
+    normals = np.vstack([np.tile([0.0, 0.0, 1.0], (len(plane_v), 1)), smooth_normals(sphere_v, sphere.faces)])
+    return MeshData(positions, faces, normals, uv, part, name="warmup")
+
+
+def _normal_map(path: Path) -> None:
+    """A gentle ripple as a 16-bit RGB PNG, the format whose reader is a kernel."""
+    from .encode import encode_unorm, write_png
+
+    yy, xx = np.mgrid[0:8, 0:8] / 8.0
+    n = np.stack([0.2 * np.sin(6 * xx), 0.2 * np.cos(5 * yy), np.ones_like(xx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    write_png(path, encode_unorm(n, 16, signed=True), bits=16)
+
+
+def warm_up() -> WarmUp:
+    """Compile every kernel into the cache (or load it from there); see the module docstring.
+
+    Takes ``WARM_UP_SECONDS`` with an empty cache, about a second once it is warm.
+    """
+    from . import disks
+    from .envlight import EnvMap
+    from .light import bake_light
+    from .load import export_mesh
+    from .pipeline import bake
+
+    t0 = time.perf_counter()
+    c0 = _jit.compile_seconds()
+    k0 = len(_jit.compiled_kernels())
+    _define_all_kernels()
+    mesh = scene()
+    small = dict(res=16, samples=8, threads=1)
+    with tempfile.TemporaryDirectory(prefix="aobake-warmup-") as d:
+        normal_map, path = Path(d) / "ripple.png", Path(d) / "scene.obj"
+        _normal_map(normal_map)
+        export_mesh(mesh, path)
+        runs = [
+            dict(maps=("ao", "bent", "error")),  # tangents, rays, padding
+            dict(supersample=4, ignore_backfaces=True, ground_plane=True, up="z", max_distance=1.5,
+                 falloff="smooth", spread_angle=120.0, padding=None, bent_space="object"),
+            dict(falloff="linear", max_distance=1.5, sampler="random", bent_cone=True),
+            dict(bounces=1, maps=("ao", "bent", "indirect")),
+            dict(normal_map=str(normal_map), detail_normal_map=str(normal_map), detail_tiling=2.0),
+            dict(target_error=0.2, max_samples=32),
+            dict(target_rmse=0.1, max_samples=32),
+            dict(high=str(path), cage_front=0.05),
+            dict(method="disks", maps=("ao", "bent")),
+            dict(method="disks", bounces=1, maps=("ao", "indirect")),
+            dict(per_vertex=True),
+            dict(per_vertex=True, vertex_fit="area"),
+        ]
+        sky = np.ones((8, 16, 3))
+        sky[4:] = 0.2
+        # A mesh read from a file (the CLI) has read-only arrays, one made in memory (the
+        # library) writable ones: numba compiles the kernels once for each.
+        for source in (mesh, path):
+            for options in runs:
+                bake(source, **small, **options)
+            bake_light(source, EnvMap(sky, up="z"), reference_samples=8, **small)
+    # Only the tests call these two, but compile_needed asks about every kernel.
+    disks.form_factor(1.0, 1.0, 1.0, 1.0)
+    disks.compute(disks.make_disks(mesh.positions, mesh.faces, mesh.normals), hierarchical=False)
+    compiled = len(_jit.compiled_kernels()) - k0
+    return WarmUp(time.perf_counter() - t0, _jit.compile_seconds() - c0, compiled, _jit.cache_location())
