@@ -120,7 +120,7 @@ def _private_temp_root() -> Path:
     return root
 
 
-def choose_cache_location(package_dir: Path, version: str, environ=os.environ) -> CacheLocation:
+def choose_cache_location(package_dir: Path, version: str) -> CacheLocation:
     """The first usable cache directory in the order of the module docstring."""
     rejected = []
     try:
@@ -128,8 +128,8 @@ def choose_cache_location(package_dir: Path, version: str, environ=os.environ) -
     except OSError as exc:
         return CacheLocation(None, "none", (f"cannot read the package sources ({exc.strerror or exc})",))
     candidates = []
-    if environ.get("NUMBA_CACHE_DIR"):
-        candidates.append(("NUMBA_CACHE_DIR", lambda: Path(environ["NUMBA_CACHE_DIR"]).expanduser().absolute() / leaf))
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        candidates.append(("NUMBA_CACHE_DIR", lambda: Path(os.environ["NUMBA_CACHE_DIR"]).expanduser().absolute() / leaf))
     candidates.append(("user", lambda: user_cache_root() / leaf))
     candidates.append(("temp", lambda: _private_temp_root() / leaf.name))
     for source, where in candidates:
