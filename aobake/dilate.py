@@ -90,9 +90,15 @@ def _grow(source, h, w, rings):
                         # Filled earlier in this same ring: keep the nearer source.
                         o = source[q]
                         orow, ocol = o // w, o % w
-                        if (rr - sr) ** 2 + (cc - sc) ** 2 < (rr - orow) ** 2 + (cc - ocol) ** 2:
+                        # Squares as products: integer ** compiles to a loop, at a cost.
+                        d_new = (rr - sr) * (rr - sr) + (cc - sc) * (cc - sc)
+                        d_old = (rr - orow) * (rr - orow) + (cc - ocol) * (cc - ocol)
+                        if d_new < d_old:
                             source[q] = s
         if nn == 0:
             break
-        frontier[:nn] = nxt[:nn]
+        # Element by element: numba's slice assignment alone took 2 of this kernel's 3 s
+        # of compilation (it handles overlap and broadcasting, which cannot occur here).
+        for i in range(nn):
+            frontier[i] = nxt[i]
         nf = nn
