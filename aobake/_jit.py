@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import os
+import pickle
 import stat
 import sys
 import tempfile
@@ -44,7 +45,7 @@ from numba.core import event
 
 _PACKAGE = __name__.partition(".")[0]
 
-_OPTIONS = dict(nogil=True, fastmath=False, error_model="numpy")
+_OPTIONS = {"nogil": True, "fastmath": False, "error_model": "numpy"}
 
 
 @dataclass(frozen=True)
@@ -211,8 +212,8 @@ def has_machine_code(dispatcher) -> bool:
         return False
     try:
         return bool(cache._cache_file._load_index())
-    except Exception:  # a damaged or foreign index: numba would recompile too
-        return False
+    except (OSError, EOFError, ValueError, TypeError, AttributeError, pickle.UnpicklingError):
+        return False  # a damaged or foreign index: numba would recompile too
 
 
 def _kernel_name(data) -> str | None:

@@ -34,7 +34,7 @@ WARM_UP_SECONDS = 50
 
 #: How a module that defines kernels imports the decorators (``from ._jit import njit``, or
 #: ``from .._jit import ...`` in a subpackage; also inside a function, for lazy kernels).
-_USES_JIT = re.compile(r"^\s*from \.+(\w+\.)*_jit import ", re.M)
+_USES_JIT = re.compile(r"^\s*from \.+(\w+\.)*_jit import ", re.MULTILINE)
 
 
 @dataclass(frozen=True)
@@ -130,25 +130,25 @@ def warm_up() -> WarmUp:
     k0 = len(_jit.compiled_kernels())
     _define_all_kernels()
     mesh = scene()
-    small = dict(res=16, samples=8, threads=1)
+    small = {"res": 16, "samples": 8, "threads": 1}
     with tempfile.TemporaryDirectory(prefix="aobake-warmup-") as d:
         normal_map, path = Path(d) / "ripple.png", Path(d) / "scene.obj"
         _normal_map(normal_map)
         export_mesh(mesh, path)
         runs = [
-            dict(maps=("ao", "bent", "error")),  # tangents, rays, padding
-            dict(supersample=4, ignore_backfaces=True, ground_plane=True, up="z", max_distance=1.5,
-                 falloff="smooth", spread_angle=120.0, padding=None, bent_space="object"),
-            dict(falloff="linear", max_distance=1.5, sampler="random", bent_cone=True),
-            dict(bounces=1, maps=("ao", "bent", "indirect")),
-            dict(normal_map=str(normal_map), detail_normal_map=str(normal_map), detail_tiling=2.0),
-            dict(target_error=0.2, max_samples=32),
-            dict(target_rmse=0.1, max_samples=32),
-            dict(high=str(path), cage_front=0.05),
-            dict(method="disks", maps=("ao", "bent")),
-            dict(method="disks", bounces=1, maps=("ao", "indirect")),
-            dict(per_vertex=True),
-            dict(per_vertex=True, vertex_fit="area"),
+            {"maps": ("ao", "bent", "error")},  # tangents, rays, padding
+            {"supersample": 4, "ignore_backfaces": True, "ground_plane": True, "up": "z", "max_distance": 1.5,
+             "falloff": "smooth", "spread_angle": 120.0, "padding": None, "bent_space": "object"},
+            {"falloff": "linear", "max_distance": 1.5, "sampler": "random", "bent_cone": True},
+            {"bounces": 1, "maps": ("ao", "bent", "indirect")},
+            {"normal_map": str(normal_map), "detail_normal_map": str(normal_map), "detail_tiling": 2.0},
+            {"target_error": 0.2, "max_samples": 32},
+            {"target_rmse": 0.1, "max_samples": 32},
+            {"high": str(path), "cage_front": 0.05},
+            {"method": "disks", "maps": ("ao", "bent")},
+            {"method": "disks", "bounces": 1, "maps": ("ao", "indirect")},
+            {"per_vertex": True},
+            {"per_vertex": True, "vertex_fit": "area"},
         ]
         sky = np.ones((8, 16, 3))
         sky[4:] = 0.2

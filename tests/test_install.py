@@ -33,7 +33,7 @@ def _nobody_can_run_python() -> bool:
     if os.name != "posix" or os.geteuid() != 0 or shutil.which("setpriv") is None:
         return False
     probe = subprocess.run(["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups", sys.executable,
-                            "-c", "import numba, embreex"], capture_output=True)
+                            "-c", "import numba, embreex"], capture_output=True, check=False)
     return probe.returncode == 0
 
 
@@ -55,7 +55,7 @@ def _unwritable(path: Path) -> Path:
 def _run(code: str, env: dict, cwd: Path) -> subprocess.CompletedProcess:
     prefix = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups"] if AS_NOBODY else []
     return subprocess.run([*prefix, sys.executable, "-c", code], env=env, cwd=cwd, capture_output=True, text=True,
-                          timeout=600)
+                          timeout=600, check=False)
 
 
 def _read_only_install(root: Path) -> Path:
@@ -201,7 +201,7 @@ def test_a_kernel_numba_cannot_cache_still_compiles():
     """numba's "no locator available" (here: a function with no source file) must not end
     the run: the kernel is compiled without a cache instead."""
     ns = {"__name__": "aobake._probe_no_file"}
-    exec("def plus_one(x):\n    return x + 1\n", ns)
+    exec("def plus_one(x):\n    return x + 1\n", ns)  # noqa: S102 - a function with no source file
     before = _jit.compile_seconds()
     called = []
     _jit.on_first_compile(lambda: called.append(_jit.compile_seconds()))
@@ -351,9 +351,8 @@ def test_a_failed_sync_fails_the_write_and_keeps_the_old_file(tmp_path, monkeypa
         raise OSError(5, "Input/output error")
 
     monkeypatch.setattr(os, "fsync", fsync)
-    with pytest.raises(aobake.OutputError, match="cannot write"):
-        with files.atomic_path(target) as tmp:
-            Path(tmp).write_bytes(b"new")
+    with pytest.raises(aobake.OutputError, match="cannot write"), files.atomic_path(target) as tmp:
+        Path(tmp).write_bytes(b"new")
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["out.bin"]
 
