@@ -68,8 +68,8 @@ def crease_texels(data, res):
     """(res, res) bool: texels whose interpolated shading normal is more than 30 degrees from
     their triangle's geometric normal (smoothed sharp creases: the ray bake counts directions
     below the triangle as blocked there, the disks do not see the triangle's plane)."""
-    from aobake.geometry import face_normals, unit_or_zero
     from aobake.core.raster import prepare, rasterize
+    from aobake.geometry import face_normals, unit_or_zero
 
     texels = rasterize(data.uv, data.faces, (res, res), prepared=prepare(data.uv, data.faces, (res, res)))
     fn = unit_or_zero(face_normals(data.positions, data.faces))[texels.face]

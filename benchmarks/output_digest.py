@@ -21,8 +21,8 @@ import os
 import re
 import shutil
 import subprocess
-import tempfile
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ SKY = ROOT / "examples" / "env" / "sky.exr"
 
 #: Keys whose values describe the run (clock, machine, paths), not what was baked.
 VOLATILE = re.compile(r"(time|seconds|_s$|mrays|per_s|per_min|host|pid|elapsed|started|finished|duration|worker|"
-                      r"^outputs$|^report$|path)", re.I)
+                      r"^outputs$|^report$|^compile$|path)", re.I)
 
 
 def make_inputs(d: Path, out: Path) -> dict[str, Path]:

@@ -24,7 +24,7 @@ LAYERS = [
     {"aobake.pipeline"},
     {"aobake.lighting"},
     {"aobake.batch"},
-    {"aobake.cli", "aobake", "aobake.__main__"},
+    {"aobake.cli", "aobake", "aobake.__main__", "aobake.warmup"},
 ]
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from aobake.cli.exits import fail, terminate_as_interrupt
+from aobake.cli.exits import announce_compiling, fail, terminate_as_interrupt
 from aobake.cli.group import main
 from aobake.errors import AobakeError
 from aobake.files import check_writable_dir
@@ -33,6 +33,8 @@ def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, groun
                                  fmt=fmt, ground=ground, ground_height=ground_height, cage_distance=cage_distance,
                                  **options)
         target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
+        if not quiet:
+            announce_compiling()
         with terminate_as_interrupt():
             result = run_bake(mesh, settings, quiet)
             result.save(target)

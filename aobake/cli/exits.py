@@ -1,4 +1,5 @@
-"""How the commands end: one line and exit status 1 for bad input, 130/143 when interrupted.
+"""How the commands end: one line and exit status 1 for bad input, 130/143 when interrupted;
+and the one notice a run that has to compile kernels gives first.
 
 Outputs are written to temporary names and renamed (``files.atomic_path``), so an
 interrupted command leaves no partial file; these helpers only turn the signal into the
@@ -48,3 +49,13 @@ class terminate_as_interrupt:
 
 class _Terminated(BaseException):
     pass
+
+
+def announce_compiling() -> None:
+    """Say on stderr, once and just before it starts, that this run compiles the kernels
+    (the first run after an install, or with no writable cache: every run)."""
+    from aobake import _jit, warmup
+
+    note = "" if _jit.cache_location().path is not None else " (no writable cache: every run compiles; set NUMBA_CACHE_DIR)"
+    _jit.on_first_compile(lambda: click.echo(
+        f"aobake: compiling kernels once, about {warmup.FIRST_RUN_COMPILE_SECONDS} s{note}", err=True))

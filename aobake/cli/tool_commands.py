@@ -7,9 +7,9 @@ from pathlib import Path
 
 import click
 
-from aobake.cli.exits import fail, terminate_as_interrupt
+from aobake.cli.exits import announce_compiling, fail, terminate_as_interrupt
 from aobake.cli.group import main
-from aobake.errors import AobakeError
+from aobake.errors import AobakeError, OutputError
 from aobake.files import check_writable_dir
 from aobake.options.flags import parse_ground, parse_padding
 from aobake.settings import BakeSettings
@@ -56,6 +56,7 @@ def convergence(mesh: Path, res, samples, reference_samples, max_distance, seed,
         target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
         if plot:
             _require_matplotlib()
+        announce_compiling()
         with terminate_as_interrupt():
             report = run(mesh, samples, reference_samples=reference_samples, settings=settings,
                          progress=lambda msg: click.echo(f"aobake convergence: {msg}", err=True))
@@ -194,6 +195,8 @@ def light(mesh: Path, env_path, up, rotate, ao_path, bent_path, ground, referenc
         target = check_writable_dir(out_dir if out_dir is not None else mesh.parent)
         from aobake.lighting.light import bake_light, summary
 
+        if not quiet:
+            announce_compiling()
         with terminate_as_interrupt():
             result = bake_light(mesh, env, settings, ao=ao_path, bent=bent_path, reference=reference,
                                 reference_samples=reference_samples)
@@ -230,6 +233,7 @@ def preview(mesh: Path, env_path, up, rotate, ao_path, bent_path, ground, output
         from aobake.lighting.light import bake_maps, read_maps
         from aobake.lighting.preview import render
 
+        announce_compiling()
         with terminate_as_interrupt():
             maps = bake_maps(mesh, settings) if ao_path is None else read_maps(mesh, ao_path, bent_path)
             image = render(maps, env, view=view, size=size, supersample=supersample, background=background, up=up)
@@ -244,7 +248,26 @@ def _require_matplotlib():
     # Checked before the bake: a missing plot library should not cost a whole bake.
     import importlib.util
 
-    from aobake.errors import OutputError
-
     if importlib.util.find_spec("matplotlib") is None:
         raise OutputError("the convergence plot needs matplotlib: pip install 'aobake[plot]', or pass --no-plot")
+
+
+@main.command("warm-up")
+@click.option("-q", "--quiet", is_flag=True, help="Print only the cache directory.")
+def warm_up(quiet):
+    """Compile every kernel into the cache and exit: for container images and farm installs
+    (docs/install.md). Prints the cache directory on stdout."""
+    from aobake import _jit, warmup
+
+    location = _jit.cache_location()
+    if location.path is None:
+        fail(OutputError(f"no writable cache location ({'; '.join(location.rejected)}); "
+                         "set NUMBA_CACHE_DIR to a writable directory"))
+    if not quiet and warmup.compile_needed():
+        click.echo(f"aobake: compiling every kernel once, about {warmup.WARM_UP_SECONDS} s", err=True)
+    with terminate_as_interrupt():
+        r = warmup.warm_up()
+    click.echo(str(r.cache.path))
+    if not quiet:
+        click.echo(f"aobake: {r.compiled} kernels compiled in {r.compile_seconds:.1f} s ({r.seconds:.1f} s in all)",
+                   err=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
+from aobake import _jit
 from aobake.core.bands import BakeInput, raster_tiles
 from aobake.core.result import BakeResult
 from aobake.formats.meshes import load_mesh
@@ -38,7 +39,16 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
         settings = dataclasses.replace(settings, **kwargs)
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
+    compiled_before = _jit.compile_seconds()
+    result = _bake(mesh, settings, progress, timings, t_start)
+    # Compiling happens inside the stages that first call a kernel; the report says how much.
+    result.report["compile"] = {"seconds": round(_jit.compile_seconds() - compiled_before, 4),
+                                "cache": _jit.cache_location().as_dict()}
+    return result
 
+
+def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float) -> BakeResult:
+    """The stages in order."""
     with _timed(timings, "load"):
         data, suffix, high, cage = _load(mesh, settings)
     if settings.per_vertex:

@@ -25,8 +25,14 @@ from aobake.core.result import BakeResult, TileBake
 from aobake.core.shading import Surface
 from aobake.geometry import face_normals, rms, unit_or_zero
 from aobake.methods.rays import adaptive as ad
-from aobake.methods.rays.accumulate import (TexelBake, bake_texels, calibrated_error, net_exponent,
-                                            net_variance_factor, replicate_exponent)
+from aobake.methods.rays.accumulate import (
+    TexelBake,
+    bake_texels,
+    calibrated_error,
+    net_exponent,
+    net_variance_factor,
+    replicate_exponent,
+)
 from aobake.methods.rays.bounce import prepare_bounce
 from aobake.methods.rays.occluders import Occluders
 from aobake.settings import BakeSettings
