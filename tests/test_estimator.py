@@ -84,3 +84,20 @@ def test_report_names_the_estimator_and_its_rate(sphere_scene):
     assert 1.0 <= res.report["variance_exponent"] <= 3.0
     rep = aobake.bake(sphere_scene, res=32, samples=64, estimator="replicates", replicates=8)
     assert rep.report["estimator"] == "replicates" and rep.report["replicates"] == 8
+
+
+@pytest.mark.parametrize("samples", [64, 256])
+def test_error_map_is_honest_in_every_region(sphere_scene, samples):
+    """Reported over measured RMSE within [0.8, 1.25] in each ring of distance from the
+    sphere's foot: the texels of a ring share one true variance, so the per-texel error map
+    is checked where it is large (under the sphere) and where it is small (far out), not only
+    on average."""
+    res = aobake.bake(sphere_scene, res=64, padding=0, maps=("ao", "error"), samples=samples, seed=0)
+    pts, rows, cols = texel_points(res, half=4.0)
+    rho = np.hypot(pts[:, 0], pts[:, 1])
+    err = res.images["ao"][rows, cols] - sphere_over_plane_ao(rho)
+    se = res.error[rows, cols].astype(np.float64)
+    for lo in range(4):
+        ring = (rho >= lo) & (rho < lo + 1)
+        ratio = np.sqrt(np.mean(se[ring] ** 2) / np.mean(err[ring] ** 2))
+        assert 0.8 < ratio < 1.25, (lo, ratio)
