@@ -54,6 +54,9 @@ class BakeSettings:
         Write full float EXRs instead of half.
     unwrap : bool
         Unwrap with xatlas even when the mesh has UVs.
+    flip_normals : bool
+        Bake the mesh turned inside out: every face's winding and every normal reversed (for
+        closed shells wound inward, which the report names; ``mesh/orientation.py``).
     estimator : str
         How a texel's rays are drawn and its error estimated (docs/accuracy.md, "The
         estimator"): ``"net"`` (the default) draws all of them from one Owen-scrambled Sobol'
@@ -169,6 +172,7 @@ class BakeSettings:
     padding: int | None = 8
     float32: bool = False
     unwrap: bool = False
+    flip_normals: bool = False
     estimator: str = "net"
     replicates: int = 4
     target_error: float | None = None
@@ -242,7 +246,7 @@ class BakeSettings:
         self._real("disk_threshold", lambda t: math.isfinite(t) and t > 0, "a positive number (distance^2 / area)")
         for name in ("cage_front", "cage_rear"):
             self._real(name, lambda v: math.isfinite(v) and v >= 0, "a distance >= 0 in scene units", optional=True)
-        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex"):
+        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     def _check_names(self) -> None:

@@ -102,7 +102,15 @@ def summary(report: dict) -> str:
                      " at the hits")
     if report["warnings"]:
         lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
-    return "\n".join(lines)
+    return "\n".join(lines + _orientation_lines(report))
+
+
+def _orientation_lines(report: dict) -> list[str]:
+    o = report.get("orientation")
+    if not o:
+        return []
+    out = ["  orientation: baked with faces and normals flipped (--flip-normals)"] if o["flipped_normals"] else []
+    return out + ([f"  orientation: {o['advice']}"] if o["advice"] else [])
 
 
 def _disk_summary(report: dict) -> str:
@@ -120,4 +128,4 @@ def _disk_summary(report: dict) -> str:
     ]
     if report["warnings"]:
         lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
-    return "\n".join(lines)
+    return "\n".join(lines + _orientation_lines(report))

@@ -124,6 +124,9 @@ def parse_padding(ctx, param, value: str) -> int | None:
               help="Also write this GLB: the mesh, its UVs and the AO bound as occlusionTexture.", show_default=False)
 @click.option("--float32", is_flag=True, help="Write full-float EXRs instead of half floats.")
 @click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
+@click.option("--flip-normals", is_flag=True,
+              help="Bake the mesh turned inside out (faces and normals reversed): for closed shells wound "
+                   "inward, which bake black and which the summary names.")
 @click.option("--supersample", type=click.Choice(["1", "4", "16"]), default="1", callback=lambda c, p, v: int(v),
               help="Surface points per texel (a 2x2 or 4x4 sub-grid), sharing the texel's rays: smooths "
                    "fine UV detail and chart silhouettes.")

@@ -15,6 +15,7 @@ from aobake.core.bands import BakeInput, raster_tiles
 from aobake.core.result import BakeResult
 from aobake.formats.meshes import load_mesh
 from aobake.geometry import MeshData
+from aobake.mesh.orientation import Orientation, flipped, orientation
 from aobake.mesh.prepare import as_mesh_data, check_finite
 from aobake.mesh.udim import layout
 from aobake.mesh.uv import needs_unwrap, unwrap
@@ -40,21 +41,26 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
     compiled_before = _jit.compile_seconds()
-    result = _bake(mesh, settings, progress, timings, t_start)
+    result, shape = _bake(mesh, settings, progress, timings, t_start)
+    if settings.flip_normals or shape.warnings():
+        result.report["orientation"] = {"flipped_normals": settings.flip_normals, "shells": shape.shells,
+                                        "closed_shells": shape.closed, "inside_out_faces": shape.inside_out[1],
+                                        "inconsistent_faces": shape.inconsistent[1], "advice": shape.advice()}
     # Compiling happens inside the stages that first call a kernel; the report says how much.
     result.report["compile"] = {"seconds": round(_jit.compile_seconds() - compiled_before, 4),
                                 "cache": _jit.cache_location().as_dict()}
     return result
 
 
-def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float) -> BakeResult:
-    """The stages in order."""
+def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float) -> tuple[BakeResult, Orientation]:
+    """The stages in order; also the mesh's orientation as baked."""
     with _timed(timings, "load"):
         data, suffix, high, cage = _load(mesh, settings)
+        data, shape = _orient(data, settings)
     if settings.per_vertex:
         from aobake.methods.rays.pervertex import bake_per_vertex
 
-        return bake_per_vertex(data, settings, timings, t_start, suffix)
+        return bake_per_vertex(data, settings, timings, t_start, suffix), shape
     with _timed(timings, "uv"):
         data, unwrapped = _ensure_uv(data, settings)
     with _timed(timings, "raster"):
@@ -65,10 +71,10 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
         # Bunnell's disks: no Embree scene, no rays; the same tiles and outputs.
         from aobake.methods.disks import bake_disks
 
-        return bake_disks(inp)
+        return bake_disks(inp), shape
     from aobake.methods.rays.bake import bake_rays
 
-    return bake_rays(inp)
+    return bake_rays(inp), shape
 
 
 def _load(mesh, settings: BakeSettings) -> tuple[MeshData, str, MeshData | None, MeshData | None]:
@@ -81,6 +87,17 @@ def _load(mesh, settings: BakeSettings) -> tuple[MeshData, str, MeshData | None,
         if settings.cage is not None:
             cage = check_finite(load_mesh(settings.cage))
     return data, suffix, high, cage
+
+
+def _orient(data: MeshData, settings: BakeSettings) -> tuple[MeshData, Orientation]:
+    """The mesh turned inside out if asked, and its shells' orientation as it will bake; shells
+    wound inside out or inconsistently become warnings."""
+    if settings.flip_normals:
+        data = flipped(data)
+    shape = orientation(data.positions, data.faces)
+    if shape.warnings():
+        data = dataclasses.replace(data, warnings={**data.warnings, **shape.warnings()})
+    return data, shape
 
 
 def _ensure_uv(data: MeshData, settings: BakeSettings) -> tuple[MeshData, bool]:

@@ -1,0 +1,97 @@
+"""Which way a mesh's shells face: closed shells wound inside out, and shells whose faces
+disagree about their winding.
+
+A closed shell whose faces wind inward (negative signed volume) starts every ray inside
+itself and bakes black; ``--flip-normals`` bakes it turned the right way out. Open shells
+(cards, scans with holes) have no inside, so only their winding's consistency is checked.
+Vertices are welded by position first, so UV and normal seams do not split a shell.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from aobake.geometry import MeshData
+
+
+@dataclass
+class Orientation:
+    """shells : connected components (faces sharing an edge).  closed : shells whose every
+    edge has exactly two faces.  inside_out, inconsistent : (shell count, face count) of the
+    closed shells with negative volume, and of the shells whose neighbours wind against
+    each other."""
+
+    shells: int
+    closed: int
+    inside_out: tuple[int, int]
+    inconsistent: tuple[int, int]
+
+    def warnings(self) -> dict:
+        out = {}
+        if self.inside_out[0]:
+            out["inside_out_shells"] = self.inside_out[0]
+        if self.inconsistent[0]:
+            out["inconsistent_winding_shells"] = self.inconsistent[0]
+        return out
+
+    def advice(self) -> str | None:
+        """One line for the summary, or None when nothing is wrong."""
+        parts = []
+        if self.inside_out[0]:
+            parts.append(f"{self.inside_out[0]} closed shell(s) of {self.inside_out[1]:,} faces wound inside out "
+                         "(they bake black): bake with --flip-normals, or flip them in the source file")
+        if self.inconsistent[0]:
+            parts.append(f"{self.inconsistent[0]} shell(s) of {self.inconsistent[1]:,} faces with faces wound against "
+                         "their neighbours: unify the normals in the source file (e.g. Blender's Recalculate Outside)")
+        return "; ".join(parts) or None
+
+
+def orientation(positions: np.ndarray, faces: np.ndarray) -> Orientation:
+    """Shells and their orientation. positions : (n, 3) float64.  faces : (m, 3) int64."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = len(faces)
+    if m == 0:
+        return Orientation(0, 0, (0, 0), (0, 0))
+    _, weld = np.unique(positions, axis=0, return_inverse=True)
+    f = weld.reshape(-1)[faces]
+    # Directed edges a -> b of every face, and which face each belongs to.
+    a = f[:, [0, 1, 2]].reshape(-1)
+    b = f[:, [1, 2, 0]].reshape(-1)
+    owner = np.repeat(np.arange(m), 3)
+    real = a != b
+    a, b, owner = a[real], b[real], owner[real]
+    key = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+    _, edge, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    edge = edge.reshape(-1)
+    # The two directed edges of every edge that two faces share.
+    order = np.argsort(edge, kind="stable")
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])[count == 2]
+    i0, i1 = order[start], order[start + 1]
+    f0, f1 = owner[i0], owner[i1]
+    # Two faces that agree on their winding run a shared edge in opposite directions.
+    against = a[i0] == a[i1]
+    graph = coo_matrix((np.ones(len(f0)), (f0, f1)), shape=(m, m))
+    shells, label = connected_components(graph, directed=False)
+    open_edge = count[edge] != 2
+    is_open = np.bincount(label[owner[open_edge]], minlength=shells) > 0
+    is_inconsistent = np.bincount(label[f0[against]], minlength=shells) > 0
+    p = positions[faces] - positions[faces].reshape(-1, 3).mean(axis=0)
+    volume = np.bincount(label, weights=np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])) / 6.0,
+                         minlength=shells)
+    size = np.bincount(label, minlength=shells)
+    inside_out = ~is_open & ~is_inconsistent & (volume < 0.0)
+    return Orientation(int(shells), int(np.count_nonzero(~is_open)),
+                       (int(inside_out.sum()), int(size[inside_out].sum())),
+                       (int(is_inconsistent.sum()), int(size[is_inconsistent].sum())))
+
+
+def flipped(mesh: MeshData) -> MeshData:
+    """The mesh turned inside out: every face's winding and every normal reversed. Tangents
+    from the file no longer fit the flipped frame and are dropped (MikkTSpace recomputes)."""
+    return dataclasses.replace(mesh, faces=np.ascontiguousarray(mesh.faces[:, ::-1]), normals=-mesh.normals,
+                               tangents=None)
