@@ -1,5 +1,7 @@
 """Loading: formats, seams, scene transforms, normals, and one-line errors."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import trimesh
@@ -87,3 +89,35 @@ def test_random_bytes_are_an_error(tmp_path):
     p.write_bytes(np.random.default_rng(1).bytes(4096))
     with pytest.raises(InputError, match="cannot read"):
         load_mesh(p)
+
+
+def _without_material(src, dst):
+    """``src`` GLB (written by trimesh) with every material, texture and image removed: the
+    primitives keep TEXCOORD_0, and trimesh then loads colour visuals without UVs."""
+    import json
+    import struct
+
+    raw = Path(src).read_bytes()
+    n = struct.unpack_from("<I", raw, 12)[0]
+    doc = json.loads(raw[20:20 + n])
+    for mesh in doc["meshes"]:
+        for prim in mesh["primitives"]:
+            prim.pop("material", None)
+    for key in ("materials", "textures", "images", "samplers"):
+        doc.pop(key, None)
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    rest = raw[20 + n:]
+    Path(dst).write_bytes(b"glTF" + struct.pack("<II", 2, 20 + len(js) + len(rest)) + struct.pack("<I", len(js))
+                          + b"JSON" + js + rest)
+
+
+def test_gltf_uvs_without_a_material_are_kept(tmp_path, spot_path):
+    import aobake
+
+    trimesh.load(spot_path, process=False, force="mesh").export(tmp_path / "with.glb")
+    _without_material(tmp_path / "with.glb", tmp_path / "without.glb")
+    assert not hasattr(trimesh.load(tmp_path / "without.glb", process=False, force="mesh").visual, "uv")
+    a, b = load_mesh(tmp_path / "with.glb"), load_mesh(tmp_path / "without.glb")
+    assert b.uv is not None and np.abs(a.uv - b.uv).max() < 1e-6  # float32 in the file
+    assert aobake.bake(tmp_path / "without.glb", res=16, samples=4).report["unwrapped"] is False

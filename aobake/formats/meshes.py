@@ -102,7 +102,7 @@ def material_albedo(path: str | os.PathLike) -> list[tuple[np.ndarray | None, fl
 
 def _flatten(scene, path: Path, trimesh) -> MeshData:
     positions, faces, normals, uvs, parts, tangents, names = [], [], [], [], [], [], []
-    file_tangents = _gltf_tangents(path) if path.suffix.lower() in (".gltf", ".glb") else []
+    primitives = _gltf_primitives(path) if path.suffix.lower() in (".gltf", ".glb") else []
     file_normals = True
     offset = 0
     has_points = any(isinstance(g, trimesh.PointCloud) for g in scene.geometry.values())
@@ -127,8 +127,13 @@ def _flatten(scene, path: Path, trimesh) -> MeshData:
             normals.append(None)
             file_normals = False
         uv = getattr(geom.visual, "uv", None)
+        if uv is None:
+            # A glTF primitive without a material gets colour visuals from trimesh, which
+            # drops its TEXCOORD_0: read it from the accessor (glTF's v runs down the image).
+            st = _match_primitive(v, primitives, "TEXCOORD_0")
+            uv = None if st is None else np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)
         uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, dtype=np.float64))
-        t = _match_tangents(v, file_tangents)
+        t = _match_primitive(v, primitives, "TANGENT")
         if t is not None:
             # Tangents are directions in the surface: they transform with the matrix itself;
             # a mirroring transform flips the handedness. glTF's w makes the bitangent point
@@ -175,13 +180,15 @@ _COMPONENTS = {5126: np.float32, 5123: np.uint16, 5125: np.uint32, 5121: np.uint
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 
 
-def _gltf_tangents(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(POSITION (n, 3), TANGENT (n, 4)) of every glTF primitive that stores tangents.
+def _gltf_primitives(path: Path) -> list[dict[str, np.ndarray]]:
+    """``POSITION`` (n, 3), and ``TANGENT`` (n, 4) and ``TEXCOORD_0`` (n, 2) where stored, of
+    every glTF primitive, as float64 (TEXCOORD_0 as the file has it, v down).
 
-    trimesh does not load ``TANGENT`` (conventions.md, trimesh), so the accessors are read
-    here from the glTF JSON and buffers. Anything unusual (sparse accessors, external
-    buffers that are missing, other component types) yields no tangents: aobake then
-    computes MikkTSpace, which is what a conforming exporter stored anyway.
+    trimesh does not load ``TANGENT``, nor ``TEXCOORD_0`` of a primitive without a material
+    (docs/tangent-space.md), so the accessors are read here from the glTF JSON and buffers.
+    Anything unusual (sparse accessors, external buffers that are missing, other component
+    types) yields nothing: aobake then computes MikkTSpace, which is what a conforming
+    exporter stored anyway, or unwraps.
     """
     import base64
     import json
@@ -209,36 +216,48 @@ def _gltf_tangents(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
 
         def accessor(i):
             acc = doc["accessors"][i]
-            if "sparse" in acc or acc.get("componentType") != 5126:
+            kind = acc.get("componentType")
+            # Floats, or (texture coordinates) normalised unsigned bytes and shorts.
+            if "sparse" in acc or not (kind == 5126 or (acc.get("normalized") and kind in (5121, 5123))):
                 return None
+            dtype = _COMPONENTS[kind]
+            size = np.dtype(dtype).itemsize
             view = doc["bufferViews"][acc["bufferView"]]
             width = _WIDTH[acc["type"]]
             start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-            stride = view.get("byteStride", 4 * width)
+            stride = view.get("byteStride", size * width)
             data = np.frombuffer(buffers[view["buffer"]], dtype=np.uint8)
-            rows = np.lib.stride_tricks.as_strided(data[start:], shape=(acc["count"], 4 * width),
+            rows = np.lib.stride_tricks.as_strided(data[start:], shape=(acc["count"], size * width),
                                                    strides=(stride, 1))
-            return np.ascontiguousarray(rows).view(np.float32).reshape(acc["count"], width).astype(np.float64)
+            values = np.ascontiguousarray(rows).view(dtype).reshape(acc["count"], width).astype(np.float64)
+            return values if kind == 5126 else values / np.iinfo(dtype).max
 
         out = []
         for mesh in doc.get("meshes", []):
             for prim in mesh.get("primitives", []):
                 attrs = prim.get("attributes", {})
-                if "TANGENT" in attrs and "POSITION" in attrs:
-                    p, t = accessor(attrs["POSITION"]), accessor(attrs["TANGENT"])
-                    if p is not None and t is not None and t.shape[1] == 4 and len(p) == len(t):
-                        out.append((p, t))
+                if "POSITION" not in attrs:
+                    continue
+                entry = {"POSITION": accessor(attrs["POSITION"])}
+                for name, width in (("TANGENT", 4), ("TEXCOORD_0", 2)):
+                    a = accessor(attrs[name]) if name in attrs else None
+                    if a is not None and entry["POSITION"] is not None and a.shape == (len(entry["POSITION"]), width):
+                        entry[name] = a
+                if entry["POSITION"] is not None and len(entry) > 1:
+                    out.append(entry)
         return out
     except (OSError, ValueError, KeyError, IndexError, TypeError, struct.error):
         return []
 
 
-def _match_tangents(vertices: np.ndarray, candidates) -> np.ndarray | None:
-    """The tangents of the primitive whose positions are these vertices (trimesh keeps the
-    accessor's order with ``process=False``), or None."""
-    for p, t in candidates:
-        if len(p) == len(vertices) and np.allclose(p, vertices, rtol=0, atol=1e-6 * (1 + np.abs(p).max())):
-            return t
+def _match_primitive(vertices: np.ndarray, primitives, name: str) -> np.ndarray | None:
+    """Attribute ``name`` of the primitive whose positions are these vertices (trimesh keeps
+    the accessor's order with ``process=False``), or None."""
+    for prim in primitives:
+        p = prim["POSITION"]
+        if (name in prim and len(p) == len(vertices)
+                and np.allclose(p, vertices, rtol=0, atol=1e-6 * (1 + np.abs(p).max()))):
+            return prim[name]
     return None
 
 
