@@ -43,3 +43,21 @@ def test_charts_leave_room_for_padding():
     mesh = trimesh.creation.icosphere(subdivisions=2)
     res = aobake.bake(mesh, res=128, samples=4, padding=4)
     assert 0 < res.mask.mean() < 0.9
+
+
+def test_a_dense_scan_unwraps_into_most_of_the_texture(tmp_path):
+    """A noisy 20k-face closed surface without UVs (a scan's kind of mesh): its charts cover
+    at least 40% of the texture, and the layout is one atlas, never UDIM tiles."""
+    import trimesh
+
+    rng = np.random.default_rng(3)
+    s = trimesh.creation.icosphere(subdivisions=5)
+    s.vertices *= 1.0 + 0.01 * rng.standard_normal((len(s.vertices), 1))
+    path = tmp_path / "scan.ply"
+    trimesh.Trimesh(s.vertices, s.faces, process=False).export(path)
+    res = aobake.bake(path, res=512, samples=4)
+    u = res.report["unwrap"]
+    assert u["coverage"] >= 0.40 and not u["low_coverage"], u
+    assert len(res.tiles) == 1 and res.tiles[0].udim is None
+    assert sorted(p.name for p in res.save(tmp_path).values()) == ["scan_ao.exr", "scan_bake.json", "scan_bent.exr",
+                                                                    "scan_unwrapped.obj"]

@@ -106,11 +106,18 @@ def summary(report: dict) -> str:
 
 
 def _orientation_lines(report: dict) -> list[str]:
+    out = []
     o = report.get("orientation")
-    if not o:
-        return []
-    out = ["  orientation: baked with faces and normals flipped (--flip-normals)"] if o["flipped_normals"] else []
-    return out + ([f"  orientation: {o['advice']}"] if o["advice"] else [])
+    if o:
+        out += ["  orientation: baked with faces and normals flipped (--flip-normals)"] if o["flipped_normals"] else []
+        out += [f"  orientation: {o['advice']}"] if o["advice"] else []
+    u = report.get("unwrap")
+    if u:
+        out.append(f"  unwrap: {u['seconds']:.1f}s, charts cover {100 * u['coverage']:.1f}% of the texture; re-baking "
+                   "<stem>_unwrapped.* keeps these UVs and skips the unwrap")
+        if u["low_coverage"]:
+            out.append("  unwrap: low coverage wastes texels: raise --res, or bake a decimated copy of the mesh")
+    return out
 
 
 def _disk_summary(report: dict) -> str:

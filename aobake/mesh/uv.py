@@ -6,6 +6,7 @@ xatlas is imported only here and only when a mesh is actually unwrapped.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -13,8 +14,21 @@ from aobake.errors import UVError
 from aobake.geometry import MeshData
 
 
+#: Below this share of the texture covered by charts, the summary says how to get more.
+LOW_COVERAGE = 0.40
+
+
 def needs_unwrap(mesh: MeshData, force: bool) -> bool:
     return force or mesh.uv is None
+
+
+def coverage(uv: np.ndarray, faces: np.ndarray) -> tuple[float, int]:
+    """(share of the unit square the UV triangles cover, faces with zero UV area).
+    uv : (n, 2) float64.  faces : (m, 3) int64. Overlaps count twice (an atlas has none)."""
+    t = uv[faces]
+    area2 = np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                   - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+    return float(area2.sum() / 2.0), int(np.count_nonzero(area2 == 0.0))
 
 
 def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
@@ -25,10 +39,11 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     (docs/conventions.md, xatlas). Computing the charts is the slow part (tens of seconds for
     60k triangles), and the Python binding cannot re-pack charts it computed, so the charts
     are computed once and then re-packed as a UV mesh (``add_uv_mesh``, about a second),
-    shrinking their scale until they fit one ``res`` x ``res`` atlas. Charts are
-    ``padding`` texels apart so the bake's padding has room (less when the texture is too
-    small for that; the padding used is in ``warnings["unwrap_padding"]`` then). Face order
-    is preserved; seam vertices are duplicated.
+    shrinking their scale until they fit one ``res`` x ``res`` atlas, then growing it (a
+    bisection) while they still fit. Charts are res/256 texels apart (2 to ``padding``; less
+    when the texture is too small for that: the gutter used is in
+    ``warnings["unwrap_padding"]`` then). Face order is preserved; seam vertices are
+    duplicated.
     """
     import xatlas
 
@@ -40,22 +55,32 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
         pack.texels_per_unit = texels_per_unit
         return pack
 
+    def pack(scale: float, pad: int):
+        """The charts re-packed at ``scale`` texels per first-layout texel, or None if they
+        do not fit one res x res atlas."""
+        atlas = xatlas.Atlas()
+        atlas.add_uv_mesh((uv_texels * scale).astype(np.float32), np.asarray(faces1, np.uint32))
+        atlas.generate(pack_options=options(pad, 1.0))
+        return atlas if atlas.atlas_count == 1 and atlas.width <= res and atlas.height <= res else None
+
+    # Gutters in proportion to the texture (2 texels at 512², 4 at 1024², 8 at 2048²), at most
+    # the bake's padding: thousands of charts of a dense scan cannot each afford 8 texels.
+    gutter = max(1, min(padding, max(2, res // 256)))
     try:
         charts = xatlas.Atlas()
         charts.add_mesh(mesh.positions.astype(np.float32), mesh.faces.astype(np.uint32),
                         mesh.normals.astype(np.float32))
-        charts.generate(pack_options=options(padding, 0.0))
+        charts.generate(pack_options=options(gutter, 0.0))
         vmap1, faces1, uv1 = charts[0] if charts.atlas_count == 1 else _merge_atlases(charts)
         # Chart UVs in texels of that first, unconstrained layout.
         uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
-        scale = min(res / max(charts.width, 1), res / max(charts.height, 1))
-        pad = padding
+        start = min(res / max(charts.width, 1), res / max(charts.height, 1))
+        pad = gutter
         while True:
+            scale = start
             for _ in range(24):
-                atlas = xatlas.Atlas()
-                atlas.add_uv_mesh((uv_texels * scale).astype(np.float32), np.asarray(faces1, np.uint32))
-                atlas.generate(pack_options=options(pad, 1.0))
-                if atlas.atlas_count == 1 and atlas.width <= res and atlas.height <= res:
+                atlas = pack(scale, pad)
+                if atlas is not None:
                     break
                 scale *= 0.95
             else:
@@ -63,9 +88,18 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
                     raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} atlas; raise --res")
                 # Small textures cannot afford wide gutters: halve the padding.
                 pad //= 2
-                scale = min(res / max(charts.width, 1), res / max(charts.height, 1))
                 continue
             break
+        # The first layout's density is xatlas's guess: grow the charts while they still fit
+        # (the gutters stay fixed in texels, so larger charts waste less of the texture).
+        low, high = scale, scale * 2.5
+        for _ in range(8):
+            mid = math.sqrt(low * high)
+            grown = pack(mid, pad)
+            if grown is None:
+                high = mid
+            else:
+                low, atlas = mid, grown
         vmap2, indices, uvs = atlas[0]
     except (RuntimeError, ValueError) as exc:
         raise UVError(f"{mesh.source or mesh.name}: xatlas could not unwrap the mesh ({exc})") from exc
@@ -78,7 +112,7 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     uv[:, 1] = 1.0 - uv[:, 1]
     vmapping = np.asarray(vmap1, dtype=np.int64)[np.asarray(vmap2, dtype=np.int64)]
     warnings = dict(mesh.warnings)
-    if pad != padding:
+    if pad != gutter:
         warnings["unwrap_padding"] = pad
     return dataclasses.replace(
         mesh,

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import numpy as np
+
 from aobake import _jit
 from aobake.core.bands import BakeInput, raster_tiles
 from aobake.core.result import BakeResult
@@ -17,8 +19,8 @@ from aobake.formats.meshes import load_mesh
 from aobake.geometry import MeshData
 from aobake.mesh.orientation import Orientation, flipped, orientation
 from aobake.mesh.prepare import as_mesh_data, check_finite
-from aobake.mesh.udim import layout
-from aobake.mesh.uv import needs_unwrap, unwrap
+from aobake.mesh.udim import Tile, layout
+from aobake.mesh.uv import LOW_COVERAGE, coverage, needs_unwrap, unwrap
 from aobake.settings import BakeSettings
 
 
@@ -42,6 +44,10 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     t_start = time.perf_counter()
     compiled_before = _jit.compile_seconds()
     result, shape = _bake(mesh, settings, progress, timings, t_start)
+    if result.unwrapped:
+        covered, flat = coverage(result.mesh.uv, result.mesh.faces)
+        result.report["unwrap"] = {"coverage": round(covered, 4), "zero_area_uv_faces": flat,
+                                   "seconds": round(timings.get("uv", 0.0), 3), "low_coverage": covered < LOW_COVERAGE}
     if settings.flip_normals or shape.warnings():
         result.report["orientation"] = {"flipped_normals": settings.flip_normals, "shells": shape.shells,
                                         "closed_shells": shape.closed, "inside_out_faces": shape.inside_out[1],
@@ -64,7 +70,11 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
     with _timed(timings, "uv"):
         data, unwrapped = _ensure_uv(data, settings)
     with _timed(timings, "raster"):
-        tiles, tile_warnings = layout(data.uv, data.faces, settings.name)
+        if unwrapped:
+            # An unwrap is one res x res atlas: never UDIM tiles, whatever rounding puts on v = 1.
+            tiles, tile_warnings = [Tile(None, None, np.zeros(2))], {}
+        else:
+            tiles, tile_warnings = layout(data.uv, data.faces, settings.name)
         tiles = raster_tiles(data, tiles, settings)
     inp = BakeInput(data, settings, tiles, tile_warnings, high, cage, unwrapped, suffix, timings, t_start, progress)
     if settings.method == "disks":
