@@ -124,3 +124,19 @@ def test_adaptive_flags(tmp_path, spot_path):
     assert report["adaptive"]["target_error"] == 0.05 and "uniform bake" in r.stderr
     assert run(spot_path, "--target-error", 0.05, "--target-rmse", 0.01).exit_code == 2
     assert run(spot_path, "--target-error", 2).exit_code == 2
+
+
+def test_preparing_line_counts_seconds_and_clears_itself():
+    import io
+    import time
+
+    from aobake.cli.bake_command import Elapsed
+
+    out = io.StringIO()
+    line = Elapsed("aobake: preparing", out)
+    line.start()
+    time.sleep(1.2)
+    line.stop()
+    line.stop()  # stopping twice is harmless
+    text = out.getvalue()
+    assert "\raobake: preparing... 1s" in text and text.endswith("\r\x1b[2K")

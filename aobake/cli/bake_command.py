@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import sys
+import threading
+import time
 from pathlib import Path
 
 import click
@@ -47,15 +49,56 @@ def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, groun
 
 
 def run_bake(mesh, settings, quiet):
-    """``pipeline.bake`` with a progress bar on a terminal."""
+    """``pipeline.bake`` with, on a terminal, a line counting the seconds of the stages before
+    tracing (loading, an unwrap of many seconds, rasterising), then a progress bar."""
     from aobake.pipeline.bake import bake
 
-    show_bar = not quiet and sys.stderr.isatty()
-    if not show_bar:
+    if quiet or not sys.stderr.isatty():
         return bake(mesh, settings)
-    with click.progressbar(length=1, label="Tracing", file=sys.stderr) as bar:
-        def progress(done, total):
-            bar.length = total
-            bar.update(done - bar.pos)
+    bar = None
+    waiting = Elapsed("aobake: preparing (load, unwrap, raster)", sys.stderr)
 
+    def progress(done, total):
+        nonlocal bar
+        if bar is None:
+            waiting.stop()
+            bar = click.progressbar(length=total, label="Tracing", file=sys.stderr)
+            bar.__enter__()
+        bar.length = total
+        bar.update(done - bar.pos)
+
+    waiting.start()
+    try:
         return bake(mesh, settings, progress=progress)
+    finally:
+        waiting.stop()
+        if bar is not None:
+            bar.__exit__(None, None, None)
+
+
+class Elapsed:
+    """A line on ``stream`` that shows ``label`` and the seconds since ``start()``, rewritten
+    twice a second by a thread until ``stop()`` clears it (xatlas reports no progress)."""
+
+    def __init__(self, label: str, stream):
+        self.label, self.stream = label, stream
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self._t0 = time.perf_counter()
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._done.wait(0.5):
+            self.stream.write(f"\r{self.label}... {time.perf_counter() - self._t0:.0f}s")
+            self.stream.flush()
+
+    def stop(self) -> None:
+        if self._done.is_set():
+            return
+        self._done.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        self.stream.write("\r\x1b[2K")
+        self.stream.flush()
