@@ -16,6 +16,8 @@ from aobake.geometry import MeshData
 
 #: Below this share of the texture covered by charts, the summary says how to get more.
 LOW_COVERAGE = 0.40
+#: Below this coverage the unwrap grows the charts (each try costs a re-pack).
+GROW_BELOW = 0.45
 
 
 def needs_unwrap(mesh: MeshData, force: bool) -> bool:
@@ -39,8 +41,8 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     (docs/conventions.md, xatlas). Computing the charts is the slow part (tens of seconds for
     60k triangles), and the Python binding cannot re-pack charts it computed, so the charts
     are computed once and then re-packed as a UV mesh (``add_uv_mesh``, about a second),
-    shrinking their scale until they fit one ``res`` x ``res`` atlas, then growing it (a
-    bisection) while they still fit. Charts are res/256 texels apart (2 to ``padding``; less
+    shrinking their scale until they fit one ``res`` x ``res`` atlas, then, when they cover
+    less than ``GROW_BELOW`` of it, growing it (a bisection) while they still fit. Charts are res/256 texels apart (2 to ``padding``; less
     when the texture is too small for that: the gutter used is in
     ``warnings["unwrap_padding"]`` then). Face order is preserved; seam vertices are
     duplicated.
@@ -90,10 +92,14 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
                 pad //= 2
                 continue
             break
-        # The first layout's density is xatlas's guess: grow the charts while they still fit
-        # (the gutters stay fixed in texels, so larger charts waste less of the texture).
+        # The first layout's density is xatlas's guess. Where it leaves much of the texture
+        # empty (many small charts: a dense scan), grow the charts while they still fit; the
+        # gutters stay fixed in texels, so larger charts waste less of the texture. Each try
+        # is a re-pack, so a layout that already fills the texture is kept as it is.
         low, high = scale, scale * 2.5
-        for _ in range(8):
+        for _ in range(6):
+            if _fill(atlas, res) >= GROW_BELOW:
+                break
             mid = math.sqrt(low * high)
             grown = pack(mid, pad)
             if grown is None:
@@ -123,6 +129,13 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
         faces=np.asarray(indices, dtype=np.int64),
         uv=uv,
     )
+
+
+def _fill(atlas, res: int) -> float:
+    """The share of a res x res texture that ``atlas``'s one layout covers."""
+    _, indices, uvs = atlas[0]
+    uv = np.asarray(uvs, dtype=np.float64) * (atlas.width / res, atlas.height / res)
+    return coverage(uv, np.asarray(indices, dtype=np.int64))[0]
 
 
 def _merge_atlases(atlas):

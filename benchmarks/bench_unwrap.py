@@ -1,0 +1,70 @@
+"""Unwrap coverage and time on the shared meshes, against xatlas's own charting.
+
+    python benchmarks/bench_unwrap.py --res 1024,2048 --out benchmarks/results/unwrap.json
+
+For each mesh (its own UVs ignored, as with ``--unwrap``) and resolution: the share of the
+texture the charts cover, the faces left with zero UV area, aobake's unwrap seconds, and
+the seconds of xatlas's own ``generate`` (charts plus one pack) on the same mesh, which the
+unwrap's re-packing adds to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+MESHES = ["spot/spot.obj", "bob/bob_tri.obj", "blub/blub_triangulated.obj", "fandisk.obj", "rocker-arm.obj",
+          "teapot.obj", "beetle.obj", "suzanne_gltf/Suzanne.gltf", "damaged_helmet/DamagedHelmet.glb", "beast.obj",
+          "stanford-bunny.obj", "ogre.obj"]
+
+
+def xatlas_alone(mesh, res: int) -> float:
+    import xatlas
+
+    t = time.perf_counter()
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(mesh.positions.astype(np.float32), mesh.faces.astype(np.uint32), mesh.normals.astype(np.float32))
+    pack = xatlas.PackOptions()
+    pack.resolution = res
+    atlas.generate(pack_options=pack)
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    from aobake.formats.meshes import load_mesh
+    from aobake.mesh.uv import coverage, unwrap
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--res", default="1024,2048")
+    ap.add_argument("--out", type=Path)
+    a = ap.parse_args()
+    rows = []
+    print("| mesh | faces | res | coverage | zero-area UV faces | unwrap s | xatlas generate s | ratio |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for name in MESHES:
+        path = SHARED / name
+        if not path.is_file():
+            continue
+        mesh = load_mesh(path)
+        for res in (int(r) for r in a.res.split(",")):
+            t = time.perf_counter()
+            out = unwrap(mesh, res, 8)
+            seconds = time.perf_counter() - t
+            covered, flat = coverage(out.uv, out.faces)
+            alone = xatlas_alone(mesh, res)
+            rows.append({"mesh": name, "faces": int(mesh.face_count), "res": res, "coverage": covered,
+                         "zero_area_uv_faces": flat, "unwrap_s": seconds, "xatlas_generate_s": alone})
+            print(f"| {name} | {mesh.face_count:,} | {res} | {100 * covered:.1f}% | {flat} | {seconds:.1f} | "
+                  f"{alone:.1f} | {seconds / alone:.2f} |", flush=True)
+    if a.out:
+        a.out.write_text(json.dumps({"command": "python benchmarks/bench_unwrap.py --res " + a.res, "rows": rows},
+                                    indent=1))
+
+
+if __name__ == "__main__":
+    main()
