@@ -47,21 +47,17 @@ def _fsync_file(path: Path) -> None:
     """Flush ``path``'s data to the disk (written by other handles, e.g. a C library's)."""
     # fsync needs a writable handle on Windows; POSIX syncs the file through any handle,
     # and read-only also works when the umask left the owner without write permission.
-    fd = os.open(path, (os.O_RDWR | os.O_BINARY) if _WINDOWS else os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    except OSError as exc:
-        if exc.errno not in _SYNC_UNSUPPORTED:
-            raise
-    finally:
-        os.close(fd)
+    _fsync(path, (os.O_RDWR | os.O_BINARY) if _WINDOWS else os.O_RDONLY)
 
 
 def _fsync_dir(directory: Path) -> None:
     """Make a rename in ``directory`` durable (POSIX; Windows cannot open a directory)."""
-    if _WINDOWS:
-        return
-    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    if not _WINDOWS:
+        _fsync(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+
+
+def _fsync(path: Path, flags: int) -> None:
+    fd = os.open(path, flags)
     try:
         os.fsync(fd)
     except OSError as exc:

@@ -126,7 +126,8 @@ class TileImages:
             self.images["indirect"] = np.zeros((h, w), np.float32)
         self.texel_count = 0
         self.overlapped = 0
-        #: (H, W) float64 spreads of the estimates (``TexelValues``), where a method gives them.
+        #: (H, W) float32 spreads of the estimates (``TexelValues``), where a method gives them:
+        #: float32 halves their memory at 16k² (their sums are taken in float64).
         self.spreads: dict[str, np.ndarray] = {}
 
     def store(self, texels: TexelSet, values: TexelValues) -> None:
@@ -134,7 +135,7 @@ class TileImages:
         for name in ("spread", "coarse", "indirect_spread", "indirect_coarse"):
             v = getattr(values, name)
             if v is not None:
-                self.spreads.setdefault(name, np.zeros(self.shape)).reshape(-1)[flat] = v
+                self.spreads.setdefault(name, np.zeros(self.shape, np.float32)).reshape(-1)[flat] = v
         if "ao" in self.images:
             self.images["ao"].reshape(-1)[flat] = values.ao
         if values.indirect is not None and "indirect" in self.images:
@@ -149,16 +150,16 @@ class TileImages:
         """Sum of spread ``name`` over the baked texels, in texel order (any band size gives
         the same float)."""
         v = self.spreads.get(name)
-        return float(v[self.mask].sum()) if v is not None else 0.0
+        return float(v[self.mask].sum(dtype=np.float64)) if v is not None else 0.0
 
     def set_error(self, factor: float, indirect_factor: float) -> None:
         """The standard errors from the spreads: sqrt(spread x factor), the factor from the
         rate measured on the whole map (``accumulate.net_variance_factor``)."""
         m = self.mask
         if "spread" in self.spreads:
-            self.error[m] = np.sqrt(self.spreads["spread"][m] * factor)
+            self.error[m] = np.sqrt(self.spreads["spread"][m].astype(np.float64) * factor)
         if "indirect_spread" in self.spreads:
-            self.indirect_error[m] = np.sqrt(self.spreads["indirect_spread"][m] * indirect_factor)
+            self.indirect_error[m] = np.sqrt(self.spreads["indirect_spread"][m].astype(np.float64) * indirect_factor)
 
     def finish(self, udim: int | None, adaptive: dict | None = None) -> tuple[TileBake, float]:
         """Pad the charts (texels whose projection missed first take their nearest baked
