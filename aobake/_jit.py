@@ -276,3 +276,19 @@ def compiled_kernels() -> dict[str, float]:
 def on_first_compile(hook) -> None:
     """Call ``hook()`` once, just before this process first compiles an aobake kernel."""
     _RECORDER.first_compile_hooks.append(hook)
+
+
+def external_function(name: str, args: int):
+    """A C function ``void name(void*, ...)`` with ``args`` pointer arguments, callable from
+    kernels. Only declared: the symbol is resolved when a kernel calling it is compiled or
+    loaded from the cache, in a library passed to ``link_library`` first."""
+    from numba import types
+
+    return types.ExternalFunction(name, types.void(*(types.voidptr,) * args))
+
+
+def link_library(path: str) -> None:
+    """Make a shared library's symbols available to kernels (``external_function``)."""
+    import llvmlite.binding as llvm  # numba's own dependency
+
+    llvm.load_library_permanently(path)

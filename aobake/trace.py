@@ -1,5 +1,9 @@
 """Occlusion queries against Embree: the one module that imports embreex.
 
+A ``Tracer`` traces in 16-ray packets through Embree's C API (``embree.py``) where that
+library passes its checks, else through embreex's Python API; both give the same answers
+(``backend`` says which ran, and the report's ``tracer``).
+
 Embree works in float32. Before the scene is built, positions are moved into a local frame,
 re-centred on the bounding box and scaled by a power of two so the box's half-diagonal is
 about 1, in float64, and only then rounded. A mesh 1e5 units from the origin, or one 1e-4
@@ -13,6 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from aobake import embree
 
 
 @dataclass(frozen=True)
@@ -39,27 +45,48 @@ class LocalFrame:
 class Tracer:
     """An Embree scene of the mesh in local coordinates, answering occlusion queries."""
 
-    def __init__(self, local_positions: np.ndarray, faces: np.ndarray, front_normals: np.ndarray | None = None):
+    def __init__(self, local_positions: np.ndarray, faces: np.ndarray, front_normals: np.ndarray | None = None,
+                 backend: str | None = None):
         """front_normals : (m, 3) float64 outward unit normals of ``faces`` (the geometric
-        normals turned to the side the vertex normals face), needed to tell back faces."""
+        normals turned to the side the vertex normals face), needed to tell back faces.
+        backend : ``embree.PACKETS`` or ``embree.EMBREEX``; None picks packets where
+        ``embree.availability()`` allows."""
         self.front_normals = front_normals
         self.faces = np.asarray(faces, dtype=np.int64)  # what primitive IDs index
+        vertices = np.ascontiguousarray(local_positions, dtype=np.float32)
+        indices = np.ascontiguousarray(faces, dtype=np.uint32)
+        if backend is None:
+            backend = embree.PACKETS if embree.availability().packets else embree.EMBREEX
+        self.backend = backend
+        self._packets = None
+        self._scene = None
+        if backend == embree.PACKETS:
+            # Committed (BVH built) on this thread: workers only ever read it.
+            self._packets = embree.PacketScene(vertices, indices)
+            return
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         self._scene = rtcore_scene.EmbreeScene()
-        TriangleMesh(self._scene, np.ascontiguousarray(local_positions, dtype=np.float32),
-                     np.ascontiguousarray(faces, dtype=np.uint32))
+        TriangleMesh(self._scene, vertices, indices)
         # Embree builds its BVH on the first query; do it now, on one thread, so worker
         # threads only ever read a committed scene.
         self.occluded(np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, 1.0]], np.float32), math.inf)
 
-    def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: float) -> np.ndarray:
+    @property
+    def scene_handle(self) -> int | None:
+        """The Embree scene for the packet kernels (``embree``), or None with embreex."""
+        return self._packets.handle if self._packets is not None else None
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax) -> np.ndarray:
         """Whether each ray hits anything within ``tmax``.
 
         origins, directions : (k, 3) float32, C-contiguous, local frame.
+        tmax : float (``math.inf`` = unlimited) or (k,) array of per-ray limits.
         Returns (k,) bool. Releases the GIL while tracing.
         """
+        if self._packets is not None:
+            return self._packets.occluded(origins, directions, embree.tmax_lanes(tmax, len(origins)))
         return self._scene.run(origins, directions, dists=_dists(tmax, len(origins)), query="OCCLUDED") == 0
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax) -> "Hits":
@@ -69,6 +96,9 @@ class Tracer:
         tmax : float (``math.inf`` = unlimited) or (k,) array of per-ray limits.
         Releases the GIL while tracing.
         """
+        if self._packets is not None:
+            prim, t, u, v = self._packets.intersect(origins, directions, embree.tmax_lanes(tmax, len(origins)))
+            return Hits(prim=prim, t=t.astype(np.float64), u=u, v=v)
         out = self._scene.run(origins, directions, dists=_dists(tmax, len(origins)), output=True)
         prim = out["primID"].astype(np.int64)
         hit = prim >= 0
@@ -76,9 +106,10 @@ class Tracer:
         t = np.where(hit, out["tfar"], np.inf).astype(np.float64)
         return Hits(prim=prim, t=t, u=np.where(hit, out["u"], 0.0), v=np.where(hit, out["v"], 0.0))
 
-
     def distance(self, origins: np.ndarray, directions: np.ndarray, tmax) -> np.ndarray:
         """(k,) float64 distance to the nearest hit within ``tmax``, inf on a miss."""
+        if self._packets is not None:
+            return self.intersect(origins, directions, tmax).t
         t = self._scene.run(origins, directions, dists=_dists(tmax, len(origins)), query="DISTANCE")
         t = t.astype(np.float64)
         t[t >= _MISS] = np.inf

@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "aobake"
 #: Lowest first. A module may import from its own folder and from lower layers only.
 LAYERS = [
     {"aobake._version", "aobake._jit", "aobake.errors", "aobake.geometry", "aobake.sample", "aobake.settings",
-     "aobake.names", "aobake.files", "aobake.parallel", "aobake.trace"},
+     "aobake.names", "aobake.files", "aobake.parallel", "aobake.embree", "aobake.trace"},
     {"aobake.formats", "aobake.options"},
     {"aobake.mesh"},
     {"aobake.core"},
@@ -132,7 +132,7 @@ def test_no_private_name_is_imported_from_another_module():
 
 
 @pytest.mark.parametrize("library, home", [("embreex", "aobake.trace"), ("xatlas", "aobake.mesh.uv"),
-                                           ("OpenEXR", "aobake.formats.exr"), ("numba", "aobake._jit"),
+                                           ("OpenEXR", "aobake.formats.exr"), ("numba", "aobake._jit"), ("llvmlite", "aobake._jit"),
                                            ("imagecodecs", "aobake.lighting.envlight")])
 def test_each_heavy_library_is_imported_in_one_module(library, home):
     users = set()

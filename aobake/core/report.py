@@ -85,7 +85,8 @@ def summary(report: dict) -> str:
     lines = [
         f"aobake: {report['input']}: {report['triangles']:,} triangles, {where}{spp}",
         f"  rays traced {report['rays_traced']:,} (+{report['rays_known_without_tracing']:,} known without tracing), "
-        f"{report['mrays_per_s']} Mrays/s on {report['threads']} threads",
+        f"{report['mrays_per_s']} Mrays/s on {report['threads']} threads"
+        + (f" ({report['tracer']})" if report.get("tracer") else ""),
         "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
         f"  AO error: estimated RMSE {e['ao_estimated_rmse']:.4f}, mean std. error {e['ao_mean_standard_error']:.4f}, "
         f"95th percentile {e['ao_p95_standard_error']:.4f}",
@@ -100,6 +101,8 @@ def summary(report: dict) -> str:
         lines.append(f"  one bounce (albedo {b['albedo_map'] or b['albedo']}): indirect estimated RMSE "
                      f"{b['indirect_estimated_rmse']:.4f}, plus the per-vertex AO pre-pass's {b['prepass_ao_rmse']:.4f}"
                      " at the hits")
+    if report.get("tracer_note"):
+        lines.append(f"  tracer: embreex, not Embree packets: {report['tracer_note']}")
     if report["warnings"]:
         lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
     return "\n".join(lines + _orientation_lines(report))

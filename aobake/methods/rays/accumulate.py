@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from aobake import embree
 from aobake._jit import njit, njit_inline
 from aobake.parallel import run_chunks
 from aobake.sample import (
@@ -43,6 +44,10 @@ from aobake.trace import OFFSET_FLOAT_SCALE, OFFSET_INT_SCALE, OFFSET_ORIGIN
 # Rays per chunk: large enough to amortise a Python round trip and an Embree call, small
 # enough (about 7 MB of rays) that memory stays flat at any resolution.
 RAYS_PER_CHUNK = 1 << 18
+
+# Rays the fused kernel (``_bake_fused``) generates at a time before tracing them in packets:
+# about 100 kB per thread, which stays in the core's cache between generation and trace.
+FUSED_RAYS = 4096
 
 # The ray-origin offset (Wächter & Binder 2019, ``trace.offset_origins``).
 _ORIGIN = OFFSET_ORIGIN
@@ -193,16 +198,21 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     # traced up to the ground, which then weighs in at its own distance.
     weigh_ground = falloff != 0 and len(ground) > 0
     mean_cos = mean_cosine(scene.spread)
+    # Plain occlusion (no distances, no bounce) on an Embree packet scene: generate, trace
+    # and accumulate without leaving compiled code. Same rays, same answers, same bytes.
+    handle = getattr(tracer, "scene_handle", None)
+    fused = handle is not None and bounce is None and not scene.needs_distance
 
     def run(lo: int, hi: int):
         t0 = time.perf_counter()
         c = hi - lo
         cap = int(samples[lo:hi].sum())
-        origins = np.empty((cap, 3), np.float32)
-        dirs = np.empty((cap, 3), np.float32)
-        ray_tex = np.empty(cap, np.int32)
-        ray_rep = np.empty(cap, np.int32)
-        ray_limit = np.empty(cap if weigh_ground else 0, np.float64)
+        buffered = 0 if fused else cap
+        origins = np.empty((buffered, 3), np.float32)
+        dirs = np.empty((buffered, 3), np.float32)
+        ray_tex = np.empty(buffered, np.int32)
+        ray_rep = np.empty(buffered, np.int32)
+        ray_limit = np.empty(buffered if weigh_ground else 0, np.float64)
         # Rays and open rays (a falloff makes them fractional) per run of each sequence.
         n_rep = np.zeros((c, sets * parts), np.int32)
         open_rep = np.zeros((c, sets * parts), np.float64)
@@ -212,6 +222,20 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         shading_in, finish = chunk_hook(lo, hi) if chunk_hook is not None else (None, None)
         shading_in = np.zeros((0, 3)) if shading_in is None else np.ascontiguousarray(shading_in, dtype=np.float64)
         p_lo, p_hi = pos_start[lo], pos_start[hi]
+        if fused:
+            n = _bake_fused(handle, texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi],
+                            pos_bary[p_lo:p_hi], scene.positions, scene.faces, scene.normals, scene.face_normals,
+                            box, samples[lo:hi], sets, parts, stream, seed_hash, random_points, want_bent,
+                            shading_in, scene.spread, ground, scene.tmax, n_rep, open_rep, open_dir, occ_dir,
+                            shading_out)
+            t1 = time.perf_counter()
+            _finalize(n_rep, open_rep, open_dir, occ_dir, shading_out, want_bent, mean_cos, ao[lo:hi],
+                      bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
+            spread[lo:hi], coarse[lo:hi] = _spreads(open_rep, n_rep, sets, parts)
+            if finish is not None and want_bent:
+                bent[lo:hi] = finish(bent[lo:hi])
+            # Generation, trace and accumulation are one kernel: its time is all "fused".
+            return c, n, cap - n, 0.0, 0.0, time.perf_counter() - t1, t1 - t0
         n = _generate(texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi],
                       scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
                       sets, parts, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
@@ -247,9 +271,9 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         if finish is not None and want_bent:
             bent[lo:hi] = finish(bent[lo:hi])
         t3 = time.perf_counter()
-        return c, n, cap - n, t1 - t0, t2 - t1, t3 - t2
+        return c, n, cap - n, t1 - t0, t2 - t1, t3 - t2, 0.0
 
-    stats = np.zeros(5)
+    stats = np.zeros(6)
     done = 0
     for c, *rest in run_chunks(run, bounds, threads):
         stats += rest
@@ -259,7 +283,7 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     return TexelBake(ao, np.sqrt(spread).astype(np.float32), bent, spread, coarse, rays_traced=int(stats[0]),
                      rays_known=int(stats[1]),
                      timings={"generate_thread_s": stats[2], "embree_thread_s": stats[3],
-                              "accumulate_thread_s": stats[4]}, indirect=indirect, indirect_spread=ind_spread,
+                              "accumulate_thread_s": stats[4], "fused_thread_s": stats[5]}, indirect=indirect, indirect_spread=ind_spread,
                      indirect_coarse=ind_coarse)
 
 
@@ -565,6 +589,61 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
                         ray_limit[w] = limit
                     w += 1
     return w
+
+
+@njit
+def _bake_fused(scene_handle, texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals,
+                box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
+                tmax, n_rep, open_rep, open_dir, occ_dir, shading):
+    """``_generate``, the occlusion trace and ``_accumulate`` in one kernel, for plain
+    occlusion (no falloff, no back-face rule, no bounce): texels are taken a run at a time,
+    their rays (about ``FUSED_RAYS``) generated into a small buffer and traced in packets of
+    16 straight from it. Results and sums are exactly those of the three steps apart.
+    Returns the number of rays traced."""
+    k_all = texel_index.shape[0]
+    most = FUSED_RAYS
+    for k in range(k_all):
+        most = max(most, samples[k])
+    origins = np.empty((most, 3), np.float32)
+    dirs = np.empty((most, 3), np.float32)
+    ray_tex = np.empty(most, np.int32)
+    ray_rep = np.empty(most, np.int32)
+    blocked = np.empty(most, np.bool_)
+    no_limit = np.empty(0, np.float64)
+    packet, valid = embree.new_packet()
+    has_shading = shading_in.shape[0] > 0
+    no_shading = shading_in[:0]
+    traced = 0
+    k0 = 0
+    while k0 < k_all:
+        rays = samples[k0]
+        k1 = k0 + 1
+        while k1 < k_all and rays + samples[k1] <= most:
+            rays += samples[k1]
+            k1 += 1
+        p0, p1 = pos_start[k0], pos_start[k1]
+        shading_k = no_shading
+        if has_shading:
+            shading_k = shading_in[k0:k1]
+        n = _generate(texel_index[k0:k1], pos_start[k0:k1 + 1] - p0, pos_face[p0:p1], pos_bary[p0:p1], positions,
+                      faces, normals, face_normals, box, samples[k0:k1], sets, parts, stream, seed32, random_points,
+                      want_bent, shading_k, spread, ground, False, 0, tmax,
+                      origins, dirs, ray_tex, ray_rep, no_limit, n_rep[k0:k1], open_rep[k0:k1], open_dir[k0:k1],
+                      occ_dir[k0:k1], shading[k0:k1])
+        for start in range(0, n, embree.LANES):
+            lanes = min(embree.LANES, n - start)
+            for j in range(lanes):
+                i = start + j
+                embree.load_lane(packet, valid, j, origins[i, 0], origins[i, 1], origins[i, 2], dirs[i, 0],
+                                 dirs[i, 1], dirs[i, 2], tmax)
+            embree.occlude_packet(scene_handle, packet, valid, lanes)
+            for j in range(lanes):
+                blocked[start + j] = embree.lane_occluded(packet, j)
+        _accumulate(blocked[:n], dirs, ray_tex, ray_rep, want_bent, open_rep[k0:k1], open_dir[k0:k1],
+                    occ_dir[k0:k1])
+        traced += n
+        k0 = k1
+    return traced
 
 
 @njit

@@ -115,6 +115,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         "estimator": settings.estimator,
         "replicates": settings.replicate_count if settings.estimator == "replicates" else None,
         "sampler": settings.sampler,
+        **occluders.tracer_report,
         "rays_traced": int(rays_traced),
         "rays_known_without_tracing": int(sum(r.rays_known for r in runs)),
         "mrays_per_s": round(rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,

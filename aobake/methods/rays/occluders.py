@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from aobake import embree
 from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero
 from aobake.methods.rays.accumulate import RayScene
 from aobake.settings import BakeSettings
@@ -56,6 +57,14 @@ class Occluders:
         frame = LocalFrame.fit(mesh.positions[np.unique(mesh.faces)])
         local = frame.to_local(mesh.positions)
         return cls(mesh, local, unit_or_zero(face_normals(local, mesh.faces)), frame, settings)
+
+    @property
+    def tracer_report(self) -> dict:
+        """The report's ``tracer`` (``embree.PACKETS`` or ``embree.EMBREEX``) and, when the
+        embreex fallback ran, ``tracer_note``: why."""
+        backend = next(iter(self.groups.values()))[1].backend
+        note = embree.availability().note
+        return {"tracer": backend, **({"tracer_note": note} if backend != embree.PACKETS and note else {})}
 
     @property
     def single(self) -> tuple[RayScene, Tracer]:

@@ -536,6 +536,7 @@ def bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_sta
         "samples_per_point": settings.samples,
         "estimator": settings.estimator,
         "replicates": settings.replicate_count if settings.estimator == "replicates" else None,
+        **occluders.tracer_report,
         "rays_traced": int(vb.rays_traced),
         "rays_known_without_tracing": int(vb.rays_known),
         "mrays_per_s": round(vb.rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
