@@ -307,12 +307,20 @@ class PacketScene:
         return prim, t, u, v
 
 
+def packet_kernel(dispatcher):
+    """Decorator (above ``njit``): marks a kernel that calls Embree packets, which only exists
+    to be compiled where ``availability().packets`` (``warmup`` leaves the others out)."""
+    dispatcher.needs_embree_packets = True
+    return dispatcher
+
+
 # Declared, not bound: LLVM finds them in the library ``_probe`` linked. A kernel calling
 # them is only ever compiled or run after ``availability().packets`` is True.
 _occluded16 = external_function("rtcOccluded16", 4)
 _intersect16 = external_function("rtcIntersect16", 4)
 
 
+@packet_kernel
 @njit
 def new_packet():
     """(packet, valid): a float32 RTCRayHit16 aligned to 64 bytes and its (16,) int32 lane
@@ -369,6 +377,7 @@ def lane_hit(packet, lane):
     return bits[_PRIM + lane], packet[_TFAR + lane], packet[_U + lane], packet[_V + lane]
 
 
+@packet_kernel
 @njit
 def occluded_rays(scene, origins, directions, tmax, out):
     """out[i] = ray i hits something within tmax[i]; all (k, 3) / (k,) float32 arrays."""
@@ -385,6 +394,7 @@ def occluded_rays(scene, origins, directions, tmax, out):
             out[start + j] = lane_occluded(packet, j)
 
 
+@packet_kernel
 @njit
 def intersect_rays(scene, origins, directions, tmax, prim, t, u, v):
     """The nearest hit of each ray within tmax[i] into prim/t/u/v (see ``lane_hit``)."""

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aobake import _jit
+from aobake import _jit, embree
 
 #: Extra seconds of a run that compiles what the README's first command calls (raster,
 #: tangents, rays, padding), for the line "compiling kernels once, about N s". Measured
@@ -65,7 +65,10 @@ def _define_all_kernels() -> list:
     A kernel defined on first use (the 16-bit PNG reader) is counted once it exists."""
     for name in kernel_modules():
         importlib.import_module(name)
-    return [k for k in _jit.kernels() if k.targetoptions.get("inline", "never") == "never"]
+    # Kernels that call Embree packets are never compiled where the embreex fallback runs.
+    packets = embree.availability().packets
+    return [k for k in _jit.kernels() if k.targetoptions.get("inline", "never") == "never"
+            and (packets or not getattr(k, "needs_embree_packets", False))]
 
 
 def compile_needed() -> bool:

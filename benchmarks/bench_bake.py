@@ -10,8 +10,10 @@ median of each figure over the repeats:
 * the fraction of the total wall time spent in the trace stage;
 * the fraction of the trace stage's thread time spent inside Embree,
   ``thread_seconds["embree_thread_s"] / (threads * trace wall)``;
-* the raw throughput of Embree alone on rays of the same mesh, and the ratio of the
-  bake's throughput to it (see "Raw Embree throughput" below);
+* the raw throughput of embreex's batched occlusion call alone on rays of the same mesh,
+  the ratio of the bake's throughput to it, and the packet ceiling: aobake's packet tracer
+  (``aobake.embree``) alone on the same rays, with and without Embree's robust scene flag
+  (see "Raw Embree throughput" below);
 * peak resident memory of the bake.
 
 Process isolation and warm-up
@@ -37,13 +39,19 @@ Raw Embree throughput
     After the timed bake (and after its peak memory is read), in the same process, the
     benchmark collects the bake's real rays for 8 of its Embree calls, spread evenly over
     the bake: it bakes the baked mesh (after any unwrap) once more with the same settings
-    while ``Tracer.occluded`` is patched to keep a copy of every stride-th call's rays and
-    to skip tracing the others (``capture_rays``). It then times ``Tracer.occluded`` on
-    the recorded rays alone, on the same scene, one call per recorded chunk as in the
-    bake, spread over a thread pool of the same size as the bake's (Embree releases the
-    GIL). After one untimed pass, the median of seven timed passes gives the raw Mrays/s
-    (single passes vary by up to ±30% on a shared virtual machine); ``bake/raw`` near 1
-    means the bake keeps Embree as busy as Embree alone can be.
+    on the embreex tracer (whose chunks of rays go through ``Tracer.occluded``; the
+    packet tracer's fused kernel never materialises them), while ``Tracer.occluded`` is
+    patched to keep a copy of every stride-th call's rays and to skip tracing the others
+    (``capture_rays``). The rays are the same with either tracer. It then times, on the
+    recorded rays alone, one call per recorded chunk as in the bake, spread over a thread
+    pool of the same size as the bake's: embreex's ``Tracer.occluded`` (``raw``), and
+    ``aobake.embree.PacketScene.occluded`` on a scene of the same triangles without and
+    with the robust flag (``packets``, ``packets_robust``), after checking that they give
+    the embreex answers (``mismatches``). After one untimed pass, the median of seven
+    timed passes gives each Mrays/s (single passes vary by up to ±30% on a shared virtual
+    machine). ``bake/raw`` is the ratio issue 14 sets a target for (the whole bake against
+    embreex's batched call); ``bake/packets`` near 1 means the bake keeps the packet
+    tracer as busy as it can be alone.
 
 Other load
     On a shared machine other processes steal CPU from the bake. Before each bake the
@@ -179,6 +187,11 @@ def measure_bake(job: dict) -> dict:
         record["raw"] = raw
         record["raw_mrays_per_s"] = raw["mrays_per_s"]
         record["bake_to_raw"] = bake_rate / raw["mrays_per_s"] if raw["mrays_per_s"] > 0 else math.nan
+        for key in ("packets", "packets_robust"):
+            rate = raw.get(key, {}).get("mrays_per_s", math.nan)
+            record[f"{key}_mrays_per_s"] = rate
+            record[f"bake_to_{key}"] = bake_rate / rate if rate > 0 else math.nan
+    record["tracer"] = rep.get("tracer")
     return record
 
 
@@ -214,7 +227,8 @@ def capture_rays(result, calls: int) -> tuple[object, list[tuple]]:
     import numpy as np
 
     import aobake
-    from aobake.methods.rays import accumulate, trace
+    from aobake import embree, trace
+    from aobake.methods.rays import accumulate
 
     rep = result.report
     traced = int(rep["rays_traced"])
@@ -242,10 +256,13 @@ def capture_rays(result, calls: int) -> tuple[object, list[tuple]]:
         return np.zeros(len(origins), bool)
 
     trace.Tracer.occluded = sampled
+    availability = embree.availability
+    embree.availability = lambda: embree.Availability(embree.EMBREEX, "capturing the bake's rays")
     try:
         aobake.bake(result.mesh, dataclasses.replace(result.settings, unwrap=False))
     finally:
         trace.Tracer.occluded = original
+        embree.availability = availability
     return state["tracer"], batches
 
 
@@ -256,22 +273,35 @@ def raw_embree_rate(result, threads: int, chunks: int, passes: int) -> dict:
     recorded batch as in the bake, on ``threads`` threads: one untimed pass, then
     ``passes`` timed ones, whose median time gives the rate.
     """
+    from aobake import embree
+
     tracer, batches = capture_rays(result, chunks)
-    rays = sum(len(b[0]) for b in batches)
     if not batches:
         return {"calls": 0, "rays": 0, "pass_s": [], "mrays_per_s": math.nan, "other_cpu_fraction": math.nan}
+    out = _time_calls(lambda batch: tracer.occluded(*batch), batches, threads, passes)
+    if embree.availability().packets:
+        lanes = [(o, d, embree.tmax_lanes(t, len(o))) for o, d, t in batches]
+        answers = [tracer.occluded(*b) for b in batches]
+        for key, robust in (("packets", False), ("packets_robust", True)):
+            scene = embree.PacketScene(tracer.vertices, tracer.faces.astype("uint32"), robust=robust)
+            mismatches = sum(int((scene.occluded(*b) != a).sum()) for b, a in zip(lanes, answers))
+            out[key] = {**_time_calls(lambda batch, s=scene: s.occluded(*batch), lanes, threads, passes),
+                        "mismatches": mismatches}
+            scene.close()
+    return out
 
-    def trace(batch):
-        return tracer.occluded(*batch)
 
+def _time_calls(call, batches: list, threads: int, passes: int) -> dict:
+    """Median-of-``passes`` rate of ``call`` over every batch, ``threads`` at a time."""
+    rays = sum(len(b[0]) for b in batches)
     times = []
     with cf.ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        list(pool.map(trace, batches))  # untimed: starts the pool's threads
+        list(pool.map(call, batches))  # untimed: starts the pool's threads
         cpu0 = _cpu_counters()
         start = time.perf_counter()
         for _ in range(passes):
             t0 = time.perf_counter()
-            list(pool.map(trace, batches))
+            list(pool.map(call, batches))
             times.append(time.perf_counter() - t0)
         contention = _contention(cpu0, _cpu_counters(), time.perf_counter() - start)
     wall = statistics.median(times)
@@ -457,7 +487,8 @@ def markdown_table(rows: list[dict]) -> str:
     stages = [k for k in dict.fromkeys(k for row in rows for k in row["median"]["timings_s"]) if k != "write"]
     stages.append("write")
     head = (["mesh", "res", "tris", "texels", "n"] + [f"{s} s" for s in stages]
-            + ["total s", "trace %", "Embree %", "Mrays/s", "raw Mrays/s", "bake/raw", "peak RSS MiB",
+            + ["total s", "trace %", "Embree %", "Mrays/s", "embreex raw Mrays/s", "bake/raw", "packets Mrays/s",
+               "bake/packets", "robust packets Mrays/s", "peak RSS MiB",
                "other CPU % bake/raw"])
     lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
     for row in rows:
@@ -466,13 +497,24 @@ def markdown_table(rows: list[dict]) -> str:
                  f"{m['triangles']:,}", f"{m['texels_baked']:,}", str(row["repeats"])]
         cells += [_fmt(m["timings_s"].get(s), ".2f") for s in stages]
         cells += [_fmt(m["total_s"], ".2f"), _fmt(100 * m["trace_fraction"], ".1f"),
-                  _fmt(100 * m["thread_fractions"]["embree"], ".1f"), _fmt(m["mrays_per_s"], ".2f"),
+                  _fmt(_embree_share(m), ".1f"), _fmt(m["mrays_per_s"], ".2f"),
                   _fmt(m.get("raw_mrays_per_s"), ".2f"), _fmt(m.get("bake_to_raw"), ".2f"),
+                  _fmt(m.get("packets_mrays_per_s"), ".2f"), _fmt(m.get("bake_to_packets"), ".2f"),
+                  _fmt(m.get("packets_robust_mrays_per_s"), ".2f"),
                   _fmt(m["peak_rss_mib"], ",.0f"),
                   _fmt(_pct(m.get("other_cpu_fraction")), ".1f") + " / "
                   + _fmt(_pct((m.get("raw") or {}).get("other_cpu_fraction")), ".1f")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _embree_share(m: dict):
+    """Per cent of the trace stage's thread time inside Embree; None for the fused kernel,
+    where generation, trace and accumulation are one call and cannot be told apart."""
+    f = m["thread_fractions"]
+    if f.get("fused", 0.0) > 0:
+        return None
+    return 100 * f["embree"]
 
 
 def _pct(x):

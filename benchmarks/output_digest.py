@@ -31,9 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 SPOT = ROOT / "examples" / "spot" / "spot.obj"
 SKY = ROOT / "examples" / "env" / "sky.exr"
 
-#: Keys whose values describe the run (clock, machine, paths), not what was baked.
+#: Keys whose values describe the run (clock, machine, paths, which tracer the machine
+#: allowed), not what was baked.
 VOLATILE = re.compile(r"(time|seconds|_s$|mrays|per_s|per_min|host|pid|elapsed|started|finished|duration|worker|"
-                      r"^outputs$|^report$|^compile$|path)", re.I)
+                      r"^outputs$|^report$|^compile$|path|^tracer)", re.I)
 
 
 def make_inputs(d: Path, out: Path) -> dict[str, Path]:

@@ -138,7 +138,9 @@ def _init_worker(threads: int) -> None:
     def on_term(signum, frame):
         if _BUSY:
             raise KeyboardInterrupt  # atomic writes remove their temporary files
-        raise SystemExit(143)
+        # Idle or still starting (the warm-up below): nothing of ours is half-written, and
+        # an exception raised here would reach concurrent.futures, which prints it.
+        os._exit(143)
 
     signal.signal(signal.SIGTERM, on_term)
     warm_up()

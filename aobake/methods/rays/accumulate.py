@@ -530,7 +530,20 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
                 n_rep[k, r * parts + p] = ((p + 1) * count) // parts - (p * count) // parts
             rep_seed = hash_combine(texel_seed, stream + r)
             s_x, s_y = scramble_seeds(rep_seed)
+            # The point (j) and the run (p) of ray i, kept incrementally: the same values as
+            # j = (i * n_points) // count and p = ((i + 1) * parts - 1) // count, without
+            # two integer divisions per ray (a fifth of generating it).
+            j = 0
+            next_j = -(-count // n_points)
+            p = 0
+            p_end = count // parts
             for i in range(count):
+                while i >= next_j:
+                    j += 1
+                    next_j = -(-(j + 1) * count // n_points)
+                while i >= p_end:
+                    p += 1
+                    p_end = ((p + 1) * count) // parts
                 if random_points:
                     h = hash_combine(rep_seed, i)
                     u1 = (h + 0.5) * 2.3283064365386963e-10
@@ -542,7 +555,6 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
                     # The cone of half-angle asin(spread): the same disk point, shrunk.
                     lx, ly = lx * spread, ly * spread
                     lz = math.sqrt(max(0.0, 1.0 - lx * lx - ly * ly))
-                j = (i * n_points) // count
                 sx, sy, sz = point[j, _SX], point[j, _SY], point[j, _SZ]
                 gx, gy, gz = point[j, _GX], point[j, _GY], point[j, _GZ]
                 dx = lx * point[j, _TX] + ly * point[j, _BX] + lz * sx
@@ -569,7 +581,7 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
                 if known < 0.0 and point[j, _OPEN] > 0.0:
                     known = 0.0
                 # The run of the set this point falls in: p with (p * count) // parts <= i.
-                col = r * parts + ((i + 1) * parts - 1) // count
+                col = r * parts + p
                 if known >= 0.0:
                     opened = 1.0 - known
                     open_rep[k, col] += opened
@@ -591,6 +603,7 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
     return w
 
 
+@embree.packet_kernel
 @njit
 def _bake_fused(scene_handle, texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals,
                 box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
