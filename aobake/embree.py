@@ -1,4 +1,4 @@
-"""Embree's C API called from compiled kernels: 16-ray packets without a Python round trip.
+"""Embree's C API called from compiled kernels: ray packets without a Python round trip.
 
 embreex, the binding ``trace`` uses, traces one ray at a time (``rtcOccluded1`` in a loop)
 and only on whole numpy arrays of rays. Its wheel ships the Embree 4 library it links
@@ -9,15 +9,21 @@ and released here, errors read with ``rtcGetDeviceError``), and from numba kerne
 queries, declared as external symbols that LLVM resolves in the loaded library, so the
 kernels cache like any other (``_jit``).
 
+Packets are as wide as the CPU's own vectors (``rtcOccluded16`` on AVX-512, ``rtcOccluded8``
+on AVX2, ``rtcOccluded4`` otherwise: Embree's ``NATIVE_RAY*_SUPPORTED`` device properties).
+A wider packet than the hardware's is split by Embree and loses: on AVX2, 16-ray packets
+traced a bake's rays at 7.7-8.1 Mrays/s per thread, 8-ray packets at 12.9, single rays
+called from a kernel at 9.3, and embreex at 7.2 (spot, 2.1 M rays of a 1024² bake).
+
 ``availability()`` says whether packets can be used, and why not: the library is missing,
 its version is not 4.x, or a one-triangle scene does not give the known answers through
 both packet calls. Any failure means "use embreex", never an error. ``AOBAKE_TRACER=embreex``
 forces that (for comparisons, and CI runs the tracer tests both ways).
 
-Packet layouts (``RTCRay16``, ``RTCRayHit16``, Embree 4's ``rtcore_ray.h``): 12 arrays of 16
-lanes (origin xyz, tnear, direction xyz, time, tfar, mask, id, flags), 64-byte aligned, then
-for a hit Ng xyz, u, v, primID, geomID, instID. An occluded lane gets tfar = -inf; a hit
-lane gets tfar = its distance and geomID 0 (one geometry per scene).
+Packet layouts (``RTCRayN``, ``RTCRayHitN``, Embree 4's ``rtcore_ray.h``): 12 arrays of N
+lanes (origin xyz, tnear, direction xyz, time, tfar, mask, id, flags), aligned, then for a
+hit Ng xyz, u, v, primID, geomID, instID. An occluded lane gets tfar = -inf; a hit lane
+gets tfar = its distance and geomID 0 (one geometry per scene).
 """
 
 from __future__ import annotations
@@ -42,18 +48,20 @@ TRACER_ENV = "AOBAKE_TRACER"
 PACKETS = "embree-packets"
 EMBREEX = "embreex"
 
-#: Lanes per packet (``rtcOccluded16`` / ``rtcIntersect16``).
+#: The widest packet (lanes); buffers are sized for it whatever width is used.
 LANES = 16
+#: Packet widths Embree has calls for, widest first.
+WIDTHS = (16, 8, 4)
 
-# Float offsets of the packet arrays (each LANES long) in RTCRayHit16.
-_ORG_X, _ORG_Y, _ORG_Z, _TNEAR, _DIR_X, _DIR_Y, _DIR_Z, _TIME, _TFAR, _MASK, _ID, _FLAGS = (
-    i * LANES for i in range(12))
-_NG_X, _U, _V, _PRIM, _GEOM = (12 * LANES, 15 * LANES, 16 * LANES, 17 * LANES, 18 * LANES)
+# Which array of a packet of width N starts at float N * index (RTCRayHitN).
+_ORG_X, _ORG_Y, _ORG_Z, _TNEAR, _DIR_X, _DIR_Y, _DIR_Z, _TIME, _TFAR, _MASK, _ID, _FLAGS = range(12)
+_NG_X, _U, _V, _PRIM, _GEOM = 12, 15, 16, 17, 18
 # Ray and hit arrays, with room for instID and (Embree >= 4.3 built with instance arrays)
 # instPrimID after geomID, plus 64 bytes to align the start.
 _PACKET_FLOATS = 22 * LANES + 16
 
 _RTC_DEVICE_PROPERTY_VERSION = 0
+_RTC_DEVICE_PROPERTY_NATIVE = {4: 32, 8: 33, 16: 34}  # NATIVE_RAY{4,8,16}_SUPPORTED
 _RTC_GEOMETRY_TYPE_TRIANGLE = 0
 _RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1
 _RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
@@ -80,6 +88,8 @@ class Availability:
     note: str | None
     library: str | None = None
     version: int | None = None
+    #: Rays per packet (16, 8 or 4) when packets are used.
+    width: int | None = None
 
     @property
     def packets(self) -> bool:
@@ -121,8 +131,7 @@ class _Library:
             "rtcCommitGeometry": (None, [vp]),
             "rtcAttachGeometry": (uint, [vp, vp]),
             "rtcReleaseGeometry": (None, [vp]),
-            "rtcOccluded16": (None, [vp, vp, vp, vp]),
-            "rtcIntersect16": (None, [vp, vp, vp, vp]),
+            **{f"rtc{q}{w}": (None, [vp, vp, vp, vp]) for q in ("Occluded", "Intersect") for w in WIDTHS},
         }
         for name, (restype, argtypes) in signatures.items():
             fn = getattr(lib, name)
@@ -133,6 +142,9 @@ class _Library:
             raise EmbreeError("rtcNewDevice returned no device")
         self.check("rtcNewDevice")
         self.version = int(lib.rtcGetDeviceProperty(self.device, _RTC_DEVICE_PROPERTY_VERSION))
+        native = [w for w in WIDTHS if lib.rtcGetDeviceProperty(self.device, _RTC_DEVICE_PROPERTY_NATIVE[w]) == 1]
+        self.check("rtcGetDeviceProperty")
+        self.width = native[0] if native else 4
 
     def check(self, what: str) -> None:
         code = self.lib.rtcGetDeviceError(self.device)
@@ -168,7 +180,7 @@ def _probe() -> Availability:
     if not 40000 <= library.version < 50000:
         return Availability(EMBREEX, f"{path.name} is Embree {library.version}, not 4.x", str(path), library.version)
     try:
-        problem = _self_test(library)
+        problem = _self_test(library, library.width)
     except EmbreeError as exc:
         problem = str(exc)
     if problem is not None:
@@ -178,7 +190,7 @@ def _probe() -> Availability:
     except (ImportError, RuntimeError, OSError) as exc:
         return Availability(EMBREEX, f"numba cannot link {path.name} ({exc})", str(path), library.version)
     _STATE["library"] = library
-    return Availability(PACKETS, None, str(path), library.version)
+    return Availability(PACKETS, None, str(path), library.version, library.width)
 
 
 def _library() -> _Library:
@@ -187,51 +199,56 @@ def _library() -> _Library:
     return _STATE["library"]
 
 
-def _packet_buffer() -> np.ndarray:
-    """A float32 RTCRayHit16, 64-byte aligned, rays set to tnear 0, mask ~0, id/flags 0."""
+def _packet_buffer(width: int) -> np.ndarray:
+    """A float32 RTCRayHitN, 64-byte aligned, rays set to tnear 0, mask ~0, id/flags 0."""
     raw = np.zeros(_PACKET_FLOATS, np.float32)
     start = (-raw.ctypes.data % 64) // 4
     ray = raw[start:start + _PACKET_FLOATS - 16]
-    ray[_MASK:_MASK + LANES].view(np.uint32)[:] = 0xFFFFFFFF
+    ray[_MASK * width:(_MASK + 1) * width].view(np.uint32)[:] = 0xFFFFFFFF
     return ray
 
 
-def _self_test(library: _Library) -> str | None:
-    """Trace 16 known rays at one triangle with both packet calls from ``ctypes``; None if
-    every answer is right, else what was wrong. Checks the packet layout, not only that the
-    library loads."""
+def _self_test(library: _Library, width: int) -> str | None:
+    """Trace ``width`` known rays at one triangle with both packet calls of that width from
+    ``ctypes``; None if every answer is right, else what was wrong. Checks the packet layout,
+    not only that the library loads."""
     scene = _new_scene(library, np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32),
                        np.array([[0, 1, 2]], np.uint32), robust=False)
     try:
-        # Lanes 0-7 aim down at (0.25, 0.125 + lane/32) from height 1 + lane: hits at
-        # t = 1 + lane with u = 0.25; lanes 8-15 start beside the triangle and miss.
-        lanes = np.arange(LANES)
-        hit = lanes < 8
+        # The first half of the lanes aim down at (0.25, 0.125 + lane/32) from height
+        # 1 + lane: hits at t = 1 + lane with u = 0.25; the others start beside it and miss.
+        lanes = np.arange(width)
+        hit = lanes < width // 2
         x = np.where(hit, 0.25, 2.0)
         y = np.where(hit, 0.125 + lanes / 32.0, 2.0)
         z = 1.0 + lanes
-        valid = np.full(LANES, -1, np.int32)
+        valid = np.full(width, -1, np.int32)
         answers = {}
-        for call in ("rtcOccluded16", "rtcIntersect16"):
-            ray = _packet_buffer()
-            ray[_ORG_X:_ORG_X + LANES], ray[_ORG_Y:_ORG_Y + LANES], ray[_ORG_Z:_ORG_Z + LANES] = x, y, z
-            ray[_DIR_Z:_DIR_Z + LANES] = -1.0
-            ray[_TFAR:_TFAR + LANES] = np.inf
-            ray[_GEOM:_GEOM + LANES].view(np.uint32)[:] = 0xFFFFFFFF
+
+        def lane_array(index):
+            return slice(index * width, (index + 1) * width)
+
+        for query in ("Occluded", "Intersect"):
+            call = f"rtc{query}{width}"
+            ray = _packet_buffer(width)
+            ray[lane_array(_ORG_X)], ray[lane_array(_ORG_Y)], ray[lane_array(_ORG_Z)] = x, y, z
+            ray[lane_array(_DIR_Z)] = -1.0
+            ray[lane_array(_TFAR)] = np.inf
+            ray[lane_array(_GEOM)].view(np.uint32)[:] = 0xFFFFFFFF
             getattr(library.lib, call)(valid.ctypes.data, scene, ray.ctypes.data, None)
             library.check(call)
-            answers[call] = ray.copy()
-        occ = answers["rtcOccluded16"][_TFAR:_TFAR + LANES]
+            answers[query] = ray.copy()
+        occ = answers["Occluded"][lane_array(_TFAR)]
         if not (np.all(occ[hit] == -np.inf) and np.all(occ[~hit] == np.inf)):
-            return "rtcOccluded16 answered wrongly"
-        rh = answers["rtcIntersect16"]
-        geom = rh[_GEOM:_GEOM + LANES].view(np.uint32)
-        prim = rh[_PRIM:_PRIM + LANES].view(np.uint32)
-        t, u, v = rh[_TFAR:_TFAR + LANES], rh[_U:_U + LANES], rh[_V:_V + LANES]
+            return f"rtcOccluded{width} answered wrongly"
+        rh = answers["Intersect"]
+        geom = rh[lane_array(_GEOM)].view(np.uint32)
+        prim = rh[lane_array(_PRIM)].view(np.uint32)
+        t, u, v = rh[lane_array(_TFAR)], rh[lane_array(_U)], rh[lane_array(_V)]
         if not (np.all(geom[hit] == 0) and np.all(prim[hit] == 0) and np.all(geom[~hit] == 0xFFFFFFFF)
                 and np.allclose(t[hit], z[hit]) and np.all(t[~hit] == np.inf)
                 and np.allclose(u[hit], 0.25) and np.allclose(v[hit], y[hit])):
-            return "rtcIntersect16 answered wrongly"
+            return f"rtcIntersect{width} answered wrongly"
         return None
     finally:
         library.lib.rtcReleaseScene(scene)
@@ -274,6 +291,7 @@ class PacketScene:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, robust: bool = False):
         """vertices : (n, 3) float32.  faces : (m, 3) uint32 (Embree copies both)."""
         self._library = _library()
+        self.width = self._library.width
         v = np.ascontiguousarray(vertices, np.float32)
         f = np.ascontiguousarray(faces, np.uint32)
         if not len(f):
@@ -294,7 +312,7 @@ class PacketScene:
         """(k,) bool: whether each ray (origins, directions (k, 3) float32) hits within
         tmax ((k,) float32)."""
         out = np.empty(len(origins), np.bool_)
-        occluded_rays(self.handle, origins, directions, tmax, out)
+        occluded_rays(self.handle, self.width, origins, directions, tmax, out)
         return out
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray):
@@ -303,7 +321,7 @@ class PacketScene:
         k = len(origins)
         prim = np.empty(k, np.int64)
         t, u, v = np.empty(k, np.float32), np.empty(k, np.float32), np.empty(k, np.float32)
-        intersect_rays(self.handle, origins, directions, tmax, prim, t, u, v)
+        intersect_rays(self.handle, self.width, origins, directions, tmax, prim, t, u, v)
         return prim, t, u, v
 
 
@@ -317,98 +335,119 @@ def packet_kernel(dispatcher):
 # Declared, not bound: LLVM finds them in the library ``_probe`` linked. A kernel calling
 # them is only ever compiled or run after ``availability().packets`` is True.
 _occluded16 = external_function("rtcOccluded16", 4)
+_occluded8 = external_function("rtcOccluded8", 4)
+_occluded4 = external_function("rtcOccluded4", 4)
 _intersect16 = external_function("rtcIntersect16", 4)
+_intersect8 = external_function("rtcIntersect8", 4)
+_intersect4 = external_function("rtcIntersect4", 4)
 
 
 @packet_kernel
 @njit
-def new_packet():
-    """(packet, valid): a float32 RTCRayHit16 aligned to 64 bytes and its (16,) int32 lane
-    mask, for ``load_lane`` / ``occlude_packet``. One per thread: Embree writes into it."""
+def new_packet(width):
+    """(packet, valid): a float32 RTCRayHitN (N = ``width``) aligned to 64 bytes and its
+    (16,) int32 lane mask, for ``load_lane`` / ``occlude_packet``. One per thread: Embree
+    writes into it."""
     raw = np.zeros(_PACKET_FLOATS, np.float32)
     start = ((64 - raw.ctypes.data % 64) % 64) // 4
     packet = raw[start:start + _PACKET_FLOATS - 16]
     bits = packet.view(np.int32)
-    for i in range(LANES):
-        bits[_MASK + i] = -1
+    for i in range(width):
+        bits[_MASK * width + i] = -1
     return packet, np.zeros(LANES, np.int32)
 
 
 @njit_inline
-def load_lane(packet, valid, lane, ox, oy, oz, dx, dy, dz, tmax):
+def load_lane(packet, valid, width, lane, ox, oy, oz, dx, dy, dz, tmax):
     """Put one ray in lane ``lane`` of ``packet`` (tnear 0; float32 by assignment)."""
-    packet[_ORG_X + lane], packet[_ORG_Y + lane], packet[_ORG_Z + lane] = ox, oy, oz
-    packet[_DIR_X + lane], packet[_DIR_Y + lane], packet[_DIR_Z + lane] = dx, dy, dz
-    packet[_TNEAR + lane] = 0.0
-    packet[_TFAR + lane] = tmax
+    packet[_ORG_X * width + lane] = ox
+    packet[_ORG_Y * width + lane] = oy
+    packet[_ORG_Z * width + lane] = oz
+    packet[_DIR_X * width + lane] = dx
+    packet[_DIR_Y * width + lane] = dy
+    packet[_DIR_Z * width + lane] = dz
+    packet[_TNEAR * width + lane] = 0.0
+    packet[_TFAR * width + lane] = tmax
     valid[lane] = -1
 
 
 @njit_inline
-def occlude_packet(scene, packet, valid, lanes):
+def occlude_packet(scene, packet, valid, width, lanes):
     """Trace lanes [0, lanes) of ``packet``; afterwards ``lane_occluded`` tells each."""
-    for i in range(lanes, LANES):
+    for i in range(lanes, width):
         valid[i] = 0
-    _occluded16(valid.ctypes, scene, packet.ctypes, 0)
+    if width == 16:
+        _occluded16(valid.ctypes, scene, packet.ctypes, 0)
+    elif width == 8:
+        _occluded8(valid.ctypes, scene, packet.ctypes, 0)
+    else:
+        _occluded4(valid.ctypes, scene, packet.ctypes, 0)
 
 
 @njit_inline
-def lane_occluded(packet, lane):
-    return packet[_TFAR + lane] < 0.0
+def lane_occluded(packet, width, lane):
+    return packet[_TFAR * width + lane] < 0.0
 
 
 @njit_inline
-def intersect_packet(scene, packet, valid, lanes):
+def intersect_packet(scene, packet, valid, width, lanes):
     """Trace lanes [0, lanes) of ``packet`` for the nearest hit (``lane_hit``)."""
     bits = packet.view(np.int32)
-    for i in range(LANES):
-        bits[_GEOM + i] = -1
+    for i in range(width):
+        bits[_GEOM * width + i] = -1
         if i >= lanes:
             valid[i] = 0
-    _intersect16(valid.ctypes, scene, packet.ctypes, 0)
+    if width == 16:
+        _intersect16(valid.ctypes, scene, packet.ctypes, 0)
+    elif width == 8:
+        _intersect8(valid.ctypes, scene, packet.ctypes, 0)
+    else:
+        _intersect4(valid.ctypes, scene, packet.ctypes, 0)
 
 
 @njit_inline
-def lane_hit(packet, lane):
+def lane_hit(packet, width, lane):
     """(prim, t, u, v) of a lane after ``intersect_packet``: prim -1 and t inf on a miss."""
     bits = packet.view(np.int32)
-    if bits[_GEOM + lane] == -1:
+    if bits[_GEOM * width + lane] == -1:
         return -1, np.inf, 0.0, 0.0
-    return bits[_PRIM + lane], packet[_TFAR + lane], packet[_U + lane], packet[_V + lane]
+    return (bits[_PRIM * width + lane], packet[_TFAR * width + lane], packet[_U * width + lane],
+            packet[_V * width + lane])
 
 
 @packet_kernel
 @njit
-def occluded_rays(scene, origins, directions, tmax, out):
-    """out[i] = ray i hits something within tmax[i]; all (k, 3) / (k,) float32 arrays."""
-    packet, valid = new_packet()
+def occluded_rays(scene, width, origins, directions, tmax, out):
+    """out[i] = ray i hits something within tmax[i]; all (k, 3) / (k,) float32 arrays;
+    ``width`` rays per call to Embree."""
+    packet, valid = new_packet(width)
     k = origins.shape[0]
-    for start in range(0, k, LANES):
-        lanes = min(LANES, k - start)
+    for start in range(0, k, width):
+        lanes = min(width, k - start)
         for j in range(lanes):
             i = start + j
-            load_lane(packet, valid, j, origins[i, 0], origins[i, 1], origins[i, 2],
+            load_lane(packet, valid, width, j, origins[i, 0], origins[i, 1], origins[i, 2],
                       directions[i, 0], directions[i, 1], directions[i, 2], tmax[i])
-        occlude_packet(scene, packet, valid, lanes)
+        occlude_packet(scene, packet, valid, width, lanes)
         for j in range(lanes):
-            out[start + j] = lane_occluded(packet, j)
+            out[start + j] = lane_occluded(packet, width, j)
 
 
 @packet_kernel
 @njit
-def intersect_rays(scene, origins, directions, tmax, prim, t, u, v):
+def intersect_rays(scene, width, origins, directions, tmax, prim, t, u, v):
     """The nearest hit of each ray within tmax[i] into prim/t/u/v (see ``lane_hit``)."""
-    packet, valid = new_packet()
+    packet, valid = new_packet(width)
     k = origins.shape[0]
-    for start in range(0, k, LANES):
-        lanes = min(LANES, k - start)
+    for start in range(0, k, width):
+        lanes = min(width, k - start)
         for j in range(lanes):
             i = start + j
-            load_lane(packet, valid, j, origins[i, 0], origins[i, 1], origins[i, 2],
+            load_lane(packet, valid, width, j, origins[i, 0], origins[i, 1], origins[i, 2],
                       directions[i, 0], directions[i, 1], directions[i, 2], tmax[i])
-        intersect_packet(scene, packet, valid, lanes)
+        intersect_packet(scene, packet, valid, width, lanes)
         for j in range(lanes):
-            p, tj, uj, vj = lane_hit(packet, j)
+            p, tj, uj, vj = lane_hit(packet, width, j)
             prim[start + j], t[start + j], u[start + j], v[start + j] = p, tj, uj, vj
 
 

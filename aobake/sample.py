@@ -99,6 +99,17 @@ def _sobol_dim1_table() -> np.ndarray:
 _SOBOL_DIM1 = _sobol_dim1_table()
 
 
+def _reverse_table(table: np.ndarray) -> np.ndarray:
+    """``table`` with every entry's 32 bits reversed (bit reversal commutes with XOR)."""
+    out = np.zeros_like(table)
+    for index, value in np.ndenumerate(table):
+        out[index] = int(f"{int(value):032b}"[::-1], 2)
+    return out
+
+
+_SOBOL_DIM1_REVERSED = _reverse_table(_SOBOL_DIM1)
+
+
 @njit_inline
 def sobol_dim1(i):
     """Second dimension of the Sobol' sequence (generator matrix: Pascal's triangle mod 2).
@@ -125,8 +136,12 @@ def scrambled_sobol2_seeded(i, seed_x, seed_y):
     dimension pairs of higher-dimensional sets, which a 2-D set does not need, and it costs
     a third of the generation time of a ray.)
     """
-    x = owen_scramble(reverse_bits32(i), seed_x)
-    y = owen_scramble(sobol_dim1(i), seed_y)
+    # owen_scramble(v) = reverse(LK(reverse(v))): the first dimension, v = reverse(i), and
+    # the second from a bit-reversed table skip one reversal each (same values).
+    x = reverse_bits32(laine_karras_permutation(i & _MASK32, seed_x))
+    t = _SOBOL_DIM1_REVERSED
+    y = reverse_bits32(laine_karras_permutation(
+        t[0, i & 255] ^ t[1, (i >> 8) & 255] ^ t[2, (i >> 16) & 255] ^ t[3, (i >> 24) & 255], seed_y))
     # Cell centres of the 2^-32 grid: never exactly 0 or 1.
     return (x + 0.5) * 2.3283064365386963e-10, (y + 0.5) * 2.3283064365386963e-10
 

@@ -85,3 +85,18 @@ def test_orthonormal_basis_everywhere_including_poles():
         assert np.all(np.isfinite(m))
         assert np.allclose(m @ m.T, np.eye(3), atol=1e-9), v
         assert np.allclose(np.cross(t, b), v, atol=1e-9)
+
+
+def test_scrambled_point_is_the_owen_scramble_of_the_sobol_point():
+    """The generator skips two bit reversals; its points must still be exactly
+    owen_scramble(reverse(i)) and owen_scramble(sobol_dim1(i)) (Burley 2020, listing 3)."""
+    from aobake.sample import scrambled_sobol2_seeded
+
+    rng = np.random.default_rng(11)
+    for i, sx, sy in rng.integers(0, 2**32, size=(5000, 3)):
+        i, sx, sy = int(i), int(sx), int(sy)
+        x = owen_scramble.py_func(reverse_bits32.py_func(i), sx)
+        y = owen_scramble.py_func(sobol_dim1.py_func(i), sy)
+        want = ((x + 0.5) * 2.0**-32, (y + 0.5) * 2.0**-32)
+        assert scrambled_sobol2_seeded.py_func(i, sx, sy) == want
+        assert scrambled_sobol2_seeded(i, sx, sy) == want

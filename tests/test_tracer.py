@@ -137,6 +137,17 @@ def test_packets_and_embreex_agree_on_a_bakes_rays(scene):
         np.testing.assert_array_equal(a.occluded(origins, dirs, np.inf), e.occluded(origins, dirs, np.inf))
         np.testing.assert_array_equal(a.occluded(origins, dirs, 0.1), e.occluded(origins, dirs, 0.1))
         np.testing.assert_array_equal(a.intersect(origins, dirs, np.inf).prim, e.intersect(origins, dirs, np.inf).prim)
+        # Every packet width, not only the one this CPU's vectors chose.
+        expected = e.occluded(origins, dirs, np.inf)
+        limits = embree.tmax_lanes(np.inf, len(origins))
+        for width in embree.WIDTHS:
+            out = np.empty(len(origins), bool)
+            embree.occluded_rays(a.scene_handle, width, origins, dirs, limits, out)
+            np.testing.assert_array_equal(out, expected)
+            prim = np.empty(len(origins), np.int64)
+            t, u, v = (np.empty(len(origins), np.float32) for _ in range(3))
+            embree.intersect_rays(a.scene_handle, width, origins, dirs, limits, prim, t, u, v)
+            np.testing.assert_array_equal(prim, e.intersect(origins, dirs, np.inf).prim)
 
 
 @pytest.mark.skipif(embree.PACKETS not in BACKENDS, reason="Embree packets not available here")
@@ -162,6 +173,8 @@ def test_fused_bake_gives_the_bytes_of_the_embreex_bake(monkeypatch):
 def test_tracer_choice_follows_availability():
     tracer = Tracer(np.eye(3), np.array([[0, 1, 2]]))
     assert tracer.backend == (embree.EMBREEX if FORCED else BACKENDS[-1])
+    if tracer.backend == embree.PACKETS:
+        assert embree.availability().width in embree.WIDTHS
     if FORCED:
         assert embree.availability().note == f"{embree.TRACER_ENV}=embreex"
 
@@ -185,7 +198,8 @@ def test_a_library_that_answers_wrongly_is_not_used(monkeypatch):
     """The start-up check traces known rays: a library whose packets answered wrongly (here,
     a check that sees every ray miss) is refused, with the reason."""
     library = embree._STATE["library"]
-    assert embree._self_test(library) is None
+    for width in embree.WIDTHS:
+        assert embree._self_test(library, width) is None
 
     class SilentOcclusion:
         """The real library, but rtcOccluded16 leaves the packet as it was (every ray open)."""
@@ -194,9 +208,9 @@ def test_a_library_that_answers_wrongly_is_not_used(monkeypatch):
             return (lambda *args: None) if name == "rtcOccluded16" else getattr(library.lib, name)
 
     broken = SimpleNamespace(lib=SilentOcclusion(), device=library.device, check=library.check)
-    assert embree._self_test(broken) == "rtcOccluded16 answered wrongly"
+    assert embree._self_test(broken, 16) == "rtcOccluded16 answered wrongly"
     monkeypatch.delenv(embree.TRACER_ENV, raising=False)
-    monkeypatch.setattr(embree, "_self_test", lambda lib: "rtcIntersect16 answered wrongly")
+    monkeypatch.setattr(embree, "_self_test", lambda lib, width: "rtcIntersect16 answered wrongly")
     a = embree._probe()
     assert a.name == embree.EMBREEX and a.note.endswith("failed its check (rtcIntersect16 answered wrongly)")
 

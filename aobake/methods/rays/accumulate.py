@@ -202,6 +202,7 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     # and accumulate without leaving compiled code. Same rays, same answers, same bytes.
     handle = getattr(tracer, "scene_handle", None)
     fused = handle is not None and bounce is None and not scene.needs_distance
+    width = embree.availability().width if fused else 0
 
     def run(lo: int, hi: int):
         t0 = time.perf_counter()
@@ -223,7 +224,7 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         shading_in = np.zeros((0, 3)) if shading_in is None else np.ascontiguousarray(shading_in, dtype=np.float64)
         p_lo, p_hi = pos_start[lo], pos_start[hi]
         if fused:
-            n = _bake_fused(handle, texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi],
+            n = _bake_fused(handle, width, texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi],
                             pos_bary[p_lo:p_hi], scene.positions, scene.faces, scene.normals, scene.face_normals,
                             box, samples[lo:hi], sets, parts, stream, seed_hash, random_points, want_bent,
                             shading_in, scene.spread, ground, scene.tmax, n_rep, open_rep, open_dir, occ_dir,
@@ -605,13 +606,13 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
 
 @embree.packet_kernel
 @njit
-def _bake_fused(scene_handle, texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals,
+def _bake_fused(scene_handle, width, texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals,
                 box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
                 tmax, n_rep, open_rep, open_dir, occ_dir, shading):
     """``_generate``, the occlusion trace and ``_accumulate`` in one kernel, for plain
     occlusion (no falloff, no back-face rule, no bounce): texels are taken a run at a time,
     their rays (about ``FUSED_RAYS``) generated into a small buffer and traced in packets of
-    16 straight from it. Results and sums are exactly those of the three steps apart.
+    ``width`` straight from it. Results and sums are exactly those of the three steps apart.
     Returns the number of rays traced."""
     k_all = texel_index.shape[0]
     most = FUSED_RAYS
@@ -623,7 +624,7 @@ def _bake_fused(scene_handle, texel_index, pos_start, pos_face, pos_bary, positi
     ray_rep = np.empty(most, np.int32)
     blocked = np.empty(most, np.bool_)
     no_limit = np.empty(0, np.float64)
-    packet, valid = embree.new_packet()
+    packet, valid = embree.new_packet(width)
     has_shading = shading_in.shape[0] > 0
     no_shading = shading_in[:0]
     traced = 0
@@ -643,15 +644,15 @@ def _bake_fused(scene_handle, texel_index, pos_start, pos_face, pos_bary, positi
                       want_bent, shading_k, spread, ground, False, 0, tmax,
                       origins, dirs, ray_tex, ray_rep, no_limit, n_rep[k0:k1], open_rep[k0:k1], open_dir[k0:k1],
                       occ_dir[k0:k1], shading[k0:k1])
-        for start in range(0, n, embree.LANES):
-            lanes = min(embree.LANES, n - start)
+        for start in range(0, n, width):
+            lanes = min(width, n - start)
             for j in range(lanes):
                 i = start + j
-                embree.load_lane(packet, valid, j, origins[i, 0], origins[i, 1], origins[i, 2], dirs[i, 0],
+                embree.load_lane(packet, valid, width, j, origins[i, 0], origins[i, 1], origins[i, 2], dirs[i, 0],
                                  dirs[i, 1], dirs[i, 2], tmax)
-            embree.occlude_packet(scene_handle, packet, valid, lanes)
+            embree.occlude_packet(scene_handle, packet, valid, width, lanes)
             for j in range(lanes):
-                blocked[start + j] = embree.lane_occluded(packet, j)
+                blocked[start + j] = embree.lane_occluded(packet, width, j)
         _accumulate(blocked[:n], dirs, ray_tex, ray_rep, want_bent, open_rep[k0:k1], open_dir[k0:k1],
                     occ_dir[k0:k1])
         traced += n
