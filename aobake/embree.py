@@ -12,8 +12,8 @@ kernels cache like any other (``_jit``).
 Packets are as wide as the CPU's own vectors (``rtcOccluded16`` on AVX-512, ``rtcOccluded8``
 on AVX2, ``rtcOccluded4`` otherwise: Embree's ``NATIVE_RAY*_SUPPORTED`` device properties).
 A wider packet than the hardware's is split by Embree and loses: on AVX2, 16-ray packets
-traced a bake's rays at 7.7-8.1 Mrays/s per thread, 8-ray packets at 12.9, single rays
-called from a kernel at 9.3, and embreex at 7.2 (spot, 2.1 M rays of a 1024² bake).
+traced a bake's rays at 8.0 Mrays/s per thread, 8-ray packets at 11.2, single rays called
+from a kernel at 8.7, and embreex at 7.1 (``benchmarks/bench_packet_width.py``).
 
 ``availability()`` says whether packets can be used, and why not: the library is missing,
 its version is not 4.x, or a one-triangle scene does not give the known answers through
