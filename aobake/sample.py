@@ -172,12 +172,13 @@ def concentric_disk(u1, u2):
     b = 2.0 * u2 - 1.0
     if a == 0.0 and b == 0.0:
         return 0.0, 0.0
-    if abs(a) > abs(b):
-        s, c = _sin_cos_quarter((math.pi / 4.0) * (b / a))
-        return a * c, a * s
-    # phi = pi/2 - psi: cos(phi) = sin(psi), sin(phi) = cos(psi)
-    s, c = _sin_cos_quarter((math.pi / 4.0) * (a / b))
-    return b * s, b * c
+    # Either r = a, phi = (pi/4) b/a, or r = b, phi = pi/2 - (pi/4) a/b (then cos(phi) =
+    # sin(psi), sin(phi) = cos(psi)). Written as selects, not branches: which case a point
+    # falls in is a coin toss, and a mispredicted branch per ray cost more than the rest.
+    wide = abs(a) > abs(b)
+    r = a if wide else b
+    s, c = _sin_cos_quarter((math.pi / 4.0) * ((b if wide else a) / r))
+    return r * (c if wide else s), r * (s if wide else c)
 
 
 @njit_inline
