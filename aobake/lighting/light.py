@@ -244,6 +244,8 @@ class Reference:
     rays_traced: int
     rays_known: int
     seconds: float
+    #: ``Occluders.tracer_report``: which tracer answered the rays, and why when not packets.
+    tracer: dict = field(default_factory=dict)
 
 
 def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: np.ndarray, env: EnvMap,
@@ -330,7 +332,8 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
         done += c
         if progress is not None:
             progress(done, k)
-    return Reference(value, error, samples, replicates, traced, known, time.perf_counter() - t_start)
+    return Reference(value, error, samples, replicates, traced, known, time.perf_counter() - t_start,
+                     occluders.tracer_report)
 
 
 @njit
@@ -579,6 +582,7 @@ def _report(maps: BakedMaps, env: EnvMap, sh, approx, ref: Reference | None, s: 
             "method": "mean of V * L over cosine-distributed rays (scrambled Sobol', independent of the bake's)",
             "samples_per_texel": ref.samples, "replicates": ref.replicates,
             "rays_traced": int(ref.rays_traced), "rays_known_without_tracing": int(ref.rays_known),
+            **ref.tracer,
             "mean": float((ref.value @ LUMINANCE).mean()) if len(se_lum) else 0.0,
             "mean_standard_error": float(se_lum.mean()) if len(se_lum) else 0.0,
             "p95_standard_error": float(np.percentile(se_lum, 95)) if len(se_lum) else 0.0,
