@@ -3,7 +3,8 @@
     python benchmarks/bench_unwrap.py --res 1024,2048 --out benchmarks/results/unwrap.json
 
 For each mesh (its own UVs ignored, as with ``--unwrap``) and resolution: the share of the
-texture the charts cover, the faces left with zero UV area, aobake's unwrap seconds, and
+texture the charts cover, the faces left with zero UV area (and how many of those have zero
+area in 3-D too, so nothing to bake), aobake's unwrap seconds, and
 the seconds of xatlas's own ``generate`` (charts plus one pack) on the same mesh, which the
 unwrap's re-packing adds to.
 """
@@ -42,11 +43,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", default="1024,2048")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--meshes", default=",".join(MESHES), help="comma-separated paths under shared/meshes")
     a = ap.parse_args()
     rows = []
-    print("| mesh | faces | res | coverage | zero-area UV faces | unwrap s | xatlas generate s | ratio |")
+    print("| mesh | faces | res | coverage | zero-area UV faces (of them zero in 3-D) | unwrap s | xatlas generate s "
+          "| ratio |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for name in MESHES:
+    for name in a.meshes.split(","):
         path = SHARED / name
         if not path.is_file():
             continue
@@ -56,11 +59,15 @@ def main() -> None:
             out = unwrap(mesh, res, 8)
             seconds = time.perf_counter() - t
             covered, flat = coverage(out.uv, out.faces)
+            p = out.positions[out.faces]
+            area3 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+            flat_3d = int(np.count_nonzero(area3 == 0.0))
             alone = xatlas_alone(mesh, res)
             rows.append({"mesh": name, "faces": int(mesh.face_count), "res": res, "coverage": covered,
-                         "zero_area_uv_faces": flat, "unwrap_s": seconds, "xatlas_generate_s": alone})
-            print(f"| {name} | {mesh.face_count:,} | {res} | {100 * covered:.1f}% | {flat} | {seconds:.1f} | "
-                  f"{alone:.1f} | {seconds / alone:.2f} |", flush=True)
+                         "zero_area_uv_faces": flat, "zero_area_3d_faces": flat_3d, "unwrap_s": seconds,
+                         "xatlas_generate_s": alone})
+            print(f"| {name} | {mesh.face_count:,} | {res} | {100 * covered:.1f}% | {flat} ({flat_3d}) | "
+                  f"{seconds:.1f} | {alone:.1f} | {seconds / alone:.2f} |", flush=True)
     if a.out:
         a.out.write_text(json.dumps({"command": "python benchmarks/bench_unwrap.py --res " + a.res, "rows": rows},
                                     indent=1))

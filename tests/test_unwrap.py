@@ -61,3 +61,42 @@ def test_a_dense_scan_unwraps_into_most_of_the_texture(tmp_path):
     assert len(res.tiles) == 1 and res.tiles[0].udim is None
     assert sorted(p.name for p in res.save(tmp_path).values()) == ["scan_ao.exr", "scan_bake.json", "scan_bent.exr",
                                                                     "scan_unwrapped.obj"]
+
+
+def test_faces_left_without_a_chart_get_their_own():
+    """A layout in which two faces collapsed to a point (as xatlas leaves a few faces of a
+    scan) is repaired: those faces get their own vertices with their true shape at the
+    layout's density, clear of every other chart; the rest is untouched; a face of zero
+    area in 3-D keeps its zero UV area."""
+    from aobake.mesh.uv import chart_missed_faces
+
+    rng = np.random.default_rng(2)
+    positions = rng.normal(size=(12, 3))
+    faces = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11], [0, 0, 1]])
+    vmap = np.arange(12)
+    # A layout at exactly 40 texels per unit: each charted face laid flat, side by side.
+    uv = np.zeros((12, 2))
+    for f in (0, 1):
+        p = positions[faces[f]]
+        a, b = p[1] - p[0], p[2] - p[0]
+        la = np.linalg.norm(a)
+        flat = np.array([[0, 0], [la, 0], [a @ b / la, np.linalg.norm(np.cross(a, b)) / la]]) * 40.0
+        uv[faces[f]] = flat + [100.0 * f, 0.0]
+    uv[[6, 7, 8]] = [5.0, 5.0]  # face 2 collapsed
+    uv[[9, 10, 11]] = [7.0, 1.0]  # face 3 collapsed
+    vmap2, faces2, uv2, count = chart_missed_faces(positions, vmap, faces, uv)
+    assert count == 2
+    np.testing.assert_array_equal(faces2[[0, 1, 4]], faces[[0, 1, 4]])
+    np.testing.assert_array_equal(uv2[:12], uv)
+    for f in (2, 3):
+        assert len(set(faces2[f]) & set(faces2[[0, 1, 4]].ravel())) == 0  # vertices of its own
+        np.testing.assert_array_equal(vmap2[faces2[f]], faces[f])  # the same mesh corners
+        p, t = positions[faces[f]], uv2[faces2[f]]
+        for i, j in ((0, 1), (1, 2), (2, 0)):  # true shape at 40 texels per unit
+            assert np.isclose(np.linalg.norm(t[i] - t[j]), 40.0 * np.linalg.norm(p[i] - p[j]))
+        assert t[:, 0].min() > uv[:12, 0].max()  # right of the layout, clear of it
+    boxes = [(uv2[faces2[f], 0].min(), uv2[faces2[f], 0].max()) for f in (2, 3)]
+    assert boxes[0][1] < boxes[1][0] or boxes[1][1] < boxes[0][0]
+    # Degenerate in 3-D (two corners the same vertex): left as it was, zero UV area.
+    t = uv2[faces2[4]]
+    assert (t[1, 0] - t[0, 0]) * (t[2, 1] - t[0, 1]) - (t[2, 0] - t[0, 0]) * (t[1, 1] - t[0, 1]) == 0.0

@@ -76,6 +76,8 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
         vmap1, faces1, uv1 = charts[0] if charts.atlas_count == 1 else _merge_atlases(charts)
         # Chart UVs in texels of that first, unconstrained layout.
         uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
+        vmap1, faces1, uv_texels, uncharted = chart_missed_faces(mesh.positions, np.asarray(vmap1, np.int64),
+                                                                 np.asarray(faces1, np.int64), uv_texels)
         start = min(res / max(charts.width, 1), res / max(charts.height, 1))
         pad = gutter
         while True:
@@ -120,6 +122,8 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     warnings = dict(mesh.warnings)
     if pad != gutter:
         warnings["unwrap_padding"] = pad
+    if uncharted:
+        warnings["unwrap_faces_charted_alone"] = uncharted
     return dataclasses.replace(
         mesh,
         warnings=warnings,
@@ -129,6 +133,54 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
         faces=np.asarray(indices, dtype=np.int64),
         uv=uv,
     )
+
+
+def chart_missed_faces(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarray,
+                       uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Give every face that xatlas left without a chart a chart of its own.
+
+    xatlas now and then leaves a face of a scan uncharted, with all three UVs on one point,
+    although the triangle has an area (13 of the stanford bunny's 69,451 faces, none of them
+    degenerate, duplicated or on a non-manifold edge). Such a face would bake nothing. Here
+    it gets three vertices of its own, laid flat with its true shape at the layout's median
+    density (texels per unit length), to the right of the layout. The re-pack that follows
+    places it like any other chart. Faces of zero area in 3-D keep their zero UV area:
+    there is nothing of them to bake.
+
+    positions : (n, 3) float64 mesh positions.  vmap : (k,) int64 layout vertex -> mesh
+    vertex.  faces : (m, 3) int64 into the layout's vertices.  uv : (k, 2) float64 layout
+    UVs in texels. Returns (vmap, faces, uv, faces charted here); inputs are not modified.
+    """
+    p = positions[vmap[faces]]
+    area3 = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    t = uv[faces]
+    area2 = 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                         - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+    missed = np.flatnonzero((area2 == 0.0) & (area3 > 0.0))
+    charted = (area2 > 0.0) & (area3 > 0.0)
+    if not len(missed) or not charted.any():
+        return vmap, faces, uv, 0
+    density = math.sqrt(float(np.median(area2[charted] / area3[charted])))
+    a = p[missed, 1] - p[missed, 0]
+    b = p[missed, 2] - p[missed, 0]
+    la = np.linalg.norm(a, axis=1)
+    la_safe = np.where(la > 0, la, 1.0)
+    # The triangle in its own plane: p0 at the origin, p1 on the u axis.
+    flat = np.zeros((len(missed), 3, 2))
+    flat[:, 1, 0] = la
+    flat[:, 2, 0] = np.einsum("ij,ij->i", a, b) / la_safe
+    flat[:, 2, 1] = 2.0 * area3[missed] / la_safe
+    flat *= density
+    # Side by side to the right of the layout, a texel apart, so none overlaps another.
+    width = flat[:, :, 0].max(axis=1) - flat[:, :, 0].min(axis=1)
+    offset = uv[:, 0].max() + 2.0 + np.concatenate([[0.0], np.cumsum(width[:-1] + 1.0)]) - flat[:, :, 0].min(axis=1)
+    flat[:, :, 0] += offset[:, None]
+    new = len(uv) + np.arange(3 * len(missed)).reshape(-1, 3)
+    faces = faces.copy()
+    old = faces[missed]
+    faces[missed] = new
+    return (np.concatenate([vmap, vmap[old].reshape(-1)]), faces,
+            np.concatenate([uv, flat.reshape(-1, 2)]), len(missed))
 
 
 def _fill(atlas, res: int) -> float:
