@@ -100,3 +100,52 @@ def test_faces_left_without_a_chart_get_their_own():
     # Degenerate in 3-D (two corners the same vertex): left as it was, zero UV area.
     t = uv2[faces2[4]]
     assert (t[1, 0] - t[0, 0]) * (t[2, 1] - t[0, 1]) - (t[2, 0] - t[0, 0]) * (t[1, 1] - t[0, 1]) == 0.0
+
+
+def test_pieces_are_charted_as_separate_meshes_in_balanced_groups():
+    """Connected pieces go to xatlas as separate meshes (it charts them in parallel): every
+    face in exactly one group, no group mixing vertices with another, at most MAX_MESHES
+    groups, largest pieces spread first; a mesh split at every face is joined by position."""
+    from aobake.mesh import uv as uvmod
+
+    spheres = [trimesh.creation.icosphere(subdivisions=s) for s in (3, 2, 2, 1)]
+    for i, sph in enumerate(spheres):
+        sph.apply_translation((3.0 * i, 0, 0))
+    mesh = trimesh.util.concatenate(spheres)
+    faces = np.asarray(mesh.faces, np.int64)
+    groups = uvmod.piece_groups(np.asarray(mesh.vertices), faces)
+    assert len(groups) == 4
+    sizes = sorted(len(f) for f, _ in groups)
+    assert sizes == sorted(len(s.faces) for s in spheres)
+    assert np.array_equal(np.sort(np.concatenate([f for f, _ in groups])), np.arange(len(faces)))
+    for f, v in groups:
+        assert np.array_equal(v, np.unique(faces[f]))
+    used = np.concatenate([v for _, v in groups])
+    assert len(used) == len(np.unique(used))  # no vertex in two groups
+    # 100 separate triangles: grouped into MAX_MESHES meshes of 6 or 7 faces.
+    tri = np.arange(300).reshape(100, 3)
+    pos = np.random.default_rng(1).normal(size=(300, 3)) + np.repeat(np.arange(100) * 5.0, 3)[:, None]
+    soup = uvmod.piece_groups(pos, tri)
+    assert len(soup) == uvmod.MAX_MESHES and {len(f) for f, _ in soup} == {6, 7}
+    # One sphere with every face on vertices of its own (a per-face export): one piece.
+    sph = spheres[1]
+    split = np.asarray(sph.vertices)[np.asarray(sph.faces)].reshape(-1, 3)
+    (only,) = uvmod.piece_groups(split, np.arange(len(split)).reshape(-1, 3))
+    assert len(only[0]) == len(sph.faces)
+    assert uvmod.piece_groups(pos, tri)[0][0].tolist() == soup[0][0].tolist()  # deterministic
+
+
+def test_an_unwrap_of_several_pieces_keeps_face_order_and_fits_one_atlas(tmp_path):
+    spheres = [trimesh.creation.icosphere(subdivisions=2) for _ in range(3)]
+    for i, sph in enumerate(spheres):
+        sph.apply_translation((3.0 * i, 0, 0))
+    mesh = trimesh.util.concatenate(spheres)
+    p = tmp_path / "three.ply"
+    mesh.export(p)
+    res = aobake.bake(p, res=128, samples=4)
+    out = res.mesh
+    orig = load_mesh(p)
+    assert np.allclose(out.positions[out.faces], orig.positions[orig.faces], atol=1e-6)
+    assert out.uv.min() >= 0 and out.uv.max() <= 1
+    assert res.report["unwrap"]["zero_area_uv_faces"] == 0
+    assert "udim_tiles" not in res.report

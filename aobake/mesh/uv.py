@@ -70,10 +70,15 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     gutter = max(1, min(padding, max(2, res // 256)))
     try:
         charts = xatlas.Atlas()
-        charts.add_mesh(mesh.positions.astype(np.float32), mesh.faces.astype(np.uint32),
-                        mesh.normals.astype(np.float32))
+        # One xatlas mesh per group of connected pieces: xatlas charts its meshes in
+        # parallel, and no chart can cross from one piece to another anyway.
+        groups = piece_groups(mesh.positions, mesh.faces)
+        for faces_g, vertices_g in groups:
+            local = np.searchsorted(vertices_g, mesh.faces[faces_g])
+            charts.add_mesh(mesh.positions[vertices_g].astype(np.float32), local.astype(np.uint32),
+                            mesh.normals[vertices_g].astype(np.float32))
         charts.generate(pack_options=options(gutter, 0.0))
-        vmap1, faces1, uv1 = charts[0] if charts.atlas_count == 1 else _merge_atlases(charts)
+        vmap1, faces1, uv1 = _merge_meshes(charts, groups, len(mesh.faces))
         # Chart UVs in texels of that first, unconstrained layout.
         uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
         vmap1, faces1, uv_texels, uncharted = chart_missed_faces(mesh.positions, np.asarray(vmap1, np.int64),
@@ -190,14 +195,79 @@ def _fill(atlas, res: int) -> float:
     return coverage(uv, np.asarray(indices, dtype=np.int64))[0]
 
 
-def _merge_atlases(atlas):
-    """One (vmapping, indices, uvs) for a mesh xatlas spread over several atlases.
+#: At most this many xatlas meshes: pieces are grouped, largest first, so that a triangle
+#: soup of 100,000 pieces does not become 100,000 meshes.
+MAX_MESHES = 16
+#: Pieces joined by vertex indices are used while there are at most this many of them;
+#: beyond that the mesh is split at every face or so (a per-face OBJ), and pieces are
+#: joined by vertex positions instead.
+MAX_INDEX_PIECES = 64
 
-    The UVs of each atlas are normalised on their own; placing atlas i at u offset i keeps
-    charts apart for the re-pack, which only needs their shapes.
+
+def _pieces(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """(m,) int64 label of the connected piece of each face: faces sharing a vertex."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = len(faces)
+    # Faces and vertices as the nodes of one graph, a face joined to its corners.
+    graph = coo_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), m + faces.reshape(-1))),
+                       shape=(m + vertex_count,) * 2)
+    return connected_components(graph, directed=False)[1][:m]
+
+
+def piece_groups(positions: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The mesh's connected pieces in at most ``MAX_MESHES`` groups of about equal face
+    counts: [(face indices, sorted vertex indices)] per group, each (k,) int64.
+
+    Pieces are joined by shared vertex indices: where the source split its vertices (the
+    seams of the UVs it had), xatlas then charts each side on its own, which is much faster
+    on a dense mesh (beast: 64,618 faces in 20 pieces, 11 s of charting in one mesh, 4 s in
+    pieces) and keeps charts to seams an artist chose. A mesh split into more than
+    ``MAX_INDEX_PIECES`` such pieces (every face on its own vertices, as some exporters
+    write) is joined by vertex positions instead. Deterministic.
     """
-    vmapping, indices, uvs = atlas[0]
-    which, _ = atlas.get_mesh_vertex_assignment(0)
-    uvs = np.asarray(uvs, dtype=np.float64).copy()
-    uvs[:, 0] += np.asarray(which, dtype=np.float64)
-    return vmapping, indices, uvs
+    m = len(faces)
+    if m == 0:
+        return [(np.zeros(0, np.int64), np.zeros(0, np.int64))]
+    label = _pieces(faces, len(positions))
+    if label.max() + 1 > MAX_INDEX_PIECES:
+        _, weld = np.unique(positions, axis=0, return_inverse=True)
+        weld = weld.reshape(-1)
+        label = _pieces(weld[faces], int(weld.max()) + 1)
+    sizes = np.bincount(label)
+    pieces = np.flatnonzero(sizes)
+    count = min(MAX_MESHES, len(pieces))
+    # Largest piece first into the group with the fewest faces so far (ties: lowest index).
+    load = np.zeros(count, np.int64)
+    group_of = np.zeros(len(sizes), np.int64)
+    for piece in pieces[np.argsort(-sizes[pieces], kind="stable")]:
+        g = int(np.argmin(load))
+        group_of[piece] = g
+        load[g] += sizes[piece]
+    face_group = group_of[label]
+    return [(np.flatnonzero(face_group == g), np.unique(faces[face_group == g])) for g in range(count)]
+
+
+def _merge_meshes(atlas, groups: list, face_count: int):
+    """One (vmapping, indices, uvs) over all of ``atlas``'s meshes (``piece_groups``): vertex
+    mapping into the whole mesh, faces in the mesh's own order.
+
+    Where xatlas spread the charts over several atlases, the UVs of each atlas are
+    normalised on their own; placing atlas i at u offset i keeps charts apart for the
+    re-pack, which only needs their shapes.
+    """
+    vmaps, uvs = [], []
+    faces = np.zeros((face_count, 3), np.int64)
+    offset = 0
+    for i, (faces_g, vertices_g) in enumerate(groups):
+        vmapping, indices, uv = atlas[i]
+        uv = np.asarray(uv, dtype=np.float64).copy()
+        if atlas.atlas_count > 1:
+            which, _ = atlas.get_mesh_vertex_assignment(i)
+            uv[:, 0] += np.asarray(which, dtype=np.float64)
+        vmaps.append(vertices_g[np.asarray(vmapping, dtype=np.int64)])
+        faces[faces_g] = np.asarray(indices, dtype=np.int64).reshape(-1, 3) + offset
+        uvs.append(uv)
+        offset += len(uv)
+    return np.concatenate(vmaps), faces, np.concatenate(uvs)
