@@ -312,7 +312,7 @@ class PacketScene:
         """(k,) bool: whether each ray (origins, directions (k, 3) float32) hits within
         tmax ((k,) float32)."""
         out = np.empty(len(origins), np.bool_)
-        occluded_rays(self.handle, self.width, origins, directions, tmax, out)
+        occluded_rays(self.handle, self.width, *new_packet(self.width), origins, directions, tmax, out)
         return out
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray):
@@ -321,7 +321,7 @@ class PacketScene:
         k = len(origins)
         prim = np.empty(k, np.int64)
         t, u, v = np.empty(k, np.float32), np.empty(k, np.float32), np.empty(k, np.float32)
-        intersect_rays(self.handle, self.width, origins, directions, tmax, prim, t, u, v)
+        intersect_rays(self.handle, self.width, *new_packet(self.width), origins, directions, tmax, prim, t, u, v)
         return prim, t, u, v
 
 
@@ -342,19 +342,12 @@ _intersect8 = external_function("rtcIntersect8", 4)
 _intersect4 = external_function("rtcIntersect4", 4)
 
 
-@packet_kernel
-@njit
-def new_packet(width):
-    """(packet, valid): a float32 RTCRayHitN (N = ``width``) aligned to 64 bytes and its
-    (16,) int32 lane mask, for ``load_lane`` / ``occlude_packet``. One per thread: Embree
-    writes into it."""
-    raw = np.zeros(_PACKET_FLOATS, np.float32)
-    start = ((64 - raw.ctypes.data % 64) % 64) // 4
-    packet = raw[start:start + _PACKET_FLOATS - 16]
-    bits = packet.view(np.int32)
-    for i in range(width):
-        bits[_MASK * width + i] = -1
-    return packet, np.zeros(LANES, np.int32)
+def new_packet(width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(packet, valid): a float32 RTCRayHitN (N = ``width``) aligned to 64 bytes, masks set,
+    and its (16,) int32 lane mask, for the kernels' ``load_lane`` / ``occlude_packet``. One
+    per calling thread: Embree writes into it. (Made here, not in a kernel: one kernel
+    fewer to compile on a first run.)"""
+    return _packet_buffer(width), np.zeros(LANES, np.int32)
 
 
 @njit_inline
@@ -417,10 +410,9 @@ def lane_hit(packet, width, lane):
 
 @packet_kernel
 @njit
-def occluded_rays(scene, width, origins, directions, tmax, out):
+def occluded_rays(scene, width, packet, valid, origins, directions, tmax, out):
     """out[i] = ray i hits something within tmax[i]; all (k, 3) / (k,) float32 arrays;
-    ``width`` rays per call to Embree."""
-    packet, valid = new_packet(width)
+    ``width`` rays per call to Embree, in ``packet``/``valid`` (``new_packet(width)``)."""
     k = origins.shape[0]
     for start in range(0, k, width):
         lanes = min(width, k - start)
@@ -435,9 +427,8 @@ def occluded_rays(scene, width, origins, directions, tmax, out):
 
 @packet_kernel
 @njit
-def intersect_rays(scene, width, origins, directions, tmax, prim, t, u, v):
+def intersect_rays(scene, width, packet, valid, origins, directions, tmax, prim, t, u, v):
     """The nearest hit of each ray within tmax[i] into prim/t/u/v (see ``lane_hit``)."""
-    packet, valid = new_packet(width)
     k = origins.shape[0]
     for start in range(0, k, width):
         lanes = min(width, k - start)

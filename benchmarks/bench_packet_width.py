@@ -68,7 +68,7 @@ def main(argv=None) -> int:
         "kernel, rtcOccluded1": lambda out: _single_rays(scene.handle, o, d, out)}
     for width in sorted(embree.WIDTHS):
         variants[f"kernel, rtcOccluded{width}"] = (
-            lambda out, w=width: embree.occluded_rays(scene.handle, w, o, d, limits, out))
+            lambda out, w=width: embree.occluded_rays(scene.handle, w, *embree.new_packet(w), o, d, limits, out))
     print(f"{len(o):,} rays of a {a.res}² {a.samples}-sample bake of {a.mesh}; native width "
           f"{embree.availability().width}; one thread")
     print("| variant | Mrays/s | mismatches |\n| --- | ---: | ---: |")

@@ -142,11 +142,12 @@ def test_packets_and_embreex_agree_on_a_bakes_rays(scene):
         limits = embree.tmax_lanes(np.inf, len(origins))
         for width in embree.WIDTHS:
             out = np.empty(len(origins), bool)
-            embree.occluded_rays(a.scene_handle, width, origins, dirs, limits, out)
+            embree.occluded_rays(a.scene_handle, width, *embree.new_packet(width), origins, dirs, limits, out)
             np.testing.assert_array_equal(out, expected)
             prim = np.empty(len(origins), np.int64)
             t, u, v = (np.empty(len(origins), np.float32) for _ in range(3))
-            embree.intersect_rays(a.scene_handle, width, origins, dirs, limits, prim, t, u, v)
+            embree.intersect_rays(a.scene_handle, width, *embree.new_packet(width), origins, dirs, limits, prim, t,
+                                  u, v)
             np.testing.assert_array_equal(prim, e.intersect(origins, dirs, np.inf).prim)
 
 

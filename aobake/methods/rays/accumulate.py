@@ -224,7 +224,7 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         shading_in = np.zeros((0, 3)) if shading_in is None else np.ascontiguousarray(shading_in, dtype=np.float64)
         p_lo, p_hi = pos_start[lo], pos_start[hi]
         if fused:
-            n = _bake_fused(handle, width, texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi],
+            n = _bake_fused(handle, width, *embree.new_packet(width), texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi],
                             pos_bary[p_lo:p_hi], scene.positions, scene.faces, scene.normals, scene.face_normals,
                             box, samples[lo:hi], sets, parts, stream, seed_hash, random_points, want_bent,
                             shading_in, scene.spread, ground, scene.tmax, n_rep, open_rep, open_dir, occ_dir,
@@ -606,7 +606,7 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
 
 @embree.packet_kernel
 @njit
-def _bake_fused(scene_handle, width, texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals,
+def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals,
                 box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
                 tmax, n_rep, open_rep, open_dir, occ_dir, shading):
     """``_generate``, the occlusion trace and ``_accumulate`` in one kernel, for plain
@@ -624,7 +624,6 @@ def _bake_fused(scene_handle, width, texel_index, pos_start, pos_face, pos_bary,
     ray_rep = np.empty(most, np.int32)
     blocked = np.empty(most, np.bool_)
     no_limit = np.empty(0, np.float64)
-    packet, valid = embree.new_packet(width)
     has_shading = shading_in.shape[0] > 0
     no_shading = shading_in[:0]
     traced = 0
