@@ -10,7 +10,10 @@ import dataclasses
 import math
 import numbers
 import os
+import re
 from dataclasses import dataclass
+
+import numpy as np
 
 from aobake.errors import SettingsError
 from aobake.names import check_template
@@ -42,8 +45,11 @@ class BakeSettings:
         Rays per texel (>= 1).
     maps : tuple of str
         Which of ``MAP_NAMES`` to compute and write.
-    max_distance : float
+    max_distance : float or str
         Occluders farther than this (scene units) do not count; ``math.inf`` = unlimited.
+        A string such as ``"5%"`` is that share of the mesh's bounding-box diagonal
+        (sbsbaker's "relative to bounding box"), turned into scene units once the mesh is
+        loaded (``with_model_distances``). ``cage_front``/``cage_rear`` take the same form.
     seed : int
         Seed of the scrambled sample sequence; the same seed gives the same bytes.
     threads : int
@@ -238,14 +244,15 @@ class BakeSettings:
         for name in ("target_error", "target_rmse"):
             self._real(name, lambda e: 0 < e < 1, "a standard error between 0 and 1 (e.g. 0.01)", optional=True)
         self._real("detail_tiling", lambda t: math.isfinite(t) and t > 0, "a positive number")
-        self._real("max_distance", lambda d: d > 0, "a positive number of scene units or inf")
+        self._distance("max_distance", positive=True)
         self._real("spread_angle", lambda a: 0 < a <= 180, "a cone angle in degrees, more than 0 and at most 180")
         if self._real("ground_height", math.isfinite, "a finite height in scene units", optional=True) is not None:
             object.__setattr__(self, "ground_plane", True)
         self._real("albedo", lambda a: 0 <= a <= 1, "a reflectance between 0 and 1")
         self._real("disk_threshold", lambda t: math.isfinite(t) and t > 0, "a positive number (distance^2 / area)")
         for name in ("cage_front", "cage_rear"):
-            self._real(name, lambda v: math.isfinite(v) and v >= 0, "a distance >= 0 in scene units", optional=True)
+            if getattr(self, name) is not None:
+                self._distance(name, positive=False)
         for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
@@ -287,7 +294,7 @@ class BakeSettings:
             raise SettingsError("target_error and target_rmse: choose one (per texel or for the whole map)")
         if self.detail_normal_map is not None and self.normal_map is None:
             raise SettingsError("detail_normal_map: needs a base normal_map as well")
-        if self.falloff != "none" and math.isinf(self.max_distance):
+        if self.falloff != "none" and self.max_distance == math.inf:
             raise SettingsError(f"falloff: {self.falloff!r} fades occlusion out to max_distance; give a max_distance too")
         if self.bounces:
             for name, bad in (("ground_plane", True), ("self_occlusion", "same-part"), ("per_vertex", True)):
@@ -330,6 +337,41 @@ class BakeSettings:
             raise SettingsError("normal_map with a high mesh: the high mesh's own normals carry the detail; "
                                 "bake one or the other")
 
+    def _distance(self, name: str, *, positive: bool) -> None:
+        """A distance in scene units (a real number), or a share of the bounding-box
+        diagonal written ``"N%"`` (stored as ``"N%"`` with N in its shortest form)."""
+        value = getattr(self, name)
+        if isinstance(value, str):
+            fraction = relative_fraction(value)
+            if fraction is None or not math.isfinite(fraction) or (positive and fraction == 0):
+                raise SettingsError(f"{name}: {value!r} is not a distance: give scene units (e.g. 0.5) or a share of "
+                                    "the bounding-box diagonal (e.g. 5%)")
+            object.__setattr__(self, name, f"{100 * fraction:g}%")
+        elif positive:
+            self._real(name, lambda d: d > 0, "a positive number of scene units, a share of the bounding-box "
+                                              "diagonal such as 5%, or inf")
+        else:
+            self._real(name, lambda v: math.isfinite(v) and v >= 0,
+                       "a distance >= 0 in scene units or a share of the bounding-box diagonal such as 2%")
+
+    @property
+    def relative_distances(self) -> dict[str, str]:
+        """The distances given as a share of the bounding-box diagonal: field -> ``"N%"``."""
+        return {name: value for name in RELATIVE_DISTANCES if isinstance(value := getattr(self, name), str)}
+
+    def with_model_distances(self, positions: np.ndarray) -> "BakeSettings":
+        """These settings with every ``"N%"`` distance turned into scene units: N% of the
+        bounding-box diagonal of ``positions`` ((n, 3), the vertices the faces use)."""
+        relative = self.relative_distances
+        if not relative:
+            return self
+        p = np.asarray(positions, dtype=np.float64)
+        diagonal = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) if len(p) else 0.0
+        if not diagonal > 0:
+            raise SettingsError(f"{', '.join(relative)}: a share of the bounding-box diagonal needs a mesh with extent; "
+                                "give the distance in scene units")
+        return dataclasses.replace(self, **{name: relative_fraction(v) * diagonal for name, v in relative.items()})
+
     def _real(self, name: str, ok, what: str, *, optional: bool = False) -> float | None:
         """Check that field ``name`` is a real number (not a bool) for which ``ok`` holds, and
         store it as a float; None passes when ``optional``. Returns the value."""
@@ -367,9 +409,21 @@ class BakeSettings:
         d = dataclasses.asdict(self)
         d.pop("threads")  # does not change the result, so it stays out of the outputs' bytes
         d["maps"] = list(self.maps)
-        d["max_distance"] = None if math.isinf(self.max_distance) else self.max_distance
+        d["max_distance"] = None if self.max_distance == math.inf else self.max_distance
         d["padding"] = "full" if self.padding is None else self.padding
         return d
+
+
+#: Distances that may be given as a share of the bounding-box diagonal ("5%").
+RELATIVE_DISTANCES = ("max_distance", "cage_front", "cage_rear")
+
+_PERCENT = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*%\s*$")
+
+
+def relative_fraction(value) -> float | None:
+    """0.05 for ``"5%"``; None for anything that is not such a string."""
+    match = _PERCENT.match(value) if isinstance(value, str) else None
+    return float(match.group(1)) / 100.0 if match else None
 
 
 def _check_int(name: str, value, lo: int, hi: int) -> None:

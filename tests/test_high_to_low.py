@@ -197,3 +197,17 @@ def test_ignore_backfaces_projects_past_the_inside_of_a_shell(tmp_path):
     culled = aobake.bake(low_plane(), ignore_backfaces=True, **kw)
     assert culled.report["projection"]["texels_missed"] == 0
     assert np.all(culled.images["bent"][culled.mask][:, 2] > 0.0)
+
+
+def test_cage_distance_as_a_share_of_the_diagonal(high_path):
+    """``--cage-distance 3%,1%`` is 3% and 1% of the low mesh's bounding-box diagonal (read
+    from the mesh here): the same projection as those distances in scene units."""
+    low = low_plane()
+    used = low.positions[np.unique(low.faces)]
+    diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+    kw = {"res": 32, "samples": 16, "high": str(high_path), "padding": 0, "maps": ("ao",)}
+    relative = aobake.bake(low, cage_front="3%", cage_rear="1%", **kw)
+    absolute = aobake.bake(low, cage_front=0.03 * diagonal, cage_rear=0.01 * diagonal, **kw)
+    np.testing.assert_array_equal(relative.images["ao"], absolute.images["ao"])
+    assert relative.report["projection"] == absolute.report["projection"]
+    assert relative.report["relative_distances"]["cage_front"]["given"] == "3%"

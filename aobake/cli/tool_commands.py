@@ -11,7 +11,7 @@ from aobake.cli.exits import announce_compiling, fail, terminate_as_interrupt
 from aobake.cli.group import main
 from aobake.errors import AobakeError, OutputError
 from aobake.files import check_writable_dir
-from aobake.options.flags import parse_ground, parse_padding
+from aobake.options.flags import parse_ground, parse_max_distance, parse_padding
 from aobake.settings import BakeSettings
 
 
@@ -32,8 +32,9 @@ def _sample_list(ctx, param, value: str) -> tuple[int, ...]:
               help="Comma list of samples per texel to bake.")
 @click.option("--reference-samples", type=click.IntRange(min=1), default=None,
               help="Samples per texel of the reference bake.  [default: 4 x the largest count]", show_default=False)
-@click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Ignore occluders farther than this, in scene units.  [default: unlimited]", show_default=False)
+@click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance,
+              help="Ignore occluders farther than this: scene units, or N% of the bounding-box diagonal.  "
+                   "[default: unlimited]", show_default=False)
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores.")
 @click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
@@ -138,8 +139,9 @@ def _lighting_options(res_default: int):
                      help="Bent-normal map of that bake (its header gives tangent/object space).", show_default=False),
         click.option("--res", type=click.IntRange(1, 16384), default=res_default, help="Bake: texture size in texels."),
         click.option("--samples", type=click.IntRange(min=1), default=64, help="Bake: rays per texel."),
-        click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None, show_default=False,
-                     help="Bake: ignore occluders farther than this, in scene units.  [default: unlimited]"),
+        click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance, show_default=False,
+                     help="Bake: ignore occluders farther than this: scene units, or N% of the bounding-box "
+                          "diagonal.  [default: unlimited]"),
         click.option("--ground-plane", "ground", is_flag=False, flag_value="auto", default=None, metavar="[HEIGHT]",
                      callback=parse_ground, show_default=False,
                      help="Bake: an infinite ground plane along --up at HEIGHT (default: the mesh's lowest point)."),

@@ -256,7 +256,7 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
     The occlusion rules of ``settings`` apply (max distance, falloff, back faces, ground
     plane, normal maps); a spread cone and same-part occlusion are not modelled (SettingsError).
     """
-    s = settings
+    s = settings.with_model_distances(mesh.positions[np.unique(mesh.faces)])
     if s.spread_angle < 180.0:
         raise SettingsError("spread_angle: the lighting reference integrates the whole hemisphere; "
                             "bake without --spread-angle or skip the reference (--no-reference)")

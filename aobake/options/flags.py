@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from aobake.options.config import remember
-from aobake.settings import MAP_NAMES, BakeSettings
+from aobake.settings import MAP_NAMES, BakeSettings, relative_fraction
 
 
 def parse_maps(ctx, param, value: str) -> tuple[str, ...]:
@@ -43,16 +43,40 @@ def parse_ground(ctx, param, value):
     return height
 
 
-def parse_cage_distance(ctx, param, value):
-    """``FRONT`` or ``FRONT,REAR`` in scene units -> (front, rear)."""
+def _distance(text: str, *, positive: bool) -> float | str | None:
+    """A distance in scene units (float) or a share of the bounding-box diagonal ("5%"), or
+    None when it is neither (or not allowed: negative, zero where ``positive``)."""
+    text = str(text).strip()
+    fraction = relative_fraction(text)
+    if fraction is not None:
+        return text if math.isfinite(fraction) and (fraction > 0 or not positive) else None
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and (value > 0 if positive else value >= 0) else None
+
+
+def parse_max_distance(ctx, param, value):
+    """``--max-distance D``: scene units, or ``N%`` of the bounding-box diagonal."""
     if value is None:
         return None
-    try:
-        parts = [float(v) for v in str(value).split(",")]
-    except ValueError:
-        parts = []
-    if len(parts) not in (1, 2) or not all(math.isfinite(v) and v >= 0 for v in parts):
-        raise click.BadParameter(f"{value!r}: give FRONT or FRONT,REAR, distances >= 0 in scene units, e.g. 0.05,0.02")
+    distance = _distance(value, positive=True)
+    if distance is None:
+        raise click.BadParameter(f"{value!r}: give a distance > 0 in scene units (e.g. 0.5) or a share of the "
+                                 "bounding-box diagonal (e.g. 5%)")
+    return distance
+
+
+def parse_cage_distance(ctx, param, value):
+    """``FRONT`` or ``FRONT,REAR``, each in scene units or ``N%`` of the bounding-box
+    diagonal -> (front, rear)."""
+    if value is None:
+        return None
+    parts = [_distance(v, positive=False) for v in str(value).split(",")]
+    if len(parts) not in (1, 2) or any(p is None for p in parts):
+        raise click.BadParameter(f"{value!r}: give FRONT or FRONT,REAR, distances >= 0 in scene units or shares of "
+                                 "the bounding-box diagonal, e.g. 0.05,0.02 or 2%,1%")
     return parts[0], parts[-1]
 
 
@@ -78,8 +102,9 @@ def parse_padding(ctx, param, value: str) -> int | None:
 @click.option("--res", type=click.IntRange(1, 16384), default=2048, help="Texture width and height in texels.")
 @click.option("--samples", type=click.IntRange(min=1), default=64, help="Rays per texel.")
 @click.option("--maps", default="ao,bent", callback=parse_maps, help=f"Maps to compute and write: a comma list of {', '.join(MAP_NAMES)}.")
-@click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Ignore occluders farther than this, in scene units.  [default: unlimited]", show_default=False)
+@click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance,
+              help="Ignore occluders farther than this: scene units, or N% of the bounding-box diagonal.  "
+                   "[default: unlimited]", show_default=False)
 @click.option("--target-error", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=None,
               help="Adaptive: give each texel rays until its AO standard error is below this (e.g. 0.01); "
                    "--samples is then ignored.", show_default=False)
@@ -150,7 +175,7 @@ def parse_padding(ctx, param, value: str) -> int | None:
 @click.option("--cage-distance", "cage_distance", default=None, metavar="FRONT[,REAR]", callback=parse_cage_distance,
               show_default=False,
               help="High-to-low: look for the high surface this far in front of / behind MESH (scene "
-                   "units).  [default: 2% of MESH's bounding-box diagonal; REAR = FRONT]")
+                   "units, or N% of MESH's bounding-box diagonal).  [default: 2%; REAR = FRONT]")
 @click.option("--cage", type=click.Path(dir_okay=False, path_type=Path), default=None, show_default=False,
               help="High-to-low: cast the rays from this cage (MESH with moved vertices) towards MESH.")
 @click.option("--match-names", is_flag=True, help="High-to-low: X_low parts project only onto X_high parts.")

@@ -44,6 +44,10 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     t_start = time.perf_counter()
     compiled_before = _jit.compile_seconds()
     result, shape = _bake(mesh, settings, progress, timings, t_start)
+    if settings.relative_distances:
+        result.report["relative_distances"] = {
+            name: {"given": given, "scene_units": getattr(result.settings, name)}
+            for name, given in settings.relative_distances.items()}
     if result.unwrapped:
         covered, flat = coverage(result.mesh.uv, result.mesh.faces)
         result.report["unwrap"] = {"coverage": round(covered, 4), "zero_area_uv_faces": flat,
@@ -63,6 +67,8 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
     with _timed(timings, "load"):
         data, suffix, high, cage = _load(mesh, settings)
         data, shape = _orient(data, settings)
+    # "5%" distances are of the (low) mesh's bounding-box diagonal: scene units from here on.
+    settings = settings.with_model_distances(data.positions[np.unique(data.faces)])
     if settings.per_vertex:
         from aobake.methods.rays.pervertex import bake_per_vertex
 
