@@ -24,6 +24,8 @@ SAMPLERS = ("sobol", "random")
 ESTIMATORS = ("net", "replicates")
 BENT_SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
+#: How input normal maps store vectors: decided per file, unsigned n * 0.5 + 0.5, or signed.
+NORMAL_ENCODINGS = ("auto", "unorm", "signed")
 DETAIL_BLENDS = ("basis", "rnm")
 FORMATS = ("exr", "png16", "png8")
 PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")
@@ -95,6 +97,10 @@ class BakeSettings:
         Tangent-space normal maps (PNG, EXR, TGA) that tilt the hemisphere of every texel.
     normal_map_convention : str
         Green channel of the input normal maps: ``"opengl"`` or ``"directx"``.
+    normal_map_encoding : str
+        How the input normal maps store vectors: ``"unorm"`` (n * 0.5 + 0.5, every PNG and
+        TGA), ``"signed"`` (n itself, an EXR only), or ``"auto"``: an EXR is signed when a
+        value is negative or its vectors come closer to unit length read as signed.
     detail_tiling : float
         UV repeat of the detail normal map.
     detail_blend : str
@@ -191,6 +197,7 @@ class BakeSettings:
     normal_map: str | None = None
     detail_normal_map: str | None = None
     normal_map_convention: str = "opengl"
+    normal_map_encoding: str = "auto"
     detail_tiling: float = 1.0
     detail_blend: str = "basis"
     format: str = "exr"
@@ -259,7 +266,8 @@ class BakeSettings:
     def _check_names(self) -> None:
         """Choices among names, paths as strings, the output name template."""
         for name, allowed in (("sampler", SAMPLERS), ("estimator", ESTIMATORS), ("bent_space", BENT_SPACES), ("normal_convention", CONVENTIONS),
-                              ("normal_map_convention", CONVENTIONS), ("detail_blend", DETAIL_BLENDS),
+                              ("normal_map_convention", CONVENTIONS), ("normal_map_encoding", NORMAL_ENCODINGS),
+                              ("detail_blend", DETAIL_BLENDS),
                               ("format", FORMATS), ("up", UP_AXES), ("falloff", FALLOFFS),
                               ("self_occlusion", SELF_OCCLUSION), ("method", METHODS), ("vertex_fit", VERTEX_FITS)):
             if getattr(self, name) not in allowed:

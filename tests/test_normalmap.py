@@ -370,3 +370,56 @@ def test_tangent_space_map_round_trip(convention):
     n = sample_normal_map(decode_unorm(codes, signed=False), uv, convention=convention)
     shaded = n[:, :1] * T + n[:, 1:2] * B + n[:, 2:] * N
     assert _angle_deg(shaded, world).max() < 0.386
+
+
+def _exr(path, rgb):
+    """An RGB float EXR written with OpenEXR's own API (not aobake's writer)."""
+    import OpenEXR
+
+    channels = {c: np.ascontiguousarray(rgb[..., i], dtype=np.float32) for i, c in enumerate("RGB")}
+    with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, channels) as f:
+        f.write(str(path))
+
+
+def test_normal_map_encoding_of_exr_maps(tmp_path):
+    """A flat signed EXR (every vector (0, 0, 1): no negative value) is read as signed by
+    "auto", where the old rule (signed only with a negative value) took it for unorm and
+    tilted every texel to (-1, -1, 1); a unorm EXR stays unorm; explicit encodings win;
+    "signed" is refused for a PNG."""
+    from aobake.errors import InputError
+    from aobake.formats.images import read_normal_image
+
+    flat = np.zeros((4, 4, 3))
+    flat[..., 2] = 1.0
+    _exr(tmp_path / "signed.exr", flat)
+    _exr(tmp_path / "unorm.exr", flat * 0.5 + 0.5)
+    assert read_normal_image(tmp_path / "signed.exr")[1] is True
+    assert read_normal_image(tmp_path / "unorm.exr")[1] is False
+    assert read_normal_image(tmp_path / "signed.exr", "unorm")[1] is False
+    assert read_normal_image(tmp_path / "unorm.exr", "signed")[1] is True
+    tilted = flat.copy()
+    tilted[..., 0] = 0.6
+    tilted[..., 2] = 0.8
+    _exr(tmp_path / "tilted.exr", tilted * 0.5 + 0.5)  # unorm of (0.6, 0, 0.8)
+    assert read_normal_image(tmp_path / "tilted.exr")[1] is False
+    png = tmp_path / "n.png"
+    from PIL import Image
+
+    Image.fromarray(np.full((4, 4, 3), (128, 128, 255), np.uint8)).save(png)
+    with pytest.raises(InputError, match="unorm"):
+        read_normal_image(png, "signed")
+
+
+def test_flat_signed_exr_normal_map_bakes_like_no_map(tmp_path, spot_path):
+    """A flat signed EXR normal map changes nothing: AO equal to the bake without a map."""
+    import aobake
+
+    flat = np.zeros((8, 8, 3))
+    flat[..., 2] = 1.0
+    _exr(tmp_path / "flat.exr", flat)
+    kw = {"res": 32, "samples": 16, "maps": ("ao",), "threads": 1}
+    plain = aobake.bake(spot_path, **kw)
+    mapped = aobake.bake(spot_path, normal_map=str(tmp_path / "flat.exr"), **kw)
+    np.testing.assert_allclose(mapped.images["ao"], plain.images["ao"], atol=1e-6)
+    forced = aobake.bake(spot_path, normal_map=str(tmp_path / "flat.exr"), normal_map_encoding="unorm", **kw)
+    assert np.abs(forced.images["ao"] - plain.images["ao"])[plain.mask].max() > 0.05

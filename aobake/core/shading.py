@@ -42,8 +42,9 @@ class Surface:
             self.tangents, self.signs = mikktspace(p, mesh.normals, mesh.uv, mesh.faces)
             self.source = "mikktspace"
         self.corner_normals = mesh.normals[mesh.faces]
-        self.base = read_normal_image(settings.normal_map) if settings.normal_map else None
-        self.detail = read_normal_image(settings.detail_normal_map) if settings.detail_normal_map else None
+        encoding = settings.normal_map_encoding
+        self.base = read_normal_image(settings.normal_map, encoding) if settings.normal_map else None
+        self.detail = read_normal_image(settings.detail_normal_map, encoding) if settings.detail_normal_map else None
 
     def frames(self, face: np.ndarray, bary: np.ndarray):
         """(T, B, N), each (k, 3) float64, at the texels' surface points."""

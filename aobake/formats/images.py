@@ -22,16 +22,33 @@ def srgb_to_linear(srgb: np.ndarray) -> np.ndarray:
     return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
 
 
-def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
+def _closer_to_unit_signed(img: np.ndarray) -> bool:
+    """Whether the vectors of ``img`` (H, W, 3) are closer to unit length read as they are
+    than read as n * 0.5 + 0.5 (median distance of the lengths from 1)."""
+    v = img.reshape(-1, 3)
+    v = v[np.all(np.isfinite(v), axis=1)]
+    if not len(v):
+        return False
+    as_signed = np.median(np.abs(np.linalg.norm(v, axis=1) - 1.0))
+    as_unorm = np.median(np.abs(np.linalg.norm(2.0 * v - 1.0, axis=1) - 1.0))
+    return bool(as_signed < as_unorm)
+
+
+def read_normal_image(path: str, encoding: str = "auto") -> tuple[np.ndarray, bool]:
     """Read a normal map: (H, W, 3) float image and whether it is signed ([-1, 1]).
 
-    PNG (8/16-bit) and TGA are unsigned encodings n * 0.5 + 0.5; an EXR holds either, and is
-    taken as signed when any value is negative.
+    PNG (8/16-bit) and TGA are unsigned encodings n * 0.5 + 0.5. An EXR holds either:
+    ``encoding`` ``"unorm"`` or ``"signed"`` says which, and ``"auto"`` takes it as signed
+    when any value is negative or when its vectors are closer to unit length read as
+    signed than as n * 0.5 + 0.5 (a flat signed map, all (0, 0, 1), has no negative value).
     """
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: normal map not found; check the path")
     suffix = p.suffix.lower()
+    if encoding == "signed" and suffix != ".exr":
+        raise InputError(f"{p}: a {suffix or 'file without a suffix'} normal map stores n * 0.5 + 0.5 (unorm); "
+                         "--normal-map-encoding signed is for EXR maps")
     try:
         if suffix == ".exr":
             from aobake.formats.exr import read_exr
@@ -40,7 +57,9 @@ def read_normal_image(path: str) -> tuple[np.ndarray, bool]:
             if not {"R", "G", "B"} <= set(channels):
                 raise InputError(f"{p}: an EXR normal map needs R, G and B channels")
             img = np.stack([channels[c].astype(np.float64) for c in "RGB"], -1)
-            return img, bool(np.nanmin(img) < 0.0)
+            if encoding != "auto":
+                return img, encoding == "signed"
+            return img, bool(np.nanmin(img) < 0.0) or _closer_to_unit_signed(img)
         if suffix == ".png":
             from aobake.formats.png import read_png
 

@@ -132,6 +132,9 @@ def parse_padding(ctx, param, value: str) -> int | None:
               help="Tangent-space normal map (PNG, EXR, TGA) tilting each texel's hemisphere.")
 @click.option("--normal-map-convention", type=click.Choice(["opengl", "directx"]), default="opengl",
               help="Green channel of the input normal maps.")
+@click.option("--normal-map-encoding", type=click.Choice(["auto", "unorm", "signed"]), default="auto",
+              help="How the input normal maps store vectors: unorm (n*0.5+0.5; every PNG/TGA), signed (an EXR "
+                   "holding n), or auto (an EXR by its values).")
 @click.option("--detail-normal-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="A second, tiled normal map applied on top of --normal-map.")
 @click.option("--detail-tiling", type=click.FloatRange(min=0, min_open=True), default=1.0, help="UV repeat of the detail map.")
