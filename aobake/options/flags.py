@@ -54,7 +54,9 @@ def _distance(text: str, *, positive: bool) -> float | str | None:
         value = float(text)
     except ValueError:
         return None
-    return value if math.isfinite(value) and (value > 0 if positive else value >= 0) else None
+    if math.isnan(value) or (math.isinf(value) and not positive):  # inf: an unlimited max distance
+        return None
+    return value if (value > 0 if positive else value >= 0) else None
 
 
 def parse_max_distance(ctx, param, value):
