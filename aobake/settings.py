@@ -27,6 +27,9 @@ CONVENTIONS = ("opengl", "directx")
 #: How input normal maps store vectors: decided per file, unsigned n * 0.5 + 0.5, or signed.
 NORMAL_ENCODINGS = ("auto", "unorm", "signed")
 DETAIL_BLENDS = ("basis", "rnm")
+#: Which UV tiles a bake fills: "auto" (one image, or one per UDIM tile when the faces span
+#: several), "0-1" (the 0-1 square only), "udim" (one image per occupied UDIM tile, always).
+TILE_MODES = ("auto", "0-1", "udim")
 FORMATS = ("exr", "png16", "png8")
 PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")
 SUPERSAMPLES = (1, 4, 16)
@@ -169,6 +172,11 @@ class BakeSettings:
         pass k - 1; the result is the mean of the last two passes.
     disk_threshold : float
         Disks: a tree node stands in for its disks when distance^2 > this x its area.
+    tiles : str
+        ``"auto"``: one image, or one per UDIM tile when the faces span several; ``"0-1"``:
+        only the faces in the 0-1 UV square are baked (the common habit of moving mirrored
+        or stacked shells one tile over keeps them out), and every face still occludes;
+        ``"udim"``: one image per occupied UDIM tile even for a single tile.
     name : str or None
         Output file name template with ``{stem}``, ``{map}``, ``{udim}`` and ``{ext}``
         (``mesh/udim.py``); default ``{stem}_{map}.{ext}``, or ``{stem}_{map}.{udim}.{ext}`` when
@@ -227,6 +235,7 @@ class BakeSettings:
     disk_passes: int = 2
     disk_threshold: float = 16.0
     name: str | None = None
+    tiles: str = "auto"
 
     def __post_init__(self) -> None:
         self._check_numbers()
@@ -266,7 +275,7 @@ class BakeSettings:
     def _check_names(self) -> None:
         """Choices among names, paths as strings, the output name template."""
         for name, allowed in (("sampler", SAMPLERS), ("estimator", ESTIMATORS), ("bent_space", BENT_SPACES), ("normal_convention", CONVENTIONS),
-                              ("normal_map_convention", CONVENTIONS), ("normal_map_encoding", NORMAL_ENCODINGS),
+                              ("normal_map_convention", CONVENTIONS), ("normal_map_encoding", NORMAL_ENCODINGS), ("tiles", TILE_MODES),
                               ("detail_blend", DETAIL_BLENDS),
                               ("format", FORMATS), ("up", UP_AXES), ("falloff", FALLOFFS),
                               ("self_occlusion", SELF_OCCLUSION), ("method", METHODS), ("vertex_fit", VERTEX_FITS)):

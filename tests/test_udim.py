@@ -141,3 +141,38 @@ def test_cli_udim_round_trip_and_gltf_refusal(tmp_path):
     refused = CliRunner().invoke(main, args + ["--gltf", str(glb)])
     assert refused.exit_code == 1 and "UDIM" in refused.output and "Traceback" not in refused.output
     assert not glb.exists() and sorted(p.name for p in out.iterdir()) == before
+
+
+def test_tiles_0_1_bakes_the_unit_square_and_everything_still_occludes():
+    """--tiles 0-1 on a layout whose right half was moved one tile over in U (the habit of
+    stacking mirrored shells there): one image of the left half, byte for byte the 1001
+    tile of the UDIM bake, with the sphere (UVs moved two tiles over) still occluding."""
+    mesh = split_scene(offset=(1.0, 0.0))
+    sphere = np.unique(mesh.faces[mesh.part == 1])
+    uv = mesh.uv.copy()
+    uv[sphere] += (2.0, 0.0)
+    mesh = dataclasses.replace(mesh, uv=uv)
+    udim = aobake.bake(mesh, **KW)
+    assert [t.udim for t in udim.tiles] == [1001, 1002]
+    square = aobake.bake(mesh, tiles="0-1", **KW)
+    assert [t.udim for t in square.tiles] == [None]
+    assert np.array_equal(square.mask, udim.tiles[0].mask)
+    assert np.array_equal(square.images["ao"], udim.tiles[0].images["ao"])
+    plane_faces = int(np.count_nonzero(mesh.part == 0))
+    assert square.report["warnings"]["faces_outside_0_1_not_baked"] == len(mesh.faces) - plane_faces // 2
+    # The plane alone is open everywhere (AO exactly 1): the darkening is the sphere's.
+    assert square.images["ao"][square.mask].min() < 0.9
+
+
+def test_tiles_udim_names_a_single_tile_and_0_1_refuses_udim_names(tmp_path):
+    one = aobake.bake(plane_under_sphere(), tiles="udim", **KW)
+    assert [t.udim for t in one.tiles] == [1001]
+    paths = one.save(tmp_path)
+    images = [p for p in paths.values() if p.suffix == ".exr"]
+    assert images and all(p.name.endswith(".1001.exr") for p in images)
+    with pytest.raises(aobake.SettingsError, match="tiles=0-1"):
+        aobake.bake(plane_under_sphere(), tiles="0-1", name="{stem}_{map}.{udim}.{ext}", **KW)
+    mesh = split_scene(offset=(1.0, 0.0))
+    far = dataclasses.replace(mesh, uv=mesh.uv + (3.0, 0.0))
+    with pytest.raises(aobake.SettingsError, match="none"):
+        aobake.bake(far, tiles="0-1", **KW)

@@ -35,10 +35,13 @@ class Tile:
     offset: np.ndarray
 
 
-def layout(uv: np.ndarray, faces: np.ndarray, template: str | None) -> tuple[list[Tile], dict]:
+def layout(uv: np.ndarray, faces: np.ndarray, template: str | None, mode: str = "auto") -> tuple[list[Tile], dict]:
     """The tiles to bake and warnings.
 
     uv : (n, 2) float64.  faces : (m, 3) int64.  template : the output name template or None.
+    mode : ``settings.TILE_MODES``. ``"0-1"``: one image of the faces whose UV centroid lies
+    in the 0-1 square (the others still occlude; ``faces_outside_0_1_not_baked`` counts
+    them). ``"udim"``: one Tile per occupied tile even when there is one. ``"auto"``:
 
     Several tiles in the UDIM range -> one Tile per occupied tile (a template without
     ``{udim}`` is then an error). One tile, or UVs outside the UDIM range (u < 0, u >= 10 or
@@ -52,7 +55,16 @@ def layout(uv: np.ndarray, faces: np.ndarray, template: str | None) -> tuple[lis
     in_range = finite & (cell[:, 0] >= 0) & (cell[:, 0] <= 9) & (cell[:, 1] >= 0)
     number = 1001 + cell[:, 0] + 10 * cell[:, 1]
     tiles = np.unique(number[in_range])
-    wants = uses_udim(template)
+    wants = uses_udim(template) or mode == "udim"
+    if mode == "0-1":
+        if uses_udim(template):
+            raise SettingsError("name: {udim} with tiles=0-1: the 0-1 square is one image; drop {udim} or use "
+                                "--tiles udim")
+        inside = np.flatnonzero(in_range & (number == 1001))
+        if not len(inside):
+            raise SettingsError("tiles: 0-1 bakes the faces in the 0-1 UV square, and there are none; use --tiles auto")
+        outside = len(faces) - len(inside)
+        return [Tile(None, inside, np.zeros(2))], ({"faces_outside_0_1_not_baked": outside} if outside else {})
     if not wants and (len(tiles) <= 1 or not in_range.all()):
         return [Tile(None, None, np.zeros(2))], {}
     if not in_range.all():

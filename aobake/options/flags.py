@@ -202,6 +202,9 @@ def parse_padding(ctx, param, value: str) -> int | None:
               help="Disks: shadowing passes; each weights the shadow casters by their accessibility from the last.")
 @click.option("--disk-threshold", type=click.FloatRange(min=0, min_open=True), default=16.0,
               help="Disks: a tree node stands in for its disks beyond distance^2 = this x its area.")
+@click.option("--tiles", type=click.Choice(["auto", "0-1", "udim"]), default="auto",
+              help="UV tiles to bake: auto (several UDIM tiles when the faces span them), 0-1 (only the 0-1 "
+                   "square; shells moved out of it still occlude), udim (one image per tile, always).")
 @click.option("--name", default=None, metavar="TEMPLATE", show_default=False,
               help="Output file names from {stem}, {map}, {udim}, {ext}.  [default: {stem}_{map}.{ext}, "
                    "or {stem}_{map}.{udim}.{ext} when the UVs span several UDIM tiles]")

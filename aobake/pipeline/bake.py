@@ -80,7 +80,7 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
             # An unwrap is one res x res atlas: never UDIM tiles, whatever rounding puts on v = 1.
             tiles, tile_warnings = [Tile(None, None, np.zeros(2))], {}
         else:
-            tiles, tile_warnings = layout(data.uv, data.faces, settings.name)
+            tiles, tile_warnings = layout(data.uv, data.faces, settings.name, settings.tiles)
         tiles = raster_tiles(data, tiles, settings)
     inp = BakeInput(data, settings, tiles, tile_warnings, high, cage, unwrapped, suffix, timings, t_start, progress)
     if settings.method == "disks":
