@@ -13,8 +13,6 @@ import os
 import re
 from dataclasses import dataclass
 
-import numpy as np
-
 from aobake.errors import SettingsError
 from aobake.names import check_template
 
@@ -376,14 +374,16 @@ class BakeSettings:
         """The distances given as a share of the bounding-box diagonal: field -> ``"N%"``."""
         return {name: value for name in RELATIVE_DISTANCES if isinstance(value := getattr(self, name), str)}
 
-    def with_model_distances(self, positions: np.ndarray) -> "BakeSettings":
+    def with_model_distances(self, positions) -> "BakeSettings":
         """These settings with every ``"N%"`` distance turned into scene units: N% of the
         bounding-box diagonal of ``positions`` ((n, 3), the vertices the faces use)."""
         relative = self.relative_distances
         if not relative:
             return self
-        p = np.asarray(positions, dtype=np.float64)
-        diagonal = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) if len(p) else 0.0
+        # numpy's array methods only: this module is imported by ``aobake --help``, which
+        # loads no numpy.
+        extent = positions.max(axis=0) - positions.min(axis=0) if len(positions) else None
+        diagonal = math.sqrt(float((extent * extent).sum())) if extent is not None else 0.0
         if not diagonal > 0:
             raise SettingsError(f"{', '.join(relative)}: a share of the bounding-box diagonal needs a mesh with extent; "
                                 "give the distance in scene units")

@@ -140,3 +140,29 @@ def test_preparing_line_counts_seconds_and_clears_itself():
     line.stop()  # stopping twice is harmless
     text = out.getvalue()
     assert "\raobake: preparing... 1s" in text and text.endswith("\r\x1b[2K")
+
+
+def test_help_is_in_sections_and_every_bake_option_has_one():
+    """``aobake bake --help`` lists its options under HELP_GROUPS' titles, in that order; no
+    bake option is left to "Other options" (a new flag must be given a section)."""
+    from click.testing import CliRunner
+
+    from aobake.cli import main
+    from aobake.options.flags import BAKE_OPTIONS, HELP_GROUPS
+
+    grouped = [flag for _, flags in HELP_GROUPS for flag in flags]
+    assert len(grouped) == len(set(grouped))
+    for option in BAKE_OPTIONS:
+        long = next(o for o in option.opts if o.startswith("--"))
+        assert long in grouped, f"{long} is in no HELP_GROUPS section"
+    text = CliRunner().invoke(main, ["bake", "--help"]).output
+    titles = [t for t, _ in HELP_GROUPS]
+    positions = [text.index(f"\n{t}:\n") for t in titles]
+    assert positions == sorted(positions)
+    other = text[text.index("\nOther options:\n"):]
+    assert "--help" in other and "--res" not in other
+    for title, flags in HELP_GROUPS:  # each flag printed inside its own section
+        start = text.index(f"\n{title}:\n")
+        end = min([p for p in positions + [text.index("\nOther options:\n")] if p > start])
+        for flag in flags:
+            assert f" {flag}" in text[start:end], (title, flag)

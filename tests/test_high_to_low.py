@@ -204,7 +204,7 @@ def test_cage_distance_as_a_share_of_the_diagonal(high_path):
     from the mesh here): the same projection as those distances in scene units."""
     low = low_plane()
     used = low.positions[np.unique(low.faces)]
-    diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+    diagonal = float(np.sqrt(((used.max(axis=0) - used.min(axis=0)) ** 2).sum()))
     kw = {"res": 32, "samples": 16, "high": str(high_path), "padding": 0, "maps": ("ao",)}
     relative = aobake.bake(low, cage_front="3%", cage_rear="1%", **kw)
     absolute = aobake.bake(low, cage_front=0.03 * diagonal, cage_rear=0.01 * diagonal, **kw)

@@ -20,7 +20,7 @@ def _diagonal(path) -> float:
     """The bounding-box diagonal of the vertices the faces use, read with trimesh alone."""
     mesh = trimesh.load(path, force="mesh", process=False)
     used = np.asarray(mesh.vertices)[np.unique(np.asarray(mesh.faces))]
-    return float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+    return math.sqrt(float(((used.max(axis=0) - used.min(axis=0)) ** 2).sum()))
 
 
 def test_a_share_of_the_diagonal_bakes_as_that_many_scene_units(spot_path):

@@ -13,13 +13,12 @@ from aobake.cli.exits import announce_compiling, fail, terminate_as_interrupt
 from aobake.cli.group import main
 from aobake.errors import AobakeError
 from aobake.files import check_writable_dir
-from aobake.options.config import ConfigCommand
-from aobake.options.flags import BAKE_OPTIONS, bake_settings
+from aobake.options.flags import BAKE_OPTIONS, BakeCommand, bake_settings
 
 MESH = click.Argument(["mesh"], required=False, metavar="MESH", type=click.Path(dir_okay=True, path_type=Path))
 
 
-@main.command(cls=ConfigCommand, context_settings={"show_default": True}, params=[MESH, *BAKE_OPTIONS])
+@main.command(cls=BakeCommand, context_settings={"show_default": True}, params=[MESH, *BAKE_OPTIONS])
 def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, ground_height, cage_distance, out_dir,
          quiet, **options):
     """Bake MESH (OBJ, glTF/GLB, PLY, STL, OFF) into <stem>_ao.exr and <stem>_bent.exr.

@@ -11,11 +11,10 @@ from click.core import ParameterSource
 from aobake.cli.exits import fail, terminate_as_interrupt
 from aobake.cli.group import main
 from aobake.errors import AobakeError
-from aobake.options.config import ConfigCommand
-from aobake.options.flags import BAKE_OPTIONS
+from aobake.options.flags import BAKE_OPTIONS, BakeCommand
 
 
-@main.command("batch", cls=ConfigCommand, context_settings={"show_default": True})
+@main.command("batch", cls=BakeCommand, context_settings={"show_default": True})
 @click.argument("sources", nargs=-1, required=False, metavar="MANIFEST | MESH_OR_GLOB...",
                 type=click.Path(path_type=Path))
 @click.option("--workers", type=click.IntRange(min=0), default=None, show_default=False,

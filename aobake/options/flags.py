@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from aobake.options.config import remember
+from aobake.options.config import ConfigCommand, remember
 from aobake.settings import MAP_NAMES, BakeSettings, relative_fraction
 
 
@@ -218,6 +218,45 @@ def _declared(**options):
 #: Every bake option in ``--help`` order (``--config`` and ``--print-config`` first,
 #: ``--out-dir`` and ``--quiet`` last): the parameters of the bake and batch commands.
 BAKE_OPTIONS: list[click.Option] = list(_declared.params)
+
+#: The sections of ``--help``, in order, by long flag name. Options of a command that are not
+#: listed (``--help``, batch's own) come last under "Other options".
+HELP_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("Configuration", ("--config", "--print-config")),
+    ("Output", ("--res", "--maps", "--format", "--float32", "--padding", "--tiles", "--name", "--out-dir",
+                "--bent-space", "--normal-convention", "--pack", "--roughness-map", "--metallic-map", "--gltf",
+                "--quiet")),
+    ("Sampling and error", ("--samples", "--target-error", "--target-rmse", "--max-samples", "--estimator",
+                            "--replicates", "--sampler", "--seed", "--supersample", "--bent-cone")),
+    ("Occlusion rules", ("--max-distance", "--falloff", "--ignore-backfaces", "--ground-plane", "--ground-height",
+                         "--up", "--self-occlusion", "--spread-angle")),
+    ("Normal maps", ("--normal-map", "--normal-map-convention", "--normal-map-encoding", "--detail-normal-map",
+                     "--detail-tiling", "--detail-blend")),
+    ("High to low", ("--high", "--cage-distance", "--cage", "--match-names")),
+    ("Mesh and UVs", ("--unwrap", "--flip-normals")),
+    ("Methods and light", ("--method", "--disk-passes", "--disk-threshold", "--per-vertex", "--vertex-fit",
+                           "--bounces", "--albedo", "--albedo-map")),
+    ("Performance", ("--threads",)),
+)
+
+
+class BakeCommand(ConfigCommand):
+    """The bake and batch commands: ``ConfigCommand`` with ``--help`` in sections
+    (``HELP_GROUPS``) instead of one list of some 50 options."""
+
+    def format_options(self, ctx, formatter):
+        group_of = {flag: title for title, flags in HELP_GROUPS for flag in flags}
+        sections: dict[str, list] = {}
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx)
+            if record is None:
+                continue
+            flag = next((o for o in param.opts if o.startswith("--")), param.name)
+            sections.setdefault(group_of.get(flag, "Other options"), []).append(record)
+        for title in [t for t, _ in HELP_GROUPS] + ["Other options"]:
+            if title in sections:
+                with formatter.section(title):
+                    formatter.write_dl(sections[title])
 
 #: Options that are about the run, not the bake: no manifest entry or asset holds them.
 RUN_OPTIONS = ("config", "print_config", "quiet")

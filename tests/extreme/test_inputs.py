@@ -38,7 +38,7 @@ def test_max_distance_extremes(spot_path, distance):
 
 @pytest.mark.parametrize("args, allowed", [
     (["--res", "0"], "1<=x<=16384"), (["--res", "16385"], "1<=x<=16384"), (["--res", "-5"], "1<=x<=16384"),
-    (["--samples", "0"], "x>=1"), (["--max-distance", "0"], "x>0"), (["--max-distance", "-2"], "x>0"),
+    (["--samples", "0"], "x>=1"), (["--max-distance", "0"], "give a distance > 0"), (["--max-distance", "-2"], "give a distance > 0"),
     (["--maps", "ao,normals"], "choose a comma list of ao, bent, error"), (["--maps", ""], "choose a comma list"),
     (["--padding", "-1"], "'full'"), (["--threads", "-1"], "x>=0"), (["--target-error", "0"], "0<x<1"),
     (["--sampler", "halton"], "sobol"),
