@@ -1,6 +1,6 @@
 """aobake.encode: tangent frames, tangent space, unorm codes, linear PNG, channel packing.
 
-Ground truth comes from outside the code under test: the glTF/conventions.md values
+Ground truth comes from outside the code under test: the glTF spec values (docs/conventions.md)
 ((0,0,1) -> 128,128,255; G' = 255 - G), frames of planar meshes derived by hand (dP/du from
 the inverse of the UV map), PNG files checked by parsing their chunks with struct/zlib here,
 by Pillow's own decoder, and by PNGs filtered by hand with every filter type.
@@ -239,7 +239,7 @@ def test_known_codes():
     enc16 = encode_unorm(np.array([0.0, 0.0, 1.0]), 16, signed=True)
     np.testing.assert_array_equal(enc16, [32768, 32768, 65535])
     assert enc16.dtype == np.uint16
-    # 128 decodes to 1/255 (conventions.md (b): 0.0039).
+    # 128 decodes to 1/255 (docs/conventions.md (b): 0.0039).
     np.testing.assert_allclose(decode_unorm(np.uint8(128), signed=True), 1.0 / 255.0, rtol=1e-12)
     # Grey values: as they are, round to nearest, clip.
     np.testing.assert_array_equal(encode_unorm(np.array([0.0, 1.0, 0.2, 1.5, -0.1, 0.5 / 255]), signed=False),
@@ -256,7 +256,7 @@ def test_every_code_round_trips(bits):
 
 @pytest.mark.parametrize("bits, hemisphere, mean_deg, max_deg", [
     # Measured with seed 0 on 1,000,000 random unit vectors: 8-bit mean 0.1696 deg, max
-    # 0.3853 deg (conventions.md (b) quotes 0.17 / 0.38); 16-bit mean 6.60e-4, max 1.491e-3 deg.
+    # 0.3853 deg (docs/conventions.md (b) quotes 0.17 / 0.38); 16-bit mean 6.60e-4, max 1.491e-3 deg.
     # Hemisphere and full sphere agree (the code grid is symmetric in z).
     (8, True, 0.1696, 0.3853), (8, False, 0.1696, 0.3853), (16, True, 6.60e-4, 1.491e-3),
 ])
@@ -270,7 +270,7 @@ def test_round_trip_angular_error(bits, hemisphere, mean_deg, max_deg):
 
 
 def test_opengl_directx_is_255_minus_g():
-    """conventions.md (b): G' = 255 - G exactly, for every direction off the Y = 0 tie; at the
+    """docs/conventions.md (b): G' = 255 - G exactly, for every direction off the Y = 0 tie; at the
     tie (the flat texel) both conventions store 128 and flip_green's 255 - 128 = 127 differs."""
     rng = np.random.default_rng(RNG_SEED)
     T, B, N = _random_frames(rng, 200_000)
@@ -420,7 +420,7 @@ def test_png_rejects(tmp_path):
 
 
 def test_pack_layouts():
-    """Channel order per target (conventions.md (a)), checked with distinct values."""
+    """Channel order per target (docs/conventions.md (a)), checked with distinct values."""
     ao, rough, metal, mask = 0.25, 0.5, 0.75, 0.125
     shape = (2, 3)
     a = np.full(shape, ao)

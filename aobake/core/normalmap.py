@@ -2,7 +2,7 @@
 
 Tangent-space normals here are (k, 3) float64 in the MikkTSpace frame (X = T, +u; Y = B, +v;
 Z = N), whatever the file convention: "directx" images store -Y and are flipped on reading
-and on writing (``/work/shared/docs/conventions.md`` (b)). Images follow aobake's texel
+and on writing (docs/conventions.md (b)). Images follow aobake's texel
 convention: row 0 is the top, texel (r, c) has its centre at u = (c + 0.5) / W,
 v = 1 - (r + 0.5) / H.
 

@@ -292,7 +292,7 @@ def export_gltf_with_occlusion(mesh: MeshData, ao8: np.ndarray, path: str | os.P
                                extras: dict | None = None) -> None:
     """Write a GLB of ``mesh`` whose material binds ``ao8`` (H, W) uint8 as occlusionTexture.
 
-    glTF samples the occlusion from the R channel, linearly (conventions.md, glTF); its UV
+    glTF samples the occlusion from the R channel, linearly (docs/conventions.md (a)); its UV
     origin is the top left, and trimesh's exporter flips MeshData's v-up UVs to match.
     ``extras`` (JSON-ready) goes into ``asset.extras`` (trimesh puts scene metadata in
     ``scenes[0].extras`` instead, so the tree is edited before it is packed).

@@ -38,7 +38,7 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
 
     ``PackOptions.resolution`` alone does not bound the atlas size in xatlas; it is exact only
     when ``texels_per_unit`` is set as well, and then charts may spill into several atlases
-    (docs/conventions.md, xatlas). Computing the charts is the slow part (tens of seconds for
+    (docs/conventions.md (c)). Computing the charts is the slow part (tens of seconds for
     60k triangles), and the Python binding cannot re-pack charts it computed, so the charts
     are computed once and then re-packed as a UV mesh (``add_uv_mesh``, about a second),
     shrinking their scale until they fit one ``res`` x ``res`` atlas, then, when they cover
