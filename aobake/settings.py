@@ -28,7 +28,9 @@ DETAIL_BLENDS = ("basis", "rnm")
 #: Which UV tiles a bake fills: "auto" (one image, or one per UDIM tile when the faces span
 #: several), "0-1" (the 0-1 square only), "udim" (one image per occupied UDIM tile, always).
 TILE_MODES = ("auto", "0-1", "udim")
-FORMATS = ("exr", "png16", "png8")
+FORMATS = ("exr", "png16", "png8", "tga")
+#: The formats with 8-bit channels, which ``dither`` applies to.
+EIGHT_BIT_FORMATS = ("png8", "tga")
 PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")
 SUPERSAMPLES = (1, 4, 16)
 UP_AXES = ("y", "z")
@@ -170,6 +172,10 @@ class BakeSettings:
         pass k - 1; the result is the mean of the last two passes.
     disk_threshold : float
         Disks: a tree node stands in for its disks when distance^2 > this x its area.
+    dither : bool
+        8-bit outputs (``png8``, ``tga``): add triangular noise of one code step before
+        rounding, so soft AO gradients do not band (the mean is unchanged; the same seed
+        gives the same bytes).
     tiles : str
         ``"auto"``: one image, or one per UDIM tile when the faces span several; ``"0-1"``:
         only the faces in the 0-1 UV square are baked (the common habit of moving mirrored
@@ -234,6 +240,7 @@ class BakeSettings:
     disk_threshold: float = 16.0
     name: str | None = None
     tiles: str = "auto"
+    dither: bool = False
 
     def __post_init__(self) -> None:
         self._check_numbers()
@@ -267,7 +274,7 @@ class BakeSettings:
         for name in ("cage_front", "cage_rear"):
             if getattr(self, name) is not None:
                 self._distance(name, positive=False)
-        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals"):
+        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals", "dither"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     def _check_names(self) -> None:
@@ -307,6 +314,8 @@ class BakeSettings:
         """Options that need, or exclude, each other."""
         if self.target_error is not None and self.target_rmse is not None:
             raise SettingsError("target_error and target_rmse: choose one (per texel or for the whole map)")
+        if self.dither and self.format not in EIGHT_BIT_FORMATS:
+            raise SettingsError(f"dither: only 8-bit outputs band; use it with format {' or '.join(EIGHT_BIT_FORMATS)}")
         if self.detail_normal_map is not None and self.normal_map is None:
             raise SettingsError("detail_normal_map: needs a base normal_map as well")
         if self.falloff != "none" and self.max_distance == math.inf:

@@ -83,6 +83,36 @@ def pack(ao: np.ndarray, target: str, roughness=None, metallic=None, *, detail_m
     return np.stack([metal, ao, mask, smooth], axis=-1)
 
 
+def dithered(values: np.ndarray, seed: int, salt: int) -> np.ndarray:
+    """``values`` in [0, 1] plus triangular (TPDF) noise of one 8-bit code step, clipped.
+
+    The difference of two uniform numbers spans (-1, 1) steps with mean 0. Added before
+    rounding, it makes the rounding error independent of the signal, so a slow gradient
+    turns into fine grain instead of bands (Lipshitz, Wannamaker and Vanderkooy 1992). The
+    noise comes from hashing each value's index with ``seed`` and ``salt``, so the same
+    inputs give the same bytes on any machine.
+    """
+    flat = np.asarray(values, dtype=np.float64).reshape(-1)
+    index = np.arange(flat.size, dtype=np.uint32)
+    key = np.uint32((seed * 0x9E3779B1 + salt * 0x85EBCA6B) & 0xFFFFFFFF)
+    u1 = _uniform(index ^ key)
+    u2 = _uniform(_hash32(index ^ key) ^ np.uint32(0x68E31DA4))
+    return np.clip(flat + (u1 - u2) / 255.0, 0.0, 1.0).reshape(np.shape(values))
+
+
+def _hash32(x: np.ndarray) -> np.ndarray:
+    """The lowbias32 integer hash (as ``sample.hash32``) on a uint32 array, wrapping."""
+    x = x ^ (x >> np.uint32(16))
+    x = x * np.uint32(0x7FEB352D)
+    x = x ^ (x >> np.uint32(15))
+    x = x * np.uint32(0x846CA68B)
+    return x ^ (x >> np.uint32(16))
+
+
+def _uniform(x: np.ndarray) -> np.ndarray:
+    return (_hash32(x).astype(np.float64) + 0.5) * 2.0**-32
+
+
 def png_values(name: str, img: np.ndarray) -> np.ndarray:
     """Map values to [0, 1] for PNG: AO and error as they are, vectors as n * 0.5 + 0.5."""
     if name == "bent":

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from aobake._version import __version__
-from aobake.core.encode import pack, png_values
+from aobake.core.encode import dithered, pack, png_values
 from aobake.errors import InputError, OutputError
 from aobake.files import check_writable_dir, write_json
 from aobake.formats.exr import write_exr
@@ -26,6 +26,7 @@ from aobake.formats.meshes import (
     export_vertex_bake,
 )
 from aobake.formats.png import read_png, write_png
+from aobake.formats.tga import write_tga
 from aobake.geometry import MeshData
 from aobake.names import output_name
 from aobake.settings import BakeSettings
@@ -34,7 +35,12 @@ from aobake.settings import BakeSettings
 BACKGROUND_AO = 1.0
 
 
+#: Per-map offsets of the dither noise, so that maps of one bake get independent grain.
+_DITHER_SALT = {"ao": 1, "bent": 2, "error": 3, "indirect": 4, "pack": 5}
+
+
 @dataclass
+
 class TileBake:
     """One output image set: a UDIM tile (``udim``) or the whole layout (``udim`` None).
 
@@ -130,7 +136,7 @@ class BakeResult:
                 path = out_dir / output_name(s.name, None, stem=stem, map="vertex", ext=ext)
                 export_vertex_bake(self.mesh, self.vertex.ao, self.vertex.bent, path, meta)
                 paths[f"vertex_{ext}"] = path
-        ext = "exr" if s.format == "exr" else "png"
+        ext = {"exr": "exr", "tga": "tga"}.get(s.format, "png")
         tiles = [] if self.vertex is not None else (
             self.tiles or [TileBake(None, self.images, self.mask, self.filled, self.error)])
         for tile in tiles:
@@ -146,8 +152,14 @@ class BakeResult:
                         extra.update({"aobake:space": s.bent_space, "aobake:convention": s.normal_convention})
                     write_exr(path, {key: img}, {**tile_attrs, **extra}, half=not s.float32)
                 else:
-                    write_png(path, png_values(name, img), bits=16 if s.format == "png16" else 8,
-                              text={**tile_attrs, "aobake:map": name})
+                    values = png_values(name, img)
+                    if s.dither:
+                        values = dithered(values, s.seed, _DITHER_SALT[name])
+                    if s.format == "tga":
+                        write_tga(path, values)
+                    else:
+                        write_png(path, values, bits=16 if s.format == "png16" else 8,
+                                  text={**tile_attrs, "aobake:map": name})
                 paths[name + suffix] = path
             if s.pack is not None:
                 paths["pack" + suffix] = self._save_pack(out_dir, stem, tile)
@@ -187,8 +199,15 @@ class BakeResult:
                                      f"{self.mask.shape[1]}x{self.mask.shape[0]}; resize it or change --res")
                 extra[key] = img
         packed = pack(self._ao_for_export(tile.images), s.pack, **extra)
+        packed = np.clip(packed, 0.0, 1.0)
+        if s.dither:
+            packed = dithered(packed, s.seed, _DITHER_SALT["pack"])
+        if s.format == "tga":
+            path = out_dir / output_name(s.name, tile.udim, stem=stem, map=s.pack, ext="tga")
+            write_tga(path, packed)
+            return path
         path = out_dir / output_name(s.name, tile.udim, stem=stem, map=s.pack, ext="png")
-        write_png(path, np.clip(packed, 0.0, 1.0), bits=16 if s.format == "png16" else 8,
+        write_png(path, packed, bits=16 if s.format == "png16" else 8,
                   text={"aobake:version": __version__, "aobake:settings": settings_json(s),
                         "aobake:pack": s.pack})
         return path

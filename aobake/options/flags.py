@@ -142,8 +142,10 @@ def parse_padding(ctx, param, value: str) -> int | None:
 @click.option("--detail-tiling", type=click.FloatRange(min=0, min_open=True), default=1.0, help="UV repeat of the detail map.")
 @click.option("--detail-blend", type=click.Choice(["basis", "rnm"]), default="basis",
               help="Re-orthonormalised second perturbation, or reoriented normal mapping.")
-@click.option("--format", "fmt", type=click.Choice(["exr", "png16", "png8"]), default="exr",
-              help="Map file format; PNGs are linear, vectors encoded n*0.5+0.5.")
+@click.option("--format", "fmt", type=click.Choice(["exr", "png16", "png8", "tga"]), default="exr",
+              help="Map file format; PNG and TGA (8-bit) are linear, vectors encoded n*0.5+0.5.")
+@click.option("--dither", is_flag=True,
+              help="8-bit outputs (png8, tga): dither by one code step so soft gradients do not band.")
 @click.option("--pack", type=click.Choice(["gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask"]), default=None,
               help="Also write AO packed into the channel layout an engine expects.", show_default=False)
 @click.option("--roughness-map", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -223,7 +225,7 @@ BAKE_OPTIONS: list[click.Option] = list(_declared.params)
 #: listed (``--help``, batch's own) come last under "Other options".
 HELP_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Configuration", ("--config", "--print-config")),
-    ("Output", ("--res", "--maps", "--format", "--float32", "--padding", "--tiles", "--name", "--out-dir",
+    ("Output", ("--res", "--maps", "--format", "--dither", "--float32", "--padding", "--tiles", "--name", "--out-dir",
                 "--bent-space", "--normal-convention", "--pack", "--roughness-map", "--metallic-map", "--gltf",
                 "--quiet")),
     ("Sampling and error", ("--samples", "--target-error", "--target-rmse", "--max-samples", "--estimator",
