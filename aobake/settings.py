@@ -28,7 +28,7 @@ DETAIL_BLENDS = ("basis", "rnm")
 #: Which UV tiles a bake fills: "auto" (one image, or one per UDIM tile when the faces span
 #: several), "0-1" (the 0-1 square only), "udim" (one image per occupied UDIM tile, always).
 TILE_MODES = ("auto", "0-1", "udim")
-FORMATS = ("exr", "png16", "png8", "tga")
+FORMATS = ("exr", "png16", "png8", "tga", "tiff16")
 #: The formats with 8-bit channels, which ``dither`` applies to.
 EIGHT_BIT_FORMATS = ("png8", "tga")
 PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")

@@ -194,7 +194,7 @@ def test_bad_file_value_is_a_one_line_usage_error(tmp_path, spot_path, line, mes
     ("AOBAKE_MAX_DISTANCE", "far", "AOBAKE_MAX_DISTANCE=far: 'far': give a distance > 0 in scene units (e.g. 0.5) or a share of the bounding-box diagonal (e.g. 5%)"),
     ("AOBAKE_BENT_CONE", "maybe", "AOBAKE_BENT_CONE=maybe: 'maybe' is not a valid boolean."),
     ("AOBAKE_PADDING", "lots", "AOBAKE_PADDING=lots: 'lots': give a number"),
-    ("AOBAKE_FORMAT", "jpeg", "AOBAKE_FORMAT=jpeg: 'jpeg' is not one of 'exr', 'png16', 'png8', 'tga'."),
+    ("AOBAKE_FORMAT", "jpeg", "AOBAKE_FORMAT=jpeg: 'jpeg' is not one of 'exr', 'png16', 'png8', 'tga', 'tiff16'."),
 ])
 def test_bad_env_value_is_a_one_line_usage_error(spot_path, var, text, message):
     error = one_line_error(run(spot_path, env={var: text}), 2)

@@ -1,4 +1,4 @@
-"""``--format tga`` and ``--dither``: files checked by a TGA reader written here, and the
+"""``--format tga``, ``tiff16`` and ``--dither``: files checked by readers other than the writers, and the
 dither's statistics."""
 
 from __future__ import annotations
@@ -36,9 +36,9 @@ def test_tga_maps_hold_the_rounded_linear_values(spot_path, tmp_path):
     paths = result.save(tmp_path)
     assert paths["ao"].name == "spot_ao.tga" and paths["bent"].name == "spot_bent.tga"
     ao = read_tga(paths["ao"])
-    np.testing.assert_array_equal(ao, np.rint(np.clip(result.images["ao"], 0, 1) * 255).astype(np.uint8))
+    np.testing.assert_array_equal(ao, np.rint(np.clip(result.images["ao"].astype(np.float64), 0, 1) * 255).astype(np.uint8))
     bent = read_tga(paths["bent"])
-    np.testing.assert_array_equal(bent, np.rint((result.images["bent"] * 0.5 + 0.5) * 255).astype(np.uint8))
+    np.testing.assert_array_equal(bent, np.rint((result.images["bent"].astype(np.float64) * 0.5 + 0.5) * 255).astype(np.uint8))
 
 
 def test_dither_keeps_the_mean_and_removes_bands():
@@ -72,3 +72,23 @@ def test_dither_is_deterministic_and_only_for_8_bit(spot_path, tmp_path):
     np.testing.assert_array_equal(dithered(np.full(10, 0.3), 3, 1), dithered(np.full(10, 0.3), 3, 1))
     with pytest.raises(SettingsError, match="dither"):
         aobake.bake(spot_path, res=16, dither=True)
+
+
+def test_tiff16_maps_read_back_with_libtiff(spot_path, tmp_path):
+    """16-bit TIFF maps decoded by libtiff (imagecodecs), not by the writer: the rounded
+    16-bit codes of the linear values, grey for AO and RGB for bent normals, settings in
+    the description; dither is refused at 16 bits."""
+    import imagecodecs
+
+    result = aobake.bake(spot_path, res=32, samples=8, format="tiff16", maps=("ao", "bent"))
+    paths = result.save(tmp_path)
+    assert paths["ao"].suffix == ".tif"
+    ao = imagecodecs.tiff_decode(paths["ao"].read_bytes())
+    assert ao.dtype == np.uint16 and ao.shape == (32, 32)
+    np.testing.assert_array_equal(ao, np.rint(np.clip(result.images["ao"].astype(np.float64), 0, 1) * 65535).astype(np.uint16))
+    bent = imagecodecs.tiff_decode(paths["bent"].read_bytes())
+    np.testing.assert_array_equal(bent, np.rint((result.images["bent"].astype(np.float64) * 0.5 + 0.5) * 65535).astype(np.uint16))
+    raw = paths["ao"].read_bytes()
+    assert b"\"samples\": 8" in raw and b"sRGB" not in raw and b"ICC" not in raw
+    with pytest.raises(SettingsError, match="dither"):
+        aobake.bake(spot_path, res=16, format="tiff16", dither=True)

@@ -27,6 +27,7 @@ from aobake.formats.meshes import (
 )
 from aobake.formats.png import read_png, write_png
 from aobake.formats.tga import write_tga
+from aobake.formats.tiff import write_tiff16
 from aobake.geometry import MeshData
 from aobake.names import output_name
 from aobake.settings import BakeSettings
@@ -136,7 +137,7 @@ class BakeResult:
                 path = out_dir / output_name(s.name, None, stem=stem, map="vertex", ext=ext)
                 export_vertex_bake(self.mesh, self.vertex.ao, self.vertex.bent, path, meta)
                 paths[f"vertex_{ext}"] = path
-        ext = {"exr": "exr", "tga": "tga"}.get(s.format, "png")
+        ext = {"exr": "exr", "tga": "tga", "tiff16": "tif"}.get(s.format, "png")
         tiles = [] if self.vertex is not None else (
             self.tiles or [TileBake(None, self.images, self.mask, self.filled, self.error)])
         for tile in tiles:
@@ -157,6 +158,8 @@ class BakeResult:
                         values = dithered(values, s.seed, _DITHER_SALT[name])
                     if s.format == "tga":
                         write_tga(path, values)
+                    elif s.format == "tiff16":
+                        write_tiff16(path, values, settings_json(s))
                     else:
                         write_png(path, values, bits=16 if s.format == "png16" else 8,
                                   text={**tile_attrs, "aobake:map": name})
@@ -205,6 +208,10 @@ class BakeResult:
         if s.format == "tga":
             path = out_dir / output_name(s.name, tile.udim, stem=stem, map=s.pack, ext="tga")
             write_tga(path, packed)
+            return path
+        if s.format == "tiff16":
+            path = out_dir / output_name(s.name, tile.udim, stem=stem, map=s.pack, ext="tif")
+            write_tiff16(path, packed, settings_json(s))
             return path
         path = out_dir / output_name(s.name, tile.udim, stem=stem, map=s.pack, ext="png")
         write_png(path, packed, bits=16 if s.format == "png16" else 8,

@@ -142,8 +142,8 @@ def parse_padding(ctx, param, value: str) -> int | None:
 @click.option("--detail-tiling", type=click.FloatRange(min=0, min_open=True), default=1.0, help="UV repeat of the detail map.")
 @click.option("--detail-blend", type=click.Choice(["basis", "rnm"]), default="basis",
               help="Re-orthonormalised second perturbation, or reoriented normal mapping.")
-@click.option("--format", "fmt", type=click.Choice(["exr", "png16", "png8", "tga"]), default="exr",
-              help="Map file format; PNG and TGA (8-bit) are linear, vectors encoded n*0.5+0.5.")
+@click.option("--format", "fmt", type=click.Choice(["exr", "png16", "png8", "tga", "tiff16"]), default="exr",
+              help="Map file format; PNG, TGA (8-bit) and TIFF (16-bit) are linear, vectors encoded n*0.5+0.5.")
 @click.option("--dither", is_flag=True,
               help="8-bit outputs (png8, tga): dither by one code step so soft gradients do not band.")
 @click.option("--pack", type=click.Choice(["gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask"]), default=None,
