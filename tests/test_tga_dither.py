@@ -36,9 +36,11 @@ def test_tga_maps_hold_the_rounded_linear_values(spot_path, tmp_path):
     paths = result.save(tmp_path)
     assert paths["ao"].name == "spot_ao.tga" and paths["bent"].name == "spot_bent.tga"
     ao = read_tga(paths["ao"])
-    np.testing.assert_array_equal(ao, np.rint(np.clip(result.images["ao"].astype(np.float64), 0, 1) * 255).astype(np.uint8))
+    want_ao = np.rint(np.clip(result.images["ao"].astype(np.float64), 0, 1) * 255).astype(np.uint8)
+    np.testing.assert_array_equal(ao, want_ao)
     bent = read_tga(paths["bent"])
-    np.testing.assert_array_equal(bent, np.rint((result.images["bent"].astype(np.float64) * 0.5 + 0.5) * 255).astype(np.uint8))
+    want_bent = np.rint((result.images["bent"].astype(np.float64) * 0.5 + 0.5) * 255).astype(np.uint8)
+    np.testing.assert_array_equal(bent, want_bent)
 
 
 def test_dither_keeps_the_mean_and_removes_bands():
@@ -85,9 +87,11 @@ def test_tiff16_maps_read_back_with_libtiff(spot_path, tmp_path):
     assert paths["ao"].suffix == ".tif"
     ao = imagecodecs.tiff_decode(paths["ao"].read_bytes())
     assert ao.dtype == np.uint16 and ao.shape == (32, 32)
-    np.testing.assert_array_equal(ao, np.rint(np.clip(result.images["ao"].astype(np.float64), 0, 1) * 65535).astype(np.uint16))
+    want_ao = np.rint(np.clip(result.images["ao"].astype(np.float64), 0, 1) * 65535).astype(np.uint16)
+    np.testing.assert_array_equal(ao, want_ao)
     bent = imagecodecs.tiff_decode(paths["bent"].read_bytes())
-    np.testing.assert_array_equal(bent, np.rint((result.images["bent"].astype(np.float64) * 0.5 + 0.5) * 65535).astype(np.uint16))
+    want_bent = np.rint((result.images["bent"].astype(np.float64) * 0.5 + 0.5) * 65535).astype(np.uint16)
+    np.testing.assert_array_equal(bent, want_bent)
     raw = paths["ao"].read_bytes()
     assert b"\"samples\": 8" in raw and b"sRGB" not in raw and b"ICC" not in raw
     with pytest.raises(SettingsError, match="dither"):

@@ -42,10 +42,12 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     60k triangles), and the Python binding cannot re-pack charts it computed, so the charts
     are computed once and then re-packed as a UV mesh (``add_uv_mesh``, about a second),
     shrinking their scale until they fit one ``res`` x ``res`` atlas, then, when they cover
-    less than ``GROW_BELOW`` of it, growing it (a bisection) while they still fit. Charts are res/256 texels apart (2 to ``padding``; less
-    when the texture is too small for that: the gutter used is in
-    ``warnings["unwrap_padding"]`` then). Face order is preserved; seam vertices are
-    duplicated.
+    less than ``GROW_BELOW`` of it, growing it (a bisection) while they still fit. The
+    mesh's connected pieces are charted as separate xatlas meshes (``piece_groups``), and
+    faces xatlas leaves uncharted get charts of their own (``chart_missed_faces``). Charts
+    are res/256 texels apart (2 to ``padding``; less when the texture is too small for that:
+    the gutter used is in ``warnings["unwrap_padding"]`` then). Face order is preserved;
+    seam vertices are duplicated.
     """
     import xatlas
 
@@ -94,7 +96,8 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
                 scale *= 0.95
             else:
                 if pad <= 1:
-                    raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} atlas; raise --res")
+                    raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} "
+                                  "atlas; raise --res")
                 # Small textures cannot afford wide gutters: halve the padding.
                 pad //= 2
                 continue

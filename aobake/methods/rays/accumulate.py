@@ -224,11 +224,11 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         shading_in = np.zeros((0, 3)) if shading_in is None else np.ascontiguousarray(shading_in, dtype=np.float64)
         p_lo, p_hi = pos_start[lo], pos_start[hi]
         if fused:
-            n = _bake_fused(handle, width, *embree.new_packet(width), texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi],
-                            pos_bary[p_lo:p_hi], scene.positions, scene.faces, scene.normals, scene.face_normals,
-                            box, samples[lo:hi], sets, parts, stream, seed_hash, random_points, want_bent,
-                            shading_in, scene.spread, ground, scene.tmax, n_rep, open_rep, open_dir, occ_dir,
-                            shading_out)
+            n = _bake_fused(handle, width, *embree.new_packet(width), texel_index[lo:hi],
+                            pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi], scene.positions,
+                            scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi], sets, parts, stream,
+                            seed_hash, random_points, want_bent, shading_in, scene.spread, ground, scene.tmax, n_rep,
+                            open_rep, open_dir, occ_dir, shading_out)
             t1 = time.perf_counter()
             _finalize(n_rep, open_rep, open_dir, occ_dir, shading_out, want_bent, mean_cos, ao[lo:hi],
                       bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
@@ -284,8 +284,8 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     return TexelBake(ao, np.sqrt(spread).astype(np.float32), bent, spread, coarse, rays_traced=int(stats[0]),
                      rays_known=int(stats[1]),
                      timings={"generate_thread_s": stats[2], "embree_thread_s": stats[3],
-                              "accumulate_thread_s": stats[4], "fused_thread_s": stats[5]}, indirect=indirect, indirect_spread=ind_spread,
-                     indirect_coarse=ind_coarse)
+                              "accumulate_thread_s": stats[4], "fused_thread_s": stats[5]},
+                     indirect=indirect, indirect_spread=ind_spread, indirect_coarse=ind_coarse)
 
 
 def _spreads(sums: np.ndarray, counts: np.ndarray, sets: int, parts: int) -> tuple[np.ndarray, np.ndarray]:
@@ -606,9 +606,9 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
 
 @embree.packet_kernel
 @njit
-def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals,
-                box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
-                tmax, n_rep, open_rep, open_dir, occ_dir, shading):
+def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_face, pos_bary, positions, faces,
+                normals, face_normals, box, samples, sets, parts, stream, seed32, random_points, want_bent,
+                shading_in, spread, ground, tmax, n_rep, open_rep, open_dir, occ_dir, shading):
     """``_generate``, the occlusion trace and ``_accumulate`` in one kernel, for plain
     occlusion (no falloff, no back-face rule, no bounce): texels are taken a run at a time,
     their rays (about ``FUSED_RAYS``) generated into a small buffer and traced in packets of
