@@ -4,6 +4,7 @@ dither's statistics."""
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ def read_tga(path) -> np.ndarray:
     """An uncompressed true-colour or grey TGA (image types 2 and 3) per the Truevision spec:
     18-byte header, ID field, pixels stored BGR(A), bottom row first unless bit 5 of the
     descriptor says top first. Returns (H, W) or (H, W, C) uint8 with row 0 at the top."""
-    data = open(path, "rb").read()
+    data = Path(path).read_bytes()
     id_len, cmap_type, kind = data[0], data[1], data[2]
     width, height, bpp, descriptor = struct.unpack("<HHBB", data[12:18])
     assert cmap_type == 0 and kind in (2, 3), (cmap_type, kind)
