@@ -176,6 +176,11 @@ class BakeSettings:
         8-bit outputs (``png8``, ``tga``): add triangular noise of one code step before
         rounding, so soft AO gradients do not band (the mean is unchanged; the same seed
         gives the same bytes).
+    uv_set : int
+        The mesh's UV set to bake into: 0 is the first; N > 0 is a glTF file's
+        ``TEXCOORD_N`` (lightmap and AO layouts often live on ``TEXCOORD_1``, where
+        ``TEXCOORD_0`` overlaps or tiles). The bake's own ``--gltf`` output carries that set as
+        its only one, so its ``occlusionTexture.texCoord`` is 0.
     tiles : str
         ``"auto"``: one image, or one per UDIM tile when the faces span several; ``"0-1"``:
         only the faces in the 0-1 UV square are baked (the common habit of moving mirrored
@@ -240,6 +245,7 @@ class BakeSettings:
     disk_threshold: float = 16.0
     name: str | None = None
     tiles: str = "auto"
+    uv_set: int = 0
     dither: bool = False
 
     def __post_init__(self) -> None:
@@ -252,7 +258,7 @@ class BakeSettings:
         """Each number on its own: integers in range, reals in their domain, stored as int/float."""
         for name, lo, hi in (("res", 1, 16384), ("samples", 1, 1 << 20), ("seed", 0, (1 << 63) - 1),
                              ("threads", 0, 1024), ("replicates", 1, 64), ("padding", 0, 1 << 16),
-                             ("max_samples", 1, 1 << 20), ("bounces", 0, 1), ("disk_passes", 1, 16)):
+                             ("max_samples", 1, 1 << 20), ("bounces", 0, 1), ("disk_passes", 1, 16), ("uv_set", 0, 7)):
             value = getattr(self, name)
             if value is None and name == "padding":  # None: pad the whole background
                 continue

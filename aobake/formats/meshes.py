@@ -20,8 +20,16 @@ from aobake.geometry import MeshData, smooth_normals, unit_or_zero
 SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
 
 
-def load_mesh(path: str | os.PathLike) -> MeshData:
+#: glTF UV sets read (``TEXCOORD_0`` .. ``TEXCOORD_7``).
+MAX_UV_SETS = 8
+
+
+def load_mesh(path: str | os.PathLike, uv_set: int = 0) -> MeshData:
     """Read ``path`` into a ``MeshData`` (scene transforms applied, seams kept).
+
+    uv_set : which UV set becomes ``MeshData.uv``: 0 is the first (an OBJ's, a PLY's, glTF's
+    ``TEXCOORD_0``); N > 0 is glTF's ``TEXCOORD_N``, read from the accessors (the file's
+    tangents then belong to another set and are not used).
 
     Raises ``InputError`` with a one-line message for a missing, empty, unreadable or
     unsupported file, and for a file that holds no triangles.
@@ -36,6 +44,9 @@ def load_mesh(path: str | os.PathLike) -> MeshData:
         raise InputError(f"{path}: unsupported file type {suffix or '(none)'!r}; use one of {', '.join(SUPPORTED_SUFFIXES)}")
     if path.stat().st_size == 0:
         raise InputError(f"{path}: file is empty; re-export the mesh")
+    if uv_set and suffix not in (".gltf", ".glb"):
+        raise InputError(f"{path}: a {suffix[1:].upper()} file holds one UV set; --uv-set {uv_set} needs a glTF "
+                         f"with TEXCOORD_{uv_set}")
 
     import trimesh
 
@@ -47,7 +58,7 @@ def load_mesh(path: str | os.PathLike) -> MeshData:
     except Exception as exc:  # trimesh raises many unrelated types for corrupt files
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{path}: cannot read as {suffix[1:].upper()} ({reason[:160]}); check that the file is complete") from exc
-    return _flatten(scene, path, trimesh)
+    return _flatten(scene, path, trimesh, uv_set)
 
 
 def mesh_from_trimesh(mesh, name: str = "mesh") -> MeshData:
@@ -100,7 +111,7 @@ def material_albedo(path: str | os.PathLike) -> list[tuple[np.ndarray | None, fl
     return out
 
 
-def _flatten(scene, path: Path, trimesh) -> MeshData:
+def _flatten(scene, path: Path, trimesh, uv_set: int = 0) -> MeshData:
     positions, faces, normals, uvs, parts, tangents, names = [], [], [], [], [], [], []
     primitives = _gltf_primitives(path) if path.suffix.lower() in (".gltf", ".glb") else []
     file_normals = True
@@ -127,13 +138,20 @@ def _flatten(scene, path: Path, trimesh) -> MeshData:
             normals.append(None)
             file_normals = False
         uv = getattr(geom.visual, "uv", None)
-        if uv is None:
+        if uv_set:
+            st = _match_primitive(v, primitives, f"TEXCOORD_{uv_set}")
+            if st is None:
+                raise InputError(f"{path}: part {geom_name!r} has no TEXCOORD_{uv_set}; choose a UV set the file "
+                                 "has (--uv-set 0 is the first)")
+            uv = np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)
+        elif uv is None:
             # A glTF primitive without a material gets colour visuals from trimesh, which
             # drops its TEXCOORD_0: read it from the accessor (glTF's v runs down the image).
             st = _match_primitive(v, primitives, "TEXCOORD_0")
             uv = None if st is None else np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)
         uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, dtype=np.float64))
-        t = _match_primitive(v, primitives, "TANGENT")
+        # The file's tangents follow TEXCOORD_0: another UV set gets MikkTSpace of its own.
+        t = None if uv_set else _match_primitive(v, primitives, "TANGENT")
         if t is not None:
             # Tangents are directions in the surface: they transform with the matrix itself;
             # a mirroring transform flips the handedness. glTF's w makes the bitangent point
@@ -239,7 +257,7 @@ def _gltf_primitives(path: Path) -> list[dict[str, np.ndarray]]:
                 if "POSITION" not in attrs:
                     continue
                 entry = {"POSITION": accessor(attrs["POSITION"])}
-                for name, width in (("TANGENT", 4), ("TEXCOORD_0", 2)):
+                for name, width in (("TANGENT", 4), *((f"TEXCOORD_{i}", 2) for i in range(MAX_UV_SETS))):
                     a = accessor(attrs[name]) if name in attrs else None
                     if a is not None and entry["POSITION"] is not None and a.shape == (len(entry["POSITION"]), width):
                         entry[name] = a

@@ -204,6 +204,8 @@ def parse_padding(ctx, param, value: str) -> int | None:
               help="Disks: shadowing passes; each weights the shadow casters by their accessibility from the last.")
 @click.option("--disk-threshold", type=click.FloatRange(min=0, min_open=True), default=16.0,
               help="Disks: a tree node stands in for its disks beyond distance^2 = this x its area.")
+@click.option("--uv-set", type=click.IntRange(0, 7), default=0,
+              help="UV set to bake into: 0 = the first; N = a glTF's TEXCOORD_N (e.g. 1 for a lightmap layout).")
 @click.option("--tiles", type=click.Choice(["auto", "0-1", "udim"]), default="auto",
               help="UV tiles to bake: auto (several UDIM tiles when the faces span them), 0-1 (only the 0-1 "
                    "square; shells moved out of it still occlude), udim (one image per tile, always).")
@@ -235,7 +237,7 @@ HELP_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Normal maps", ("--normal-map", "--normal-map-convention", "--normal-map-encoding", "--detail-normal-map",
                      "--detail-tiling", "--detail-blend")),
     ("High to low", ("--high", "--cage-distance", "--cage", "--match-names")),
-    ("Mesh and UVs", ("--unwrap", "--flip-normals")),
+    ("Mesh and UVs", ("--uv-set", "--unwrap", "--flip-normals")),
     ("Methods and light", ("--method", "--disk-passes", "--disk-threshold", "--per-vertex", "--vertex-fit",
                            "--bounces", "--albedo", "--albedo-map")),
     ("Performance", ("--threads",)),

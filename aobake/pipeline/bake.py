@@ -95,7 +95,7 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
 
 def _load(mesh, settings: BakeSettings) -> tuple[MeshData, str, MeshData | None, MeshData | None]:
     """(the mesh, its file suffix, the high mesh or None, the cage mesh or None), checked."""
-    data, suffix = as_mesh_data(mesh)
+    data, suffix = as_mesh_data(mesh, settings.uv_set)
     data = check_finite(data)
     high = cage = None
     if settings.high is not None:
