@@ -1,8 +1,8 @@
 """Occlusion queries against Embree: the one module that imports embreex.
 
-A ``Tracer`` traces in 16-ray packets through Embree's C API (``embree.py``) where that
-library passes its checks, else through embreex's Python API; both give the same answers
-(``backend`` says which ran, and the report's ``tracer``).
+A ``Tracer`` traces in packets as wide as the CPU's vectors through Embree's C API
+(``embree.py``) where that library passes its checks, else through embreex's Python API;
+both give the same answers (``backend`` says which ran, and the report's ``tracer``).
 
 Embree works in float32. Before the scene is built, positions are moved into a local frame,
 re-centred on the bounding box and scaled by a power of two so the box's half-diagonal is
