@@ -365,6 +365,17 @@ def load_lane(packet, valid, width, lane, ox, oy, oz, dx, dy, dz, tmax):
 
 
 @njit_inline
+def _load_rays(packet, valid, width, start, origins, directions, tmax):
+    """Load rays start.. of the arrays into the packet's lanes; returns how many (<= width)."""
+    lanes = min(width, origins.shape[0] - start)
+    for j in range(lanes):
+        i = start + j
+        load_lane(packet, valid, width, j, origins[i, 0], origins[i, 1], origins[i, 2],
+                  directions[i, 0], directions[i, 1], directions[i, 2], tmax[i])
+    return lanes
+
+
+@njit_inline
 def occlude_packet(scene, packet, valid, width, lanes):
     """Trace lanes [0, lanes) of ``packet``; afterwards ``lane_occluded`` tells each."""
     for i in range(lanes, width):
@@ -413,13 +424,8 @@ def lane_hit(packet, width, lane):
 def occluded_rays(scene, width, packet, valid, origins, directions, tmax, out):
     """out[i] = ray i hits something within tmax[i]; all (k, 3) / (k,) float32 arrays;
     ``width`` rays per call to Embree, in ``packet``/``valid`` (``new_packet(width)``)."""
-    k = origins.shape[0]
-    for start in range(0, k, width):
-        lanes = min(width, k - start)
-        for j in range(lanes):
-            i = start + j
-            load_lane(packet, valid, width, j, origins[i, 0], origins[i, 1], origins[i, 2],
-                      directions[i, 0], directions[i, 1], directions[i, 2], tmax[i])
+    for start in range(0, origins.shape[0], width):
+        lanes = _load_rays(packet, valid, width, start, origins, directions, tmax)
         occlude_packet(scene, packet, valid, width, lanes)
         for j in range(lanes):
             out[start + j] = lane_occluded(packet, width, j)
@@ -429,13 +435,8 @@ def occluded_rays(scene, width, packet, valid, origins, directions, tmax, out):
 @njit
 def intersect_rays(scene, width, packet, valid, origins, directions, tmax, prim, t, u, v):
     """The nearest hit of each ray within tmax[i] into prim/t/u/v (see ``lane_hit``)."""
-    k = origins.shape[0]
-    for start in range(0, k, width):
-        lanes = min(width, k - start)
-        for j in range(lanes):
-            i = start + j
-            load_lane(packet, valid, width, j, origins[i, 0], origins[i, 1], origins[i, 2],
-                      directions[i, 0], directions[i, 1], directions[i, 2], tmax[i])
+    for start in range(0, origins.shape[0], width):
+        lanes = _load_rays(packet, valid, width, start, origins, directions, tmax)
         intersect_packet(scene, packet, valid, width, lanes)
         for j in range(lanes):
             p, tj, uj, vj = lane_hit(packet, width, j)

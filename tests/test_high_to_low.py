@@ -211,3 +211,6 @@ def test_cage_distance_as_a_share_of_the_diagonal(high_path):
     np.testing.assert_array_equal(relative.images["ao"], absolute.images["ao"])
     assert relative.report["projection"] == absolute.report["projection"]
     assert relative.report["relative_distances"]["cage_front"]["given"] == "3%"
+    projection = relative.report["projection"]
+    assert projection["cage_front"] == 0.03 * diagonal and projection["cage_rear"] == 0.01 * diagonal
+    assert projection["points_missed"] < projection["points"]  # the cage reached the high surface

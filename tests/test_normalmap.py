@@ -420,6 +420,6 @@ def test_flat_signed_exr_normal_map_bakes_like_no_map(tmp_path, spot_path):
     kw = {"res": 32, "samples": 16, "maps": ("ao",), "threads": 1}
     plain = aobake.bake(spot_path, **kw)
     mapped = aobake.bake(spot_path, normal_map=str(tmp_path / "flat.exr"), **kw)
-    np.testing.assert_allclose(mapped.images["ao"], plain.images["ao"], atol=1e-6)
+    np.testing.assert_array_equal(mapped.images["ao"], plain.images["ao"])
     forced = aobake.bake(spot_path, normal_map=str(tmp_path / "flat.exr"), normal_map_encoding="unorm", **kw)
     assert np.abs(forced.images["ao"] - plain.images["ao"])[plain.mask].max() > 0.05
