@@ -68,6 +68,12 @@ class BakeSettings:
     flip_normals : bool
         Bake the mesh turned inside out: every face's winding and every normal reversed (for
         closed shells wound inward, which the report names; ``mesh/orientation.py``).
+    denoise : bool
+        Filter the AO, bent-normal and indirect maps with Open Image Denoise's lightmap
+        filter, seam-aware (the ``denoise`` extra; ``core/denoise.py``). The map's error is
+        then measured on a validation sample traced with an independent seed (its RMSE, bias
+        and their intervals in the report), and the per-texel ``error`` map is not written:
+        a denoised texel's error is not known texel by texel.
     estimator : str
         How a texel's rays are drawn and its error estimated (docs/accuracy.md, "The
         estimator"): ``"net"`` (the default) draws all of them from one Owen-scrambled Sobol'
@@ -247,6 +253,7 @@ class BakeSettings:
     tiles: str = "auto"
     uv_set: int = 0
     dither: bool = False
+    denoise: bool = False
 
     def __post_init__(self) -> None:
         self._check_numbers()
@@ -280,7 +287,7 @@ class BakeSettings:
         for name in ("cage_front", "cage_rear"):
             if getattr(self, name) is not None:
                 self._distance(name, positive=False)
-        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals", "dither"):
+        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals", "dither", "denoise"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     def _check_names(self) -> None:
@@ -330,6 +337,12 @@ class BakeSettings:
             for name, bad in (("ground_plane", True), ("self_occlusion", "same-part"), ("per_vertex", True)):
                 if getattr(self, name) == bad:
                     raise SettingsError(f"bounces with {name}: not built yet; bake the bounce without it")
+        if self.denoise:
+            why = ("method disks: its maps have no sampling noise to filter (their error is measured on a "
+                   "validation sample anyway)" if self.method == "disks" else
+                   "per_vertex: the values live on vertices, not in an image" if self.per_vertex else None)
+            if why:
+                raise SettingsError(f"denoise with {why}; drop denoise")
         if self.method == "disks":
             # Options that need rays (docs/methods.md, "What the disk method does not do").
             bad = [f"{name} ({why})" for name, on, why in (

@@ -8,12 +8,14 @@ per-texel working set stays flat at any resolution; results do not depend on the
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterator
 
 import numpy as np
 
+from aobake.core.denoise import SurfaceRecord
 from aobake.core.dilate import pad
 from aobake.core.raster import (
     Prepared,
@@ -26,6 +28,7 @@ from aobake.core.result import BACKGROUND_AO, TileBake
 from aobake.core.shading import cone_aperture
 from aobake.geometry import MeshData
 from aobake.mesh.udim import Tile
+from aobake.mesh.uv import coverage
 from aobake.settings import BakeSettings
 
 #: Texels per band: the image is rasterised and traced in bands of rows this large, so the
@@ -44,6 +47,13 @@ class RasterTile:
     udim: int | None
     faces: np.ndarray | None
     prepared: Prepared
+    #: (2,) float64 UV offset that moves the tile onto [0, 1)^2.
+    offset: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
+
+    def expected_texels(self, mesh: MeshData, shape: tuple[int, int]) -> float:
+        """About how many texels of an (H, W) image the tile bakes: its faces' UV area times H W."""
+        faces = mesh.faces if self.faces is None else mesh.faces[self.faces]
+        return coverage(mesh.uv, faces)[0] * shape[0] * shape[1]
 
 
 def raster_tiles(mesh: MeshData, tiles: list[Tile], settings: BakeSettings) -> list[RasterTile]:
@@ -53,10 +63,11 @@ def raster_tiles(mesh: MeshData, tiles: list[Tile], settings: BakeSettings) -> l
     out = []
     for tile in tiles:
         if tile.faces is None:
-            out.append(RasterTile(None, None, prepare(mesh.uv, mesh.faces, shape)))
+            out.append(RasterTile(None, None, prepare(mesh.uv, mesh.faces, shape), np.asarray(tile.offset, float)))
         else:
             # The tile's faces only, moved onto [0, 1)^2; texels map back to mesh faces.
-            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv - tile.offset, mesh.faces[tile.faces], shape)))
+            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv - tile.offset, mesh.faces[tile.faces], shape),
+                                  np.asarray(tile.offset, float)))
     return out
 
 
@@ -105,9 +116,13 @@ class TexelValues:
 
 
 class TileImages:
-    """One tile's output images, filled band by band; ``mask`` marks the texels baked."""
+    """One tile's output images, filled band by band; ``mask`` marks the texels baked.
 
-    def __init__(self, shape: tuple[int, int], settings: BakeSettings, indirect: bool):
+    picker : a ``validation.Picker`` that keeps the validation texels as they are stored, or
+    None.  ``surface`` records where each texel lies on the low mesh when denoising.
+    """
+
+    def __init__(self, shape: tuple[int, int], settings: BakeSettings, indirect: bool, picker=None):
         h, w = shape
         self.shape = shape
         self.settings = settings
@@ -129,9 +144,18 @@ class TileImages:
         #: (H, W) float32 spreads of the estimates (``TexelValues``), where a method gives them:
         #: float32 halves their memory at 16k² (their sums are taken in float64).
         self.spreads: dict[str, np.ndarray] = {}
+        self.picker = picker
+        self.surface = SurfaceRecord.empty((h, w)) if settings.denoise else None
 
     def store(self, texels: TexelSet, values: TexelValues) -> None:
         flat = texels.index
+        if self.picker is not None:
+            self.picker.take(texels)
+        if self.surface is not None:
+            # The texel's own point on the low mesh, whose UVs laid out the tile.
+            low = texels.frame_face is not None
+            self.surface.store(flat, texels.frame_face if low else texels.face,
+                               texels.frame_bary if low else texels.bary)
         for name in ("spread", "coarse", "indirect_spread", "indirect_coarse"):
             v = getattr(values, name)
             if v is not None:

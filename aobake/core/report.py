@@ -64,7 +64,6 @@ def summary(report: dict) -> str:
     if report.get("method") == "disks":
         return _disk_summary(report)
     t = report["timings_s"]
-    e = report["error"]
     adaptive = report.get("adaptive")
     if adaptive and "tiles" in adaptive:
         adaptive = adaptive["tiles"][0]  # UDIM: the first tile's plan stands for the others
@@ -88,8 +87,7 @@ def summary(report: dict) -> str:
         f"{report['mrays_per_s']} Mrays/s on {report['threads']} threads"
         + (f" ({report['tracer']})" if report.get("tracer") else ""),
         "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
-        f"  AO error: estimated RMSE {e['ao_estimated_rmse']:.4f}, mean std. error {e['ao_mean_standard_error']:.4f}, "
-        f"95th percentile {e['ao_p95_standard_error']:.4f}",
+        *_error_lines(report),
     ]
     if adaptive:
         lines.append(f"  adaptive: {adaptive['texels_below_target']:,} of {report['texels_baked']:,} texels below target, "
@@ -106,6 +104,37 @@ def summary(report: dict) -> str:
     if report["warnings"]:
         lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))
     return "\n".join(lines + _orientation_lines(report))
+
+
+def _error_lines(report: dict) -> list[str]:
+    e = report["error"]
+    if e.get("measured_by") == "validation sample":
+        return _measured_lines(report)
+    out = [f"  AO error: estimated RMSE {e['ao_estimated_rmse']:.4f}, mean std. error "
+           f"{e['ao_mean_standard_error']:.4f}, 95th percentile {e['ao_p95_standard_error']:.4f}"]
+    if report.get("denoise"):
+        out.append("  denoised: the AO map was not written (--maps has no ao), so its error was not measured")
+    return out
+
+
+def _measured_lines(report: dict) -> list[str]:
+    """The error of a map measured on the validation sample (denoised, or the disk model)."""
+    e, v = report["error"], report.get("validation", {})
+    if e["ao_estimated_rmse"] is None:
+        return ["  AO error: no validation texel was baked"]
+    lo, hi = e["ao_rmse_ci95"]
+    edge, inner = e["chart_edge"], e["interior"]
+    split = ", ".join(f"{name} {part['rmse']:.4f}" for name, part in (("interior", inner), ("chart edge", edge))
+                      if part["rmse"] is not None)
+    out = [f"  AO error ({e['kind']}, measured): RMSE {e['ao_estimated_rmse']:.4f} (95% {lo:.4f} to {hi:.4f}), "
+           f"bias {e['ao_bias']:+.4f}; {split}",
+           f"  validation: {v.get('texels', 0):,} texels at {v.get('samples_per_texel')} rays, independent seed, "
+           f"{v.get('rays_traced', 0):,} rays in {v.get('seconds', 0.0):.2f}s"]
+    if "before_denoising" in e:
+        out[-1] += f"; before denoising the estimated RMSE was {e['before_denoising']['ao_estimated_rmse']:.4f}"
+    if report.get("denoise", {}).get("error_map"):
+        out.append("  error map " + report["denoise"]["error_map"])
+    return out
 
 
 def _orientation_lines(report: dict) -> list[str]:
@@ -134,7 +163,8 @@ def _disk_summary(report: dict) -> str:
         f"  disk interactions {sum(d['interactions_per_pass']):,} ({d['interactions_per_disk']} per disk per pass)"
         + (f", one bounce at albedo {report['albedo']:g}" if report["bounces"] else ""),
         "  time " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()),
-        "  AO error: no Monte Carlo noise; a model error instead (measured against rays in docs/methods.md)",
+        *(_measured_lines(report) if report["error"].get("measured_by") else
+          ["  AO error: no Monte Carlo noise; the model's error is measured when ao is in --maps"]),
     ]
     if report["warnings"]:
         lines.append("  warnings: " + ", ".join(f"{k} {v}" for k, v in report["warnings"].items()))

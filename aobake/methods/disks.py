@@ -76,6 +76,7 @@ from aobake.core.bands import (
 from aobake.core.report import texture_report
 from aobake.core.result import BakeResult, TileBake
 from aobake.core.shading import Surface
+from aobake.methods.rays import validation as vl
 from aobake.parallel import run_chunks
 from aobake.trace import (
     LocalFrame,  # the frame only: trace.py imports embreex lazily, in Tracer
@@ -666,8 +667,10 @@ def bake_disks(inp: BakeInput) -> BakeResult:
     baked: list[TileBake] = []
     overlapped = 0
     pad_s = 0.0
-    for tile in inp.tiles:
-        images = TileImages((s.res, s.res), s, "indirect" in s.maps)
+    # The model's error is measured on a validation sample, as if 16 rays a texel were the budget.
+    pickers = vl.pickers(data, inp.tiles, s.res, s.seed, 16) if "ao" in s.maps else [None] * len(inp.tiles)
+    for tile, picker in zip(inp.tiles, pickers):
+        images = TileImages((s.res, s.res), s, "indirect" in s.maps, picker)
         bands = Bands(data, tile, s, images)
         for texels, _ in bands():
             if texels.count:
@@ -676,13 +679,20 @@ def bake_disks(inp: BakeInput) -> BakeResult:
         tile_bake, seconds = images.finish(tile.udim)
         pad_s += seconds
         baked.append(tile_bake)
-    baked = kept_tiles(baked)
+    kept = kept_tiles(baked)
+    pickers = [p for b, p in zip(baked, pickers) if any(b is k for k in kept)]
+    baked = kept
     timings["texels"] = time.perf_counter() - t - pad_s
     timings["pad"] = pad_s
+    validation = None
+    if "ao" in s.maps:
+        t = time.perf_counter()
+        validation = _validate(data, baked, pickers, s)
+        timings["validate"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - inp.t_start
 
     warnings = layout_warnings(data, inp.tile_warnings, inp.tiles, overlapped, ("open_edges", boundary))
-    report = _report(inp, disks, result, baked, warnings)
+    report = _report(inp, disks, result, baked, warnings, validation)
     if inp.tiles[0].udim is not None:
         report["udim_tiles"] = [{"udim": b.udim, "texels": int(b.texel_count)} for b in baked]
     return BakeResult.of_tiles(baked, report, s, data, unwrapped=inp.unwrapped, source_suffix=inp.suffix,
@@ -710,11 +720,25 @@ class _VertexValues:
         return TexelValues(ao, b, indirect=indirect)
 
 
-def _report(inp: BakeInput, disks: Disks, result: DiskResult, baked: list, warnings: dict) -> dict:
+def _validate(data, baked: list, pickers: list, settings) -> dict:
+    """The disk model's error, measured with rays at the validation texels (the one place a
+    disk bake builds an Embree scene)."""
+    from aobake.geometry import face_normals, unit_or_zero
+    from aobake.methods.rays.bake import validate_tiles
+    from aobake.methods.rays.occluders import Occluders
+
+    frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
+    local = frame.to_local(data.positions)
+    occluders = Occluders(data, local, unit_or_zero(face_normals(local, data.faces)), frame, settings)
+    return validate_tiles(baked, pickers, occluders, None, settings, kind="disk model")
+
+
+def _report(inp: BakeInput, disks: Disks, result: DiskResult, baked: list, warnings: dict,
+            validation: dict | None) -> dict:
     s = inp.settings
     bounces = s.bounces
     per_pass = result.interactions[: s.disk_passes]
-    return texture_report(inp, "disks", baked, {
+    report = texture_report(inp, "disks", baked, {
         "samples_per_texel": None,
         "rays_traced": 0,
         "disks": {
@@ -732,9 +756,12 @@ def _report(inp: BakeInput, disks: Disks, result: DiskResult, baked: list, warni
         },
         "bounces": bounces,
         "albedo": s.albedo if bounces else None,
-    }, error={
+    }, error=validation.pop("error") if validation is not None else {
         "kind": "model",
         "monte_carlo_standard_error": None,
         "note": "the disk method has no sampling noise: its error is the model's (disk shapes, no exact "
-                "visibility, the pass heuristic), measured against ray-traced references in docs/methods.md",
+                "visibility, the pass heuristic); with ao in --maps it is measured on a validation sample",
     }, warnings=warnings)
+    if validation is not None:
+        report["validation"] = validation
+    return report

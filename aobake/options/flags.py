@@ -122,6 +122,9 @@ def parse_padding(ctx, param, value: str) -> int | None:
                    "about 1.4x the error at equal rays).")
 @click.option("--replicates", type=click.IntRange(2, 64), default=4,
               help="Independent point sets per texel with --estimator replicates.")
+@click.option("--denoise", is_flag=True,
+              help="Filter the AO, bent and indirect maps with Open Image Denoise (pip install 'aobake[denoise]'), "
+                   "seam-aware; the error is then measured on a validation sample and the error map is not written.")
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
 @click.option("--padding", default="8", callback=parse_padding, help="Texels of padding around charts, or 'full' to fill the background.")
@@ -231,7 +234,7 @@ HELP_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
                 "--bent-space", "--normal-convention", "--pack", "--roughness-map", "--metallic-map", "--gltf",
                 "--quiet")),
     ("Sampling and error", ("--samples", "--target-error", "--target-rmse", "--max-samples", "--estimator",
-                            "--replicates", "--sampler", "--seed", "--supersample", "--bent-cone")),
+                            "--replicates", "--sampler", "--denoise", "--seed", "--supersample", "--bent-cone")),
     ("Occlusion rules", ("--max-distance", "--falloff", "--ignore-backfaces", "--ground-plane", "--ground-height",
                          "--up", "--self-occlusion", "--spread-angle")),
     ("Normal maps", ("--normal-map", "--normal-map-convention", "--normal-map-encoding", "--detail-normal-map",

@@ -14,6 +14,7 @@ import numpy as np
 
 from aobake import _jit
 from aobake.core.bands import BakeInput, raster_tiles
+from aobake.core.denoise import require as require_denoiser
 from aobake.core.result import BakeResult
 from aobake.formats.meshes import load_mesh
 from aobake.geometry import MeshData
@@ -40,6 +41,8 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
         settings = BakeSettings(**kwargs)
     elif kwargs:
         settings = dataclasses.replace(settings, **kwargs)
+    if settings.denoise:
+        require_denoiser()  # before any work: a missing extra is a one-line error, not a lost bake
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
     compiled_before = _jit.compile_seconds()

@@ -4,6 +4,7 @@ pilot and its fresh pass), every band's texels traced against the ``Occluders``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -18,6 +19,7 @@ from aobake.core.bands import (
     layout_warnings,
     tile_progress,
 )
+from aobake.core.denoise import denoise_images
 from aobake.core.project import Projector
 from aobake.core.raster import TexelSet
 from aobake.core.report import standard_error_summary, texture_report
@@ -25,6 +27,7 @@ from aobake.core.result import BakeResult, TileBake
 from aobake.core.shading import Surface
 from aobake.geometry import face_normals, rms, unit_or_zero
 from aobake.methods.rays import adaptive as ad
+from aobake.methods.rays import validation as vl
 from aobake.methods.rays.accumulate import (
     TexelBake,
     bake_texels,
@@ -71,9 +74,15 @@ def bake_rays(inp: BakeInput) -> BakeResult:
 
     t = time.perf_counter()
     runs: list[RayTile] = []
-    pad_s = raster_s = 0.0
+    pad_s = raster_s = denoise_s = 0.0
+    shape = (settings.res, settings.res)
+    # A denoised map is measured on a validation sample (validation.py); a raw one needs none.
+    validate = settings.denoise and "ao" in settings.maps
+    spp = settings.max_samples if settings.adaptive else settings.samples
+    pickers = (vl.pickers(data, inp.tiles, settings.res, settings.seed, spp) if validate
+               else [None] * len(inp.tiles))
     for i, tile in enumerate(inp.tiles):
-        images = TileImages((settings.res, settings.res), settings, "indirect" in settings.maps)
+        images = TileImages(shape, settings, "indirect" in settings.maps, pickers[i])
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1)
         run = RayTile(occluders, settings, surface, images)
@@ -86,6 +95,9 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         # tile's errors are those of a bake of that tile alone.
         run.calibration = calibrate(run.images, settings.estimator)
         run.images.set_error(run.calibration["factor"], run.calibration["indirect_factor"])
+        if settings.denoise:
+            run.denoised = denoise_tile(run.images, data, tile, settings)
+            denoise_s += run.denoised["seconds"]
         tile_bake, seconds = run.images.finish(tile.udim, run.adaptive_summary())
         pad_s += seconds
         baked.append(tile_bake)
@@ -96,8 +108,16 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     project_s = projector.seconds if projector is not None else 0.0
     if projector is not None:
         timings["project"] = project_s
-    timings["trace"] = time.perf_counter() - t - raster_s - project_s - pad_s
+    timings["trace"] = time.perf_counter() - t - raster_s - project_s - pad_s - denoise_s
     timings["pad"] = pad_s
+    if settings.denoise:
+        timings["denoise"] = denoise_s
+    validation = None
+    if validate:
+        t = time.perf_counter()
+        validation = validate_tiles(baked, [r.images.picker for r in runs], occluders, surface, settings,
+                                    kind="denoised")
+        timings["validate"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - inp.t_start
 
     missed = sum(int(b.missed_count) for b in runs)
@@ -109,6 +129,10 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         for key, value in r.thread_seconds.items():
             thread_seconds[key] = thread_seconds.get(key, 0.0) + value
     se = np.concatenate([b.error[b.mask] for b in baked])
+    error = standard_error_summary(se)
+    if validation is not None:
+        error = validation.pop("error")
+        error["before_denoising"] = standard_error_summary(se)
     trace_s = timings["trace"]
     report = texture_report(inp, "rays", baked, {
         "samples_per_texel": None if settings.adaptive else settings.samples,
@@ -119,7 +143,11 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         "rays_traced": int(rays_traced),
         "rays_known_without_tracing": int(sum(r.rays_known for r in runs)),
         "mrays_per_s": round(rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
-    }, error=standard_error_summary(se), warnings=warnings, thread_seconds=thread_seconds)
+    }, error=error, warnings=warnings, thread_seconds=thread_seconds)
+    if settings.denoise:
+        report["denoise"] = denoise_summary([r.denoised for r in runs], settings)
+        if validation is not None:
+            report["validation"] = {**validation, "share_of_bake_rays": round(validation["rays_traced"] / max(rays_traced, 1), 4)}
     # The rate gamma of var ~ n^-gamma the error estimate was scaled with, per image.
     if inp.tiles[0].udim is not None:
         report["udim_tiles"] = [{"udim": b.udim, "texels": int(b.texel_count), "ao_estimated_rmse": rms(b.error[b.mask]),
@@ -138,6 +166,60 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         report["adaptive"] = adaptive[0] if len(adaptive) == 1 else {"tiles": adaptive}
     return BakeResult.of_tiles(baked, report, settings, data, unwrapped=inp.unwrapped, source_suffix=inp.suffix,
                                timings=timings)
+
+
+#: Why a denoised bake writes no per-texel error map.
+ERROR_MAP_NOTE = ("not written: the filter trades noise for bias, so a denoised texel's error is not known texel by "
+                  "texel; the validation sample measures the map's RMSE and bias (report 'error')")
+
+
+def denoise_tile(images: TileImages, mesh, tile, settings: BakeSettings) -> dict:
+    """Filter one tile's noisy maps in place (``core/denoise.py``); the error map is dropped."""
+    maps = {k: v for k, v in images.images.items() if k in ("ao", "bent", "indirect")}
+    figures = denoise_images(maps, images.mask, images.surface, mesh, tile.offset, bent_space=settings.bent_space,
+                             bent_cone=settings.bent_cone, threads=settings.thread_count)
+    images.images.pop("error", None)
+    return figures
+
+
+def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
+    from aobake.core.denoise import oidn_version
+
+    out = {"filter": "Open Image Denoise RTLightmap (quality high)", "oidn": oidn_version(),
+           "maps": figures[0]["maps"] if figures else [],
+           "gutter_texels_across_seams": sum(f["gutter_texels_across_seams"] for f in figures),
+           "gutter_texels_padded": sum(f["gutter_texels_padded"] for f in figures)}
+    if "error" in settings.maps:
+        out["error_map"] = ERROR_MAP_NOTE
+    return out
+
+
+def validate_tiles(baked: list[TileBake], pickers: list, occluders: Occluders, surface, settings: BakeSettings, *,
+                   kind: str) -> dict:
+    """Trace the validation texels each tile's ``validation.Picker`` kept and measure the AO
+    map on them; ``kind`` names what the map is for the report."""
+    t = time.perf_counter()
+    vsettings = dataclasses.replace(settings, seed=vl.validation_seed(settings.seed))
+    tracer = RayTile(occluders, vsettings, surface, None)
+    values, ao, spread, coarse, edge = [], [], [], [], []
+    for b, picker in zip(baked, pickers):
+        on_edge = vl.chart_edge(b.mask).reshape(-1)
+        for texels in picker.sets:
+            result = tracer._bake(texels, None, samples=vl.VALIDATION_SAMPLES, want_bent=False, want_indirect=False,
+                                  estimator="net")
+            values.append(b.images["ao"].reshape(-1)[texels.index])
+            ao.append(result.ao)
+            spread.append(result.spread)
+            coarse.append(result.coarse)
+            edge.append(on_edge[texels.index])
+    def cat(xs, dt):
+        return np.concatenate(xs) if xs else np.zeros(0, dt)
+
+    se, _ = calibrated_error(cat(spread, float), cat(coarse, float), "net")
+    error = vl.error_report(cat(values, np.float32), cat(ao, np.float32), se, cat(edge, bool), kind=kind)
+    return {"error": error, "texels": len(se), "samples_per_texel": vl.VALIDATION_SAMPLES,
+            "rays_traced": int(tracer.rays_traced), "seed": vsettings.seed,
+            "seconds": round(time.perf_counter() - t, 4)}
 
 
 def calibrate(images: TileImages, estimator: str) -> dict:
@@ -167,6 +249,7 @@ class RayTile:
         self.missed_count = 0
         self._plan: dict | None = None
         self.calibration: dict = {}
+        self.denoised: dict | None = None
 
     def bake(self, bands: Bands) -> None:
         """Run the pass(es): the spreads go into ``images``, the errors follow once the whole

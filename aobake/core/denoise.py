@@ -1,0 +1,206 @@
+"""Texture-space denoising: Open Image Denoise's lightmap filter, made aware of UV seams.
+
+A filter that works on the image blends each chart's edge texels with what lies beside them
+in the texture: the gutter, which ordinary padding fills with copies of the edge itself, so
+the edge's noise looks like structure and survives (on spot at 512², 16 rays, the chart-edge
+texels kept 3x the interior's error). Before filtering, each gutter texel within
+``SEAM_RINGS`` of a chart is given the value of the surface that lies across the seam: its
+texel position, carried off the chart along the face it pads from, lands on a point in 3-D
+near the edge's neighbour on the other side; the nearest baked texel to that point supplies
+the value (docs/accuracy.md, "Denoising"). Only baked texels are written back; the gutter is
+padded afterwards from the filtered values, as in any bake.
+
+``pyoidn`` (the optional ``denoise`` extra) is imported here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from aobake.core.dilate import pad
+from aobake.errors import SettingsError
+from aobake.geometry import MeshData
+
+#: Gutter rings given the value across the seam; beyond them the gutter keeps nearest-texel
+#: padding. On spot (512², 16 rays) 4, 8 and 16 rings gave the same edge error (0.0130 to
+#: 0.0133); 8 leaves room for filters wider than the gutters meshes usually have.
+SEAM_RINGS = 8
+
+#: A carried-off point whose nearest baked texel is farther than this many of its own step
+#: lengths (plus one texel) found no surface across the seam (an open boundary, a corner the
+#: extension overshoots): it keeps nearest-texel padding.
+SEAM_SLACK = 2.0
+
+INSTALL_HINT = "pip install 'aobake[denoise]'"
+
+
+def require() -> None:
+    """Raise a one-line ``SettingsError`` naming the extra when pyoidn is not installed."""
+    try:
+        import pyoidn  # noqa: F401
+    except ImportError as e:
+        raise SettingsError(f"--denoise needs Open Image Denoise (pyoidn), which is not installed: {INSTALL_HINT}"
+                            ) from e
+
+
+def oidn_version() -> str:
+    """The installed pyoidn's version (its OIDN library shares the major.minor)."""
+    from importlib.metadata import version
+
+    return version("pyoidn")
+
+
+@dataclass
+class SurfaceRecord:
+    """Where each baked texel of a tile lies on the (low) mesh, for the seam fill.
+
+    face : (H, W) int32 mesh face, -1 where nothing was baked.  bary : (H, W, 3) float32.
+    """
+
+    face: np.ndarray
+    bary: np.ndarray
+
+    @classmethod
+    def empty(cls, shape: tuple[int, int]) -> "SurfaceRecord":
+        h, w = shape
+        return cls(np.full((h, w), -1, np.int32), np.zeros((h, w, 3), np.float32))
+
+    def store(self, index: np.ndarray, face: np.ndarray, bary: np.ndarray) -> None:
+        self.face.reshape(-1)[index] = face
+        self.bary.reshape(-1, 3)[index] = bary
+
+
+def denoise_images(images: dict, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray,
+                   *, bent_space: str, bent_cone: bool, threads: int) -> dict:
+    """Filter the noisy maps of one tile in place, on the baked texels ``mask`` (H, W) bool.
+
+    images : the tile's maps: ``ao`` (H, W), ``bent`` (H, W, 3 or 4), ``indirect`` (H, W),
+        float32; those present are filtered (``error`` is left to the caller).
+    mesh : the low mesh whose UVs made the tile; uv_offset : (2,) the tile's UV offset.
+    Returns figures for the report.
+    """
+    import pyoidn
+
+    t = time.perf_counter()
+    fill = SeamFill(mask, surface, mesh, uv_offset)
+    device = pyoidn.Device()
+    if threads:
+        device.set_int("numThreads", int(threads))
+    device.commit()
+    try:
+        done = []
+        for name in ("ao", "indirect"):
+            if name in images:
+                img = images[name]
+                out = _run(pyoidn, device, _grey_to_rgb(fill(img)), directional=False)[..., 0]
+                img[mask] = np.clip(out[mask], 0.0, None if name == "indirect" else 1.0)
+                done.append(name)
+        if "bent" in images:
+            bent = images["bent"]
+            vec = np.ascontiguousarray(bent[..., :3])
+            # Tangent-space vectors change frame across a seam (the tangents follow each chart's
+            # UVs): values from the other side would not be comparable, so the gutter is padded.
+            filled = fill(vec) if bent_space == "object" else fill.nearest(vec)
+            out = _run(pyoidn, device, np.ascontiguousarray(filled, np.float32), directional=True)
+            length = np.linalg.norm(out, axis=-1, keepdims=True)
+            unit = np.where(length > 1e-6, out / np.maximum(length, 1e-12), vec)
+            bent[mask, :3] = unit[mask]
+            if bent_cone and "ao" in images:
+                from aobake.core.shading import cone_aperture
+
+                bent[mask, 3] = cone_aperture(images["ao"][mask])
+            done.append("bent")
+    finally:
+        device.release()
+    return {"maps": done, "gutter_texels_across_seams": fill.matched, "gutter_texels_padded": fill.unmatched,
+            "seconds": round(time.perf_counter() - t, 4)}
+
+
+def _grey_to_rgb(img: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.repeat(img[..., None], 3, axis=2), np.float32)
+
+
+def _run(pyoidn, device, rgb: np.ndarray, *, directional: bool) -> np.ndarray:
+    """One RTLightmap filter run: (H, W, 3) float32 in, the filtered (H, W, 3) out."""
+    out = np.empty_like(rgb)
+    flt = pyoidn.Filter(device, pyoidn.OIDN_FILTER_TYPE_RT_LIGHTMAP)
+    try:
+        flt.set_image(pyoidn.OIDN_IMAGE_COLOR, rgb, pyoidn.OIDN_FORMAT_FLOAT3)
+        flt.set_image(pyoidn.OIDN_IMAGE_OUTPUT, out, pyoidn.OIDN_FORMAT_FLOAT3)
+        flt.set_bool("directional", directional)
+        flt.set_quality(pyoidn.OIDN_QUALITY_HIGH)
+        flt.commit()
+        flt.execute()
+        message = device.get_error()
+        if message:
+            raise RuntimeError(f"Open Image Denoise failed: {message}")
+    finally:
+        flt.release()
+    return out
+
+
+class SeamFill:
+    """The filter's input for one tile: each map with its gutter filled from across the seams.
+
+    Built once per tile (the matching depends only on the layout); ``fill(img)`` returns a
+    copy of ``img`` with the gutter filled, ``nearest(img)`` one with nearest-texel padding.
+    """
+
+    def __init__(self, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        h, w = mask.shape
+        self.mask, self.shape = mask, (h, w)
+        baked = np.flatnonzero(mask.reshape(-1))
+        face = surface.face.reshape(-1)[baked].astype(np.int64)
+        bary = surface.bary.reshape(-1, 3)[baked].astype(np.float64)
+        # Positions about the mesh's centre: a mesh far from the origin keeps its precision.
+        centre = mesh.positions.mean(axis=0) if len(mesh.positions) else np.zeros(3)
+        corners = mesh.positions[mesh.faces] - centre  # (m, 3, 3)
+        pos = np.einsum("kj,kjd->kd", bary, corners[face])
+        # Each gutter texel within SEAM_RINGS, and the baked texel nearest-texel padding gives it.
+        src_img = {"s": np.where(mask, np.arange(h * w, dtype=np.int64).reshape(h, w), -1)}
+        filled = pad(src_img, mask, SEAM_RINGS)
+        gutter = np.flatnonzero(filled.reshape(-1) & ~mask.reshape(-1))
+        source = src_img["s"].reshape(-1)[gutter]
+        self.matched = self.unmatched = 0
+        self.gutter = gutter[:0]
+        self.across = baked[:0]
+        if not len(gutter) or not len(baked):
+            return
+        f = surface.face.reshape(-1)[source].astype(np.int64)
+        # The gutter texel's centre in the continuous texel coordinates of raster.py.
+        x, y = (gutter % w).astype(np.float64), (gutter // w).astype(np.float64)
+        uv = mesh.uv[mesh.faces[f]] - uv_offset  # (g, 3, 2)
+        tx, ty = uv[..., 0] * w - 0.5, (1.0 - uv[..., 1]) * h - 0.5
+        det = (ty[:, 1] - ty[:, 2]) * (tx[:, 0] - tx[:, 2]) + (tx[:, 2] - tx[:, 1]) * (ty[:, 0] - ty[:, 2])
+        ok = np.abs(det) > 1e-12
+        det = np.where(ok, det, 1.0)
+        l0 = ((ty[:, 1] - ty[:, 2]) * (x - tx[:, 2]) + (tx[:, 2] - tx[:, 1]) * (y - ty[:, 2])) / det
+        l1 = ((ty[:, 2] - ty[:, 0]) * (x - tx[:, 2]) + (tx[:, 0] - tx[:, 2]) * (y - ty[:, 2])) / det
+        # The barycentrics extrapolate the face's UV -> 3-D map past its edge.
+        point = np.einsum("kj,kjd->kd", np.stack([l0, l1, 1.0 - l0 - l1], axis=1), corners[f])
+        # The face's texel size in 3-D: sqrt(3-D area / area in texels).
+        area3 = 0.5 * np.linalg.norm(np.cross(corners[f, 1] - corners[f, 0], corners[f, 2] - corners[f, 0]), axis=1)
+        texel = np.sqrt(area3 / np.maximum(0.5 * np.abs(det), 1e-30))
+        step = np.hypot(x - source % w, y - source // w)
+        dist, nearest = cKDTree(pos).query(point, workers=1)
+        ok &= np.isfinite(dist) & (dist <= SEAM_SLACK * step * texel + texel)
+        self.gutter, self.across = gutter[ok], baked[nearest[ok]]
+        self.matched, self.unmatched = int(ok.sum()), int((~ok).sum())
+
+    def nearest(self, img: np.ndarray) -> np.ndarray:
+        """``img`` with its whole background padded from the nearest baked texel."""
+        out = {"i": np.array(img, np.float32, copy=True)}
+        pad(out, self.mask, None)
+        return out["i"]
+
+    def __call__(self, img: np.ndarray) -> np.ndarray:
+        out = self.nearest(img)
+        h, w = self.shape
+        flat = out.reshape(h * w, -1)
+        flat[self.gutter] = np.asarray(img).reshape(h * w, -1)[self.across]
+        return out
