@@ -320,16 +320,20 @@ def test_disk_kernels_do_not_import_embree():
 def test_bake_method_disks_matches_analytic_texels(monkeypatch):
     """Through ``aobake.bake``: per-vertex results interpolated to texels stay within 0.002 of
     the analytic AO on the plane (measured 0.001: model 0.0006 plus linear interpolation across
-    the 0.125-unit grid), the bounce map is written, the report says what ran, and no Embree
-    scene is built."""
+    the 0.125-unit grid), the bounce map is written, the report says what ran, and the one
+    Embree scene built is the validation sample's, which measures the model's error."""
     import aobake
     import aobake.trace
     from scenes import texel_points
 
-    def no_embree(*args, **kwargs):
-        raise AssertionError("the disk path built an Embree scene")
+    built = []
+    init = aobake.trace.Tracer.__init__
 
-    monkeypatch.setattr(aobake.trace.Tracer, "__init__", no_embree)
+    def count(self, *args, **kwargs):
+        built.append(1)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(aobake.trace.Tracer, "__init__", count)
     res = aobake.bake(_sphere_scene(), method="disks", res=64, padding=0, bounces=1, albedo=0.5,
                       maps=("ao", "bent"), bent_space="object")
     assert set(res.images) == {"ao", "bent", "indirect"}
@@ -343,7 +347,9 @@ def test_bake_method_disks_matches_analytic_texels(monkeypatch):
     assert np.allclose(np.linalg.norm(bent, axis=1), 1.0, atol=1e-5)
     r = res.report
     assert r["method"] == "disks" and r["disks"]["passes"] == 2 and r["rays_traced"] == 0
-    assert r["error"]["kind"] == "model" and r["error"]["monte_carlo_standard_error"] is None
+    assert len(built) == 1 and r["validation"]["rays_traced"] > 0
+    assert r["error"]["kind"] == "disk model" and r["error"]["measured_by"] == "validation sample"
+    assert r["error"]["ao_rmse_ci95"][0] <= np.sqrt(np.mean((ao - truth) ** 2)) <= r["error"]["ao_rmse_ci95"][1]
     assert r["timings_s"]["occlusion"] > 0 and r["settings"]["method"] == "disks"
     again = aobake.bake(_sphere_scene(), method="disks", res=64, padding=0, bounces=1, albedo=0.5,
                         maps=("ao", "bent"), bent_space="object")
@@ -373,6 +379,6 @@ def test_cli_method_disks_writes_the_maps(tmp_path, spot_path):
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["spot_ao.exr", "spot_bake.json", "spot_bent.exr",
                                                           "spot_indirect.exr"]
-    assert "method disks" in r.stderr and "model error" in r.stderr
+    assert "method disks" in r.stderr and "AO error (disk model, measured)" in r.stderr
     report = json.loads((tmp_path / "spot_bake.json").read_text())
     assert report["method"] == "disks" and report["disks"]["passes"] == 3 and report["albedo"] == 0.5

@@ -116,7 +116,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     if validate:
         t = time.perf_counter()
         validation = validate_tiles(baked, [r.images.picker for r in runs], occluders, surface, settings,
-                                    kind="denoised")
+                                    kind="denoised", samples=spp, gamma=runs[0].calibration["gamma"])
         timings["validate"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - inp.t_start
 
@@ -195,18 +195,25 @@ def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
 
 
 def validate_tiles(baked: list[TileBake], pickers: list, occluders: Occluders, surface, settings: BakeSettings, *,
-                   kind: str) -> dict:
+                   kind: str, samples: float, gamma: float, denoised_fraction: float = vl.DENOISED_FRACTION) -> dict:
     """Trace the validation texels each tile's ``validation.Picker`` kept and measure the AO
-    map on them; ``kind`` names what the map is for the report."""
+    map on them; ``kind`` names what the map is for the report. ``samples`` and ``gamma`` (the
+    bake's rays per texel and variance exponent) size the validation rays."""
     t = time.perf_counter()
     vsettings = dataclasses.replace(settings, seed=vl.validation_seed(settings.seed))
     tracer = RayTile(occluders, vsettings, surface, None)
+    rays = vl.validation_samples(samples, gamma, denoised_fraction)
+    expected = sum(b.texel_count for b in baked)
+    keep = vl.target_texels(expected, samples, rays)
     values, ao, spread, coarse, edge = [], [], [], [], []
     for b, picker in zip(baked, pickers):
         on_edge = vl.chart_edge(b.mask).reshape(-1)
-        for texels in picker.sets:
-            result = tracer._bake(texels, None, samples=vl.VALIDATION_SAMPLES, want_bent=False, want_indirect=False,
-                                  estimator="net")
+        share = max(1, round(keep * b.texel_count / max(expected, 1)))
+        for texels in vl.trimmed(picker.sets, share, vsettings.seed):
+            # Independent replicates: their spread is an unbiased variance, which the MSE
+            # subtracts; the net's rescaled spread is not unbiased texel by texel.
+            result = tracer._bake(texels, None, samples=rays, want_bent=False, want_indirect=False,
+                                  estimator="replicates", replicates=vl.REPLICATES)
             values.append(b.images["ao"].reshape(-1)[texels.index])
             ao.append(result.ao)
             spread.append(result.spread)
@@ -215,9 +222,9 @@ def validate_tiles(baked: list[TileBake], pickers: list, occluders: Occluders, s
     def cat(xs, dt):
         return np.concatenate(xs) if xs else np.zeros(0, dt)
 
-    se, _ = calibrated_error(cat(spread, float), cat(coarse, float), "net")
+    se, _ = calibrated_error(cat(spread, float), cat(coarse, float), "replicates")
     error = vl.error_report(cat(values, np.float32), cat(ao, np.float32), se, cat(edge, bool), kind=kind)
-    return {"error": error, "texels": len(se), "samples_per_texel": vl.VALIDATION_SAMPLES,
+    return {"error": error, "texels": len(se), "samples_per_texel": rays,
             "rays_traced": int(tracer.rays_traced), "seed": vsettings.seed,
             "seconds": round(time.perf_counter() - t, 4)}
 

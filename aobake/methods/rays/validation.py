@@ -3,7 +3,7 @@ them (a denoised bake, the disk method).
 
 A jittered grid of texels (one candidate per cell of ``cell`` x ``cell`` texels, at a place
 drawn from the seed, kept when it is baked) is traced again with an independent seed and
-``VALIDATION_SAMPLES`` rays each. With ``d`` the map's value minus the validation value and
+``validation_samples`` rays each, in ``REPLICATES`` independent scramblings. With ``d`` the map's value minus the validation value and
 ``s`` the validation value's standard error, E[d²] = (map − truth)² + s², so
 
     MSE = mean(d²) − mean(s²),    bias = mean(d),
@@ -21,9 +21,16 @@ import numpy as np
 
 from aobake.core.raster import TexelSet
 
-#: Rays per validation texel: at 16 rays per texel, its error is about an eighth of the
-#: bake's, a tenth of its variance.
-VALIDATION_SAMPLES = 256
+#: Rays per validation texel, at least and at most (``validation_samples``).
+MIN_SAMPLES, MAX_SAMPLES = 512, 8192
+
+#: Independent scramblings per validation texel: their spread estimates its variance without
+#: bias (a net's rescaled block spread does not, texel by texel).
+REPLICATES = 8
+
+#: The map's error after denoising is guessed at this fraction of its raw error (0.07 to 0.2
+#: measured on the analytic plane and spot at 16 rays) to size the validation rays.
+DENOISED_FRACTION = 0.125
 
 #: Validation texels aimed for: at least MIN (the error's interval is then about ±4 % of
 #: it), at most MAX, otherwise a tenth of the bake's rays.
@@ -45,10 +52,38 @@ def validation_seed(seed: int) -> int:
     return int(seed) ^ SEED_FLIP
 
 
-def target_texels(expected_texels: float, samples_per_texel: float) -> int:
-    """How many validation texels a bake of ``expected_texels`` at ``samples_per_texel`` gets."""
-    share = RAY_SHARE * expected_texels * samples_per_texel / VALIDATION_SAMPLES
+def validation_samples(samples: float, gamma: float, denoised_fraction: float = DENOISED_FRACTION) -> int:
+    """Rays per validation texel for a map baked at ``samples`` rays whose variance falls as
+    n^-gamma: enough that the validation values' variance is half the map's guessed squared
+    error. For a fixed number of validation rays that split makes the interval of the map's
+    MSE narrowest (its relative width goes as (1 + r) sqrt(V) with r = var_v / MSE ~ V^-gamma,
+    least at r = 1/2). A power of two (Sobol' nets are balanced there)."""
+    ratio = (1.0 / (2.0 * denoised_fraction ** 2)) ** (1.0 / max(gamma, 1.0))
+    # Replicates of n/R rays have R^(gamma-1) times a net's variance: that many more rays.
+    v = samples * ratio * REPLICATES ** ((max(gamma, 1.0) - 1.0) / max(gamma, 1.0))
+    return int(min(MAX_SAMPLES, max(MIN_SAMPLES, 2 ** math.ceil(math.log2(max(v, 1.0))))))
+
+
+def target_texels(expected_texels: float, samples_per_texel: float, validation_rays: int = MIN_SAMPLES) -> int:
+    """How many validation texels a bake of ``expected_texels`` at ``samples_per_texel`` gets
+    with ``validation_rays`` rays each."""
+    share = RAY_SHARE * expected_texels * samples_per_texel / validation_rays
     return int(min(MAX_TEXELS, max(MIN_TEXELS, share)))
+
+
+def trimmed(sets: list[TexelSet], keep: int, seed: int) -> list[TexelSet]:
+    """About ``keep`` of the picked texels, each kept with the same probability (a hash of
+    its index), so the sample stays uniform over the map."""
+    total = sum(t.count for t in sets)
+    if total <= keep:
+        return sets
+    limit = np.uint64(min(int(keep / total * 2.0**64), 2**64 - 1))
+    out = []
+    for t in sets:
+        sel = np.flatnonzero(_mix(t.index.astype(np.uint64) ^ np.uint64(seed) ^ np.uint64(0xA5A5)) < limit)
+        if len(sel):
+            out.append(t.subset(sel))
+    return out
 
 
 class Picker:
@@ -81,7 +116,9 @@ class Picker:
 
 def pickers(mesh, tiles: list, res: int, seed: int, samples: float) -> list[Picker]:
     """One ``Picker`` per raster tile (``core.bands.RasterTile``), sharing the bake's
-    validation texels by the tiles' expected texel counts; ``seed`` is the bake's."""
+    validation texels by the tiles' expected texel counts; ``seed`` is the bake's. They pick
+    as many as the fewest validation rays would allow; ``trimmed`` drops the surplus once
+    the rays per texel are known."""
     shape = (res, res)
     expected = [tile.expected_texels(mesh, shape) for tile in tiles]
     total = max(sum(expected), 1.0)
