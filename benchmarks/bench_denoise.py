@@ -1,0 +1,115 @@
+"""Denoised bakes against references: error, bias, chart-edge/interior split, the reported
+error over the measured one, and seconds.
+
+    python benchmarks/bench_denoise.py --res 512 --samples 4,16,64 --reference-samples 4096 \
+        --out benchmarks/results/denoise_512.json
+
+Spot (the repository's example) against a bake of ``--reference-samples`` rays with another
+seed (its own variance is subtracted from the squared error), and the plane under a sphere
+(tests/scenes.py) against the closed form. Chart-edge texels are those within two texels of
+a texel outside the chart (``validation.chart_edge``), as the report splits them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import aobake
+from aobake.core.raster import rasterize
+from aobake.methods.rays.validation import chart_edge
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from scenes import plane_under_sphere, sphere_over_plane_ao  # noqa: E402
+
+
+def _rmse(d, ref_var):
+    return float(np.sqrt(max(np.mean(d * d) - np.mean(ref_var), 0.0)))
+
+
+def spot(a) -> list[dict]:
+    mesh = str(ROOT / "examples" / "spot" / "spot.obj")
+    t = time.perf_counter()
+    ref = aobake.bake(mesh, res=a.res, samples=a.reference_samples, maps=("ao",), padding=0, seed=99)
+    print(f"reference: {a.reference_samples} spp in {time.perf_counter() - t:.1f}s", file=sys.stderr)
+    truth, ref_var, mask = ref.images["ao"].astype(np.float64), ref.error.astype(np.float64) ** 2, ref.mask
+    edge = chart_edge(mask)
+    inner = mask & ~edge
+    rows = []
+    for spp in a.samples:
+        for denoise in (False, True):
+            times = []
+            for _ in range(a.repeats):
+                t = time.perf_counter()
+                r = aobake.bake(mesh, res=a.res, samples=spp, maps=("ao",), padding=0, seed=1, denoise=denoise)
+                times.append(time.perf_counter() - t)
+            d = r.images["ao"] - truth
+            e = r.report["error"]
+            row = {"scene": f"spot {a.res}²", "spp": spp, "denoise": denoise, "seconds": float(np.median(times)),
+                   "rmse": _rmse(d[mask], ref_var[mask]), "interior": _rmse(d[inner], ref_var[inner]),
+                   "edge": _rmse(d[edge], ref_var[edge]), "bias": float(d[mask].mean()),
+                   "reported_rmse": e["ao_estimated_rmse"], "reported_ci95": e.get("ao_rmse_ci95"),
+                   "reported_bias": e.get("ao_bias"),
+                   "denoise_s": r.report["timings_s"].get("denoise"), "validate_s": r.report["timings_s"].get("validate"),
+                   "validation_share": r.report.get("validation", {}).get("share_of_bake_rays")}
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr)
+    return rows
+
+
+def plane(a) -> list[dict]:
+    mesh = plane_under_sphere()
+    rows = []
+    for spp in a.samples:
+        for denoise in (False, True):
+            r = aobake.bake(mesh, res=256, samples=spp, maps=("ao",), padding=0, seed=1, denoise=denoise)
+            texels = rasterize(r.mesh.uv, r.mesh.faces, r.mask.shape)
+            p = np.einsum("kj,kjd->kd", texels.bary, r.mesh.positions[r.mesh.faces[texels.face]])
+            d = r.images["ao"].reshape(-1)[texels.index] - sphere_over_plane_ao(np.hypot(p[:, 0], p[:, 1]))
+            e = r.report["error"]
+            rows.append({"scene": "plane under sphere 256²", "spp": spp, "denoise": denoise,
+                         "rmse": float(np.sqrt(np.mean(d * d))), "bias": float(d.mean()),
+                         "reported_rmse": e["ao_estimated_rmse"], "reported_ci95": e.get("ao_rmse_ci95")})
+            print(json.dumps(rows[-1]), file=sys.stderr)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    out = ["| scene | spp | denoised | RMSE | interior | chart edge | edge/interior | bias | reported RMSE (95%) | "
+           "reported/measured | s |", "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |"]
+    for r in rows:
+        ci = r.get("reported_ci95")
+        rep = f"{r['reported_rmse']:.4f}" + (f" ({ci[0]:.4f}–{ci[1]:.4f})" if ci else "")
+        edge = r.get("edge")
+        out.append(f"| {r['scene']} | {r['spp']} | {'yes' if r['denoise'] else 'no'} | {r['rmse']:.4f} | "
+                   f"{r.get('interior', float('nan')):.4f} | {edge if edge is None else format(edge, '.4f')} | "
+                   f"{(edge / r['interior']) if edge else float('nan'):.2f} | {r['bias']:+.5f} | {rep} | "
+                   f"{r['reported_rmse'] / r['rmse']:.2f} | {r.get('seconds', float('nan')):.2f} |")
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--res", type=int, default=512)
+    ap.add_argument("--samples", type=lambda s: [int(x) for x in s.split(",")], default=[4, 16, 64])
+    ap.add_argument("--reference-samples", type=int, default=4096)
+    ap.add_argument("--repeats", type=int, default=1, help="timed runs per row (the median is quoted)")
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    aobake.bake(str(ROOT / "examples" / "spot" / "spot.obj"), res=32, samples=4, maps=("ao",), denoise=True)  # compile
+    rows = spot(a) + plane(a)
+    md = table(rows)
+    print(md)
+    if a.out:
+        a.out.write_text(json.dumps({"command": " ".join(["python", "benchmarks/bench_denoise.py", *sys.argv[1:]]),
+                                     "rows": rows, "table_markdown": md}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
