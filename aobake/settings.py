@@ -44,8 +44,13 @@ METHODS = ("rays", "disks")
 class BakeSettings:
     """What to bake and how.
 
-    res : int
-        Texture width and height in texels (square), 1 to 16384.
+    res : int or (int, int)
+        Texture size in texels, each side 1 to 16384: an int for a square map, or a
+        ``(width, height)`` pair, width first as in image editors (and Pillow's
+        ``Image.size``); the images are then ``(height, width)`` numpy arrays. The string
+        ``"WxH"`` (the command line's spelling) is accepted too. Stored as an int when square
+        (``(1024, 1024)`` becomes ``1024``), else as the ``(width, height)`` tuple;
+        ``width``, ``height`` and ``shape`` read it either way.
     samples : int
         Rays per texel (>= 1).
     maps : tuple of str
@@ -192,7 +197,7 @@ class BakeSettings:
         the UVs span several UDIM tiles.
     """
 
-    res: int = 2048
+    res: int | tuple[int, int] = 2048
     samples: int = 64
     maps: tuple[str, ...] = ("ao", "bent")
     max_distance: float = math.inf
@@ -256,7 +261,8 @@ class BakeSettings:
 
     def _check_numbers(self) -> None:
         """Each number on its own: integers in range, reals in their domain, stored as int/float."""
-        for name, lo, hi in (("res", 1, 16384), ("samples", 1, 1 << 20), ("seed", 0, (1 << 63) - 1),
+        object.__setattr__(self, "res", texture_size(self.res))
+        for name, lo, hi in (("samples", 1, 1 << 20), ("seed", 0, (1 << 63) - 1),
                              ("threads", 0, 1024), ("replicates", 1, 64), ("padding", 0, 1 << 16),
                              ("max_samples", 1, 1 << 20), ("bounces", 0, 1), ("disk_passes", 1, 16), ("uv_set", 0, 7)):
             value = getattr(self, name)
@@ -416,6 +422,21 @@ class BakeSettings:
         return float(value)
 
     @property
+    def width(self) -> int:
+        """Texels per image row (along u)."""
+        return self.res if isinstance(self.res, int) else self.res[0]
+
+    @property
+    def height(self) -> int:
+        """Image rows (along v)."""
+        return self.res if isinstance(self.res, int) else self.res[1]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W): the numpy shape of every map this bake writes."""
+        return self.height, self.width
+
+    @property
     def thread_count(self) -> int:
         return self.threads or os.cpu_count() or 1
 
@@ -441,6 +462,7 @@ class BakeSettings:
         d = dataclasses.asdict(self)
         d.pop("threads")  # does not change the result, so it stays out of the outputs' bytes
         d["maps"] = list(self.maps)
+        d["res"] = res_text(self.res) if not isinstance(self.res, int) else self.res  # "2048x1024": the flag's spelling
         d["max_distance"] = None if self.max_distance == math.inf else self.max_distance
         d["padding"] = "full" if self.padding is None else self.padding
         return d
@@ -456,6 +478,45 @@ def relative_fraction(value) -> float | None:
     """0.05 for ``"5%"``; None for anything that is not such a string."""
     match = _PERCENT.match(value) if isinstance(value, str) else None
     return float(match.group(1)) / 100.0 if match else None
+
+
+#: Texels per side of a map.
+MAX_RES = 16384
+
+_SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
+
+
+def texture_size(value) -> int | tuple[int, int]:
+    """A map size as ``BakeSettings.res`` stores it: an int (square) or ``(width, height)``.
+
+    value : an int (square), a ``(width, height)`` pair, or a string ``"N"`` / ``"WxH"``.
+    Each side must be an integer from 1 to ``MAX_RES``; a pair of equal sides becomes the int.
+    """
+    if isinstance(value, str):
+        match = _SIZE.match(value)
+        if match is None:
+            if re.fullmatch(r"\s*\d+\s*", value):
+                value = int(value)
+            else:
+                raise SettingsError(f"res: {value!r} is not a texture size; give N (square) or WxH, width x "
+                                    "height in texels (e.g. 2048x1024)")
+        else:
+            value = (int(match.group(1)), int(match.group(2)))
+    if isinstance(value, (tuple, list)):
+        if len(value) != 2:
+            raise SettingsError(f"res: a (width, height) pair, got {len(value)} values {tuple(value)!r}")
+        for name, side in zip(("res width", "res height"), value):
+            _check_int(name, side, 1, MAX_RES)
+        w, h = int(value[0]), int(value[1])
+        return w if w == h else (w, h)
+    _check_int("res", value, 1, MAX_RES)
+    return int(value)
+
+
+def res_text(res) -> str:
+    """``"2048"`` or ``"2048x1024"`` (width x height): how the flag spells a size."""
+    res = texture_size(res)
+    return str(res) if isinstance(res, int) else f"{res[0]}x{res[1]}"
 
 
 def _check_int(name: str, value, lo: int, hi: int) -> None:

@@ -11,7 +11,12 @@ from aobake.cli.exits import announce_compiling, fail, terminate_as_interrupt
 from aobake.cli.group import main
 from aobake.errors import AobakeError, OutputError
 from aobake.files import check_writable_dir
-from aobake.options.flags import parse_ground, parse_max_distance, parse_padding
+from aobake.options.flags import (
+    TextureSize,
+    parse_ground,
+    parse_max_distance,
+    parse_padding,
+)
 from aobake.settings import BakeSettings
 
 
@@ -27,7 +32,8 @@ def _sample_list(ctx, param, value: str) -> tuple[int, ...]:
 
 @main.command(context_settings={"show_default": True})
 @click.argument("mesh", type=click.Path(dir_okay=True, path_type=Path))
-@click.option("--res", type=click.IntRange(1, 16384), default=256, help="Texture width and height in texels.")
+@click.option("--res", type=TextureSize(), default=256,
+              help="Texture size in texels: N for N x N, or WxH (width x height).")
 @click.option("--samples", default="4,8,16,32,64,128,256,512,1024", callback=_sample_list,
               help="Comma list of samples per texel to bake.")
 @click.option("--reference-samples", type=click.IntRange(min=1), default=None,
@@ -137,7 +143,8 @@ def _lighting_options(res_default: int):
                      show_default=False),
         click.option("--bent", "bent_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
                      help="Bent-normal map of that bake (its header gives tangent/object space).", show_default=False),
-        click.option("--res", type=click.IntRange(1, 16384), default=res_default, help="Bake: texture size in texels."),
+        click.option("--res", type=TextureSize(), default=res_default,
+                     help="Bake: texture size in texels, N or WxH (width x height)."),
         click.option("--samples", type=click.IntRange(min=1), default=64, help="Bake: rays per texel."),
         click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance, show_default=False,
                      help="Bake: ignore occluders farther than this: scene units, or N% of the bounding-box "

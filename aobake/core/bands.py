@@ -49,7 +49,7 @@ class RasterTile:
 def raster_tiles(mesh: MeshData, tiles: list[Tile], settings: BakeSettings) -> list[RasterTile]:
     """Prepare every tile's UV triangles once, at the (supersampled) raster resolution."""
     f = settings.supersample_factor
-    shape = (f * settings.res, f * settings.res)
+    shape = (f * settings.height, f * settings.width)
     out = []
     for tile in tiles:
         if tile.faces is None:
@@ -194,8 +194,7 @@ class Bands:
         self.transform = transform
         self.progress = progress
         self.passes = passes
-        h = w = settings.res
-        self.shape = (h, w)
+        h, w = self.shape = settings.shape
         # Supersampled bands hold that many more points per texel: keep their memory flat.
         rows = max(1, BAND_TEXELS // (w * settings.supersample))
         self.rows = [(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]

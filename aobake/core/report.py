@@ -52,7 +52,9 @@ def texture_report(inp: BakeInput, method: str, tiles: list, fields: dict, *, er
     return {
         **report_header(inp.mesh, method),
         "unwrapped": inp.unwrapped,
-        "resolution": [s.res, s.res],
+        "resolution": [s.width, s.height],
+        "width": s.width,
+        "height": s.height,
         "texels_baked": int(sum(t.texel_count for t in tiles)),
         **fields,
         **report_footer(s, inp.timings, error, warnings, thread_seconds),

@@ -1,4 +1,4 @@
-"""UV layout: keep the artist's UVs, or unwrap with xatlas into exactly one res x res atlas.
+"""UV layout: keep the artist's UVs, or unwrap with xatlas into exactly one width x height atlas.
 
 xatlas is imported only here and only when a mesh is actually unwrapped.
 """
@@ -33,8 +33,9 @@ def coverage(uv: np.ndarray, faces: np.ndarray) -> tuple[float, int]:
     return float(area2.sum() / 2.0), int(np.count_nonzero(area2 == 0.0))
 
 
-def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
-    """Return a copy of ``mesh`` with a fresh xatlas layout for a ``res`` x ``res`` texture.
+def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData:
+    """Return a copy of ``mesh`` with a fresh xatlas layout for a ``res`` x ``res`` texture, or
+    a ``(width, height)`` one.
 
     ``PackOptions.resolution`` alone does not bound the atlas size in xatlas; it is exact only
     when ``texels_per_unit`` is set as well, and then charts may spill into several atlases
@@ -48,23 +49,37 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     are res/256 texels apart (2 to ``padding``; less when the texture is too small for that:
     the gutter used is in ``warnings["unwrap_padding"]`` then). Face order is preserved;
     seam vertices are duplicated.
+
+    A non-square texture: xatlas packs only into squares, so the charts (in texels, square
+    texels) are squeezed by S/W along u and S/H along v, S = min(W, H), packed into an S x S
+    atlas without rotating them (a rotation of a squeezed chart would shear it once
+    stretched back), and the atlas is stretched back to W x H: every chart keeps its shape in
+    texels, and gutters are at least the square's (wider along the long side).
     """
     import xatlas
 
-    def options(pad: int, texels_per_unit: float):
+    width, height = (res, res) if isinstance(res, int) else res
+    res = min(width, height)  # the side of the square xatlas packs into
+    # Chart texels -> square-atlas texels; (1, 1) for a square texture.
+    squeeze = np.array([res / width, res / height])
+
+    def options(pad: int, texels_per_unit: float, rotate: bool = True):
         pack = xatlas.PackOptions()
         pack.resolution = res
         pack.padding = pad
         pack.bilinear = True
         pack.texels_per_unit = texels_per_unit
+        if not rotate:
+            pack.rotate_charts = False
+            pack.rotate_charts_to_axis = False
         return pack
 
     def pack(scale: float, pad: int):
         """The charts re-packed at ``scale`` texels per first-layout texel, or None if they
         do not fit one res x res atlas."""
         atlas = xatlas.Atlas()
-        atlas.add_uv_mesh((uv_texels * scale).astype(np.float32), np.asarray(faces1, np.uint32))
-        atlas.generate(pack_options=options(pad, 1.0))
+        atlas.add_uv_mesh((uv_texels * scale * squeeze).astype(np.float32), np.asarray(faces1, np.uint32))
+        atlas.generate(pack_options=options(pad, 1.0, rotate=width == height))
         return atlas if atlas.atlas_count == 1 and atlas.width <= res and atlas.height <= res else None
 
     # Gutters in proportion to the texture (2 texels at 512², 4 at 1024², 8 at 2048²), at most
@@ -85,7 +100,7 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
         uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
         vmap1, faces1, uv_texels, uncharted = chart_missed_faces(mesh.positions, np.asarray(vmap1, np.int64),
                                                                  np.asarray(faces1, np.int64), uv_texels)
-        start = min(res / max(charts.width, 1), res / max(charts.height, 1))
+        start = min(width / max(charts.width, 1), height / max(charts.height, 1))
         pad = gutter
         while True:
             scale = start
@@ -96,7 +111,7 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
                 scale *= 0.95
             else:
                 if pad <= 1:
-                    raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {res}x{res} "
+                    raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {width}x{height} "
                                   "atlas; raise --res")
                 # Small textures cannot afford wide gutters: halve the padding.
                 pad //= 2
@@ -120,7 +135,8 @@ def unwrap(mesh: MeshData, res: int, padding: int) -> MeshData:
     except (RuntimeError, ValueError) as exc:
         raise UVError(f"{mesh.source or mesh.name}: xatlas could not unwrap the mesh ({exc})") from exc
 
-    # The packed atlas is at most res x res; rescale so one UV unit is exactly the texture.
+    # The packed atlas is at most res x res; rescale so one UV unit is exactly the texture
+    # (for a non-square one, this also stretches the squeezed charts back).
     uv = np.asarray(uvs, dtype=np.float64)
     uv[:, 0] *= atlas.width / res
     uv[:, 1] *= atlas.height / res

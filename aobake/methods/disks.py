@@ -667,7 +667,7 @@ def bake_disks(inp: BakeInput) -> BakeResult:
     overlapped = 0
     pad_s = 0.0
     for tile in inp.tiles:
-        images = TileImages((s.res, s.res), s, "indirect" in s.maps)
+        images = TileImages(s.shape, s, "indirect" in s.maps)
         bands = Bands(data, tile, s, images)
         for texels, _ in bands():
             if texels.count:

@@ -16,7 +16,39 @@ from pathlib import Path
 import click
 
 from aobake.options.config import ConfigCommand, remember
-from aobake.settings import MAP_NAMES, BakeSettings, relative_fraction
+from aobake.settings import MAP_NAMES, MAX_RES, BakeSettings, relative_fraction
+
+
+class TextureSize(click.ParamType):
+    """``--res``: ``N`` (a square map) or ``WxH`` (width x height, as in image editors) ->
+    ``N`` or ``(W, H)`` (``BakeSettings.res``; a square ``NxN`` becomes ``N``). Each side is
+    checked as ``IntRange(1, MAX_RES)`` checks an int, with its message."""
+
+    name = "size"
+    _side = click.IntRange(1, MAX_RES)
+
+    def get_metavar(self, param, ctx=None):
+        return "N|WxH"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (tuple, list)) and len(value) == 2:
+            w, h = (self._side.convert(v, param, ctx) for v in value)
+            return w if w == h else (w, h)
+        text = str(value).strip()
+        parts = text.lower().split("x")
+        if len(parts) == 1 and "," not in text:
+            return self._side.convert(value, param, ctx)
+        if len(parts) != 2 or not all(p.strip().isascii() and p.strip().isdigit() for p in parts):
+            self.fail(f"{text!r} is not a texture size: give N (square) or WxH, width x height in texels "
+                      "(e.g. 2048x1024; in a TOML or JSON file the string \"2048x1024\")", param, ctx)
+        sides = []
+        for label, part in zip(("width", "height"), parts):
+            try:
+                sides.append(self._side.convert(int(part), param, ctx))
+            except click.BadParameter as exc:
+                self.fail(f"{text}: {label} {exc.message}", param, ctx)
+        w, h = sides
+        return w if w == h else (w, h)
 
 
 def parse_maps(ctx, param, value: str) -> tuple[str, ...]:
@@ -101,7 +133,8 @@ def parse_padding(ctx, param, value: str) -> int | None:
                    "override it.  [default: $AOBAKE_CONFIG]")
 @click.option("--print-config", is_flag=True, expose_value=False, callback=remember,
               help="Print the effective settings as TOML, with where each came from, and exit.")
-@click.option("--res", type=click.IntRange(1, 16384), default=2048, help="Texture width and height in texels.")
+@click.option("--res", type=TextureSize(), default=2048,
+              help="Texture size in texels: N for N x N, or WxH (width x height, e.g. 2048x1024).")
 @click.option("--samples", type=click.IntRange(min=1), default=64, help="Rays per texel.")
 @click.option("--maps", default="ao,bent", callback=parse_maps, help=f"Maps to compute and write: a comma list of {', '.join(MAP_NAMES)}.")
 @click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance,

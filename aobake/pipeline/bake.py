@@ -77,7 +77,7 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
         data, unwrapped = _ensure_uv(data, settings)
     with _timed(timings, "raster"):
         if unwrapped:
-            # An unwrap is one res x res atlas: never UDIM tiles, whatever rounding puts on v = 1.
+            # An unwrap is one width x height atlas: never UDIM tiles, whatever rounding puts on v = 1.
             tiles, tile_warnings = [Tile(None, None, np.zeros(2))], {}
         else:
             tiles, tile_warnings = layout(data.uv, data.faces, settings.name, settings.tiles)
@@ -117,11 +117,11 @@ def _orient(data: MeshData, settings: BakeSettings) -> tuple[MeshData, Orientati
 
 
 def _ensure_uv(data: MeshData, settings: BakeSettings) -> tuple[MeshData, bool]:
-    """The mesh's own UVs, or an xatlas unwrap into one res x res atlas (and True)."""
+    """The mesh's own UVs, or an xatlas unwrap into one width x height atlas (and True)."""
     if not needs_unwrap(data, settings.unwrap):
         return data, False
     pad = settings.padding if settings.padding is not None else 4
-    return unwrap(data, settings.res, max(1, min(pad, 16))), True
+    return unwrap(data, (settings.width, settings.height), max(1, min(pad, 16))), True
 
 
 class _timed:

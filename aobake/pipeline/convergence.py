@@ -72,7 +72,7 @@ def convergence(mesh, sample_counts=DEFAULT_SAMPLES, *, reference_samples: int |
         })
     return {
         "mesh": data.source or data.name,
-        "resolution": settings.res,
+        "resolution": [settings.width, settings.height],
         "texels": int(mask.sum()),
         "reference": {"samples": reference_samples, "reported_rmse": math.sqrt(ref_var),
                       "seed": base.seed ^ 0x5EED5EED},
@@ -149,7 +149,8 @@ def plot_report(report: dict, path: str | os.PathLike) -> None:
                     xytext=(4, 4), fontsize=7)
     ax.set_xlabel("wall time of the bake [s]")
     ax.set_ylabel("AO error")
-    ax.set_title(f"{Path(str(report['mesh'])).name} at {report['resolution']}², labels = samples per texel", fontsize=9)
+    w, h = report["resolution"]
+    ax.set_title(f"{Path(str(report['mesh'])).name} at {w}x{h}, labels = samples per texel", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -73,7 +73,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     runs: list[RayTile] = []
     pad_s = raster_s = 0.0
     for i, tile in enumerate(inp.tiles):
-        images = TileImages((settings.res, settings.res), settings, "indirect" in settings.maps)
+        images = TileImages(settings.shape, settings, "indirect" in settings.maps)
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1)
         run = RayTile(occluders, settings, surface, images)
