@@ -49,8 +49,9 @@ class BakeSettings:
         ``(width, height)`` pair, width first as in image editors (and Pillow's
         ``Image.size``); the images are then ``(height, width)`` numpy arrays. The string
         ``"WxH"`` (the command line's spelling) is accepted too. Stored as an int when square
-        (``(1024, 1024)`` becomes ``1024``), else as the ``(width, height)`` tuple;
-        ``width``, ``height`` and ``shape`` read it either way.
+        (``(1024, 1024)`` becomes ``1024``), else as the ``(width, height)`` tuple (a
+        ``[width, height]`` list in ``to_dict``, the report and headers); ``width``,
+        ``height`` and ``shape`` read it either way.
     samples : int
         Rays per texel (>= 1).
     maps : tuple of str
@@ -462,7 +463,7 @@ class BakeSettings:
         d = dataclasses.asdict(self)
         d.pop("threads")  # does not change the result, so it stays out of the outputs' bytes
         d["maps"] = list(self.maps)
-        d["res"] = res_text(self.res) if not isinstance(self.res, int) else self.res  # "2048x1024": the flag's spelling
+        d["res"] = self.res if isinstance(self.res, int) else list(self.res)  # [width, height]
         d["max_distance"] = None if self.max_distance == math.inf else self.max_distance
         d["padding"] = "full" if self.padding is None else self.padding
         return d
@@ -489,7 +490,8 @@ _SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
 def texture_size(value) -> int | tuple[int, int]:
     """A map size as ``BakeSettings.res`` stores it: an int (square) or ``(width, height)``.
 
-    value : an int (square), a ``(width, height)`` pair, or a string ``"N"`` / ``"WxH"``.
+    value : an int (square), a ``(width, height)`` pair (tuple, list or array), or a string
+    ``"N"`` / ``"WxH"``.
     Each side must be an integer from 1 to ``MAX_RES``; a pair of equal sides becomes the int.
     """
     if isinstance(value, str):
@@ -502,7 +504,8 @@ def texture_size(value) -> int | tuple[int, int]:
                                     "height in texels (e.g. 2048x1024)")
         else:
             value = (int(match.group(1)), int(match.group(2)))
-    if isinstance(value, (tuple, list)):
+    if not isinstance(value, (str, numbers.Number)) and hasattr(value, "__len__"):  # a pair, list or array
+        value = tuple(value)
         if len(value) != 2:
             raise SettingsError(f"res: a (width, height) pair, got {len(value)} values {tuple(value)!r}")
         for name, side in zip(("res width", "res height"), value):
@@ -511,12 +514,6 @@ def texture_size(value) -> int | tuple[int, int]:
         return w if w == h else (w, h)
     _check_int("res", value, 1, MAX_RES)
     return int(value)
-
-
-def res_text(res) -> str:
-    """``"2048"`` or ``"2048x1024"`` (width x height): how the flag spells a size."""
-    res = texture_size(res)
-    return str(res) if isinstance(res, int) else f"{res[0]}x{res[1]}"
 
 
 def _check_int(name: str, value, lo: int, hi: int) -> None:

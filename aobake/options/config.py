@@ -243,7 +243,7 @@ def as_cli_value(param: click.Parameter, value, where: str):
     """A TOML value as the text one would type after the flag (so it gets the flag's exact
     validation: ``res = 10.5`` is refused, not truncated); a list is a comma list, or several
     values for an option that takes several."""
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):  # a tuple: batch.run(res=(2048, 1024), maps=("ao",))
         items = [_scalar(v, where) for v in value]
         return items if (param.multiple or param.nargs != 1) else ",".join(items)
     text = _scalar(value, where)

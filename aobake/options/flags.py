@@ -21,8 +21,10 @@ from aobake.settings import MAP_NAMES, MAX_RES, BakeSettings, relative_fraction
 
 class TextureSize(click.ParamType):
     """``--res``: ``N`` (a square map) or ``WxH`` (width x height, as in image editors) ->
-    ``N`` or ``(W, H)`` (``BakeSettings.res``; a square ``NxN`` becomes ``N``). Each side is
-    checked as ``IntRange(1, MAX_RES)`` checks an int, with its message."""
+    ``N`` or ``(W, H)`` (``BakeSettings.res``; a square ``NxN`` becomes ``N``). ``W,H`` is
+    the same: it is how a ``[W, H]`` list in a config file or manifest reaches the option
+    (``config.as_cli_value``). Each side is checked as ``IntRange(1, MAX_RES)`` checks an
+    int, with its message."""
 
     name = "size"
     _side = click.IntRange(1, MAX_RES)
@@ -35,12 +37,12 @@ class TextureSize(click.ParamType):
             w, h = (self._side.convert(v, param, ctx) for v in value)
             return w if w == h else (w, h)
         text = str(value).strip()
-        parts = text.lower().split("x")
-        if len(parts) == 1 and "," not in text:
+        parts = text.lower().replace(",", "x").split("x")
+        if len(parts) == 1:
             return self._side.convert(value, param, ctx)
         if len(parts) != 2 or not all(p.strip().isascii() and p.strip().isdigit() for p in parts):
             self.fail(f"{text!r} is not a texture size: give N (square) or WxH, width x height in texels "
-                      "(e.g. 2048x1024; in a TOML or JSON file the string \"2048x1024\")", param, ctx)
+                      "(e.g. 2048x1024; in a file also [2048, 1024])", param, ctx)
         sides = []
         for label, part in zip(("width", "height"), parts):
             try:
