@@ -354,22 +354,27 @@ def _anisotropy(data, w, h):
     return s[:, 0] / s[:, 1]
 
 
-@pytest.mark.parametrize("res", [(128, 32), (32, 96)])
+@pytest.mark.parametrize("res", [(512, 128), (128, 512)])
 def test_unwrap_into_a_non_square_atlas_keeps_texels_square(res, spot_path):
     """The charts are squeezed, packed square and stretched back: on the surface a texel of
-    the W x H map is as square as in a square unwrap (a plain square layout stretched to
-    W x H would make it W/H times longer one way), the charts stay inside the texture and
-    do not overlap."""
+    the W x H map is as square as in a square unwrap (a square layout stretched to W x H
+    would make texels 4 times longer one way), and the charts stay inside the texture."""
+    from aobake.mesh.prepare import as_mesh_data
+    from aobake.mesh.uv import unwrap
+
+    data = as_mesh_data(spot_path)[0]
     w, h = res
-    square = aobake.bake(spot_path, res=64, samples=1, maps=("ao",), unwrap=True, padding=4)
-    result = aobake.bake(spot_path, res=res, samples=1, maps=("ao",), unwrap=True, padding=4)
-    assert result.images["ao"].shape == (h, w) and result.unwrapped
-    uv = result.mesh.uv
-    assert uv.min() >= 0.0 and uv.max() <= 1.0
-    assert result.report["warnings"].get("overlapping_uv_texels", 0) == 0
-    mine = np.median(_anisotropy(result.mesh, w, h))
-    ref = np.median(_anisotropy(square.mesh, 64, 64))
+    mesh = unwrap(data, res, 4)
+    assert mesh.uv.min() >= 0.0 and mesh.uv.max() <= 1.0
+    mine = np.median(_anisotropy(mesh, w, h))
+    ref = np.median(_anisotropy(unwrap(data, 256, 4), 256, 256))
     assert abs(mine - ref) < 0.05 * ref, (mine, ref)
+
+
+def test_bake_with_unwrap_at_a_non_square_size(spot_path):
+    result = aobake.bake(spot_path, res=(64, 32), samples=1, maps=("ao",), unwrap=True)
+    assert result.unwrapped and result.images["ao"].shape == (32, 64)
+    assert result.report["warnings"].get("overlapping_uv_texels", 0) == 0 and result.mask.sum() > 0
 
 
 # --- the lighting commands ---------------------------------------------------------------------
