@@ -192,6 +192,24 @@ def test_wide_bake_is_the_top_half_of_a_square_bake(options):
         assert np.array_equal(wide.filled, square.filled[:n])
 
 
+@pytest.mark.parametrize("res", [(64, 24), (24, 64)])
+def test_high_to_low_matches_the_analytic_ao(res, tmp_path):
+    """High-to-low (test_high_to_low's scene): a bare low plane just above the high
+    plane-under-sphere bakes the high surface's closed-form AO into its W x H texels."""
+    from aobake.formats.meshes import export_mesh
+
+    high = tmp_path / "high.obj"
+    export_mesh(plane_under_sphere(subdivisions=4), high)
+    low = _mesh([grid_plane(4.0, 8, z=0.05)], "low")
+    result = aobake.bake(low, res=res, samples=32, high=str(high), cage_front=0.1, padding=0, maps=("ao", "error"))
+    w, h = res
+    assert result.images["ao"].shape == (h, w) and result.report["projection"]["texels_missed"] == 0
+    pts, rows, cols = texel_points(result, half=4.0)
+    truth = sphere_over_plane_ao(np.hypot(pts[:, 0], pts[:, 1]))
+    z = z_mean_bias(result.images["ao"][rows, cols], truth, result.error[rows, cols])
+    assert abs(z) < Z_LIMIT, z
+
+
 # --- UDIM tiles ------------------------------------------------------------------------------
 
 def test_udim_tiles_are_width_by_height_and_match_the_analytic_ao(tmp_path):
