@@ -14,6 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from scenes import (
+    _mesh,
+    grid_plane,
+    icosphere,
+    plane_under_sphere,
+    sphere_over_plane_ao,
+    texel_points,
+    z_mean_bias,
+)
 
 import aobake
 from aobake.cli import main
@@ -21,8 +30,6 @@ from aobake.core import bands as bands_module
 from aobake.core.bands import Bands, TileImages, raster_tiles
 from aobake.mesh.udim import layout
 from aobake.settings import BakeSettings
-from scenes import (_mesh, grid_plane, icosphere, plane_under_sphere, sphere_over_plane_ao, texel_points,
-                    z_mean_bias)
 
 Z_LIMIT = 4.0
 

@@ -136,7 +136,7 @@ def parse_padding(ctx, param, value: str) -> int | None:
 @click.option("--print-config", is_flag=True, expose_value=False, callback=remember,
               help="Print the effective settings as TOML, with where each came from, and exit.")
 @click.option("--res", type=TextureSize(), default=2048,
-              help="Texture size in texels: N for N x N, or WxH (width x height, e.g. 2048x1024).")
+              help="Texture size in texels: N for N x N, or WxH (width x height, e.g. 2048x1024); sides 1 to 16384.")
 @click.option("--samples", type=click.IntRange(min=1), default=64, help="Rays per texel.")
 @click.option("--maps", default="ao,bent", callback=parse_maps, help=f"Maps to compute and write: a comma list of {', '.join(MAP_NAMES)}.")
 @click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance,
