@@ -668,9 +668,9 @@ def bake_disks(inp: BakeInput) -> BakeResult:
     overlapped = 0
     pad_s = 0.0
     # The model's error is measured on a validation sample, as if 16 rays a texel were the budget.
-    pickers = vl.pickers(data, inp.tiles, s.res, s.seed, 16) if "ao" in s.maps else [None] * len(inp.tiles)
+    pickers = vl.pickers(data, inp.tiles, s.shape, s.seed, 16) if "ao" in s.maps else [None] * len(inp.tiles)
     for tile, picker in zip(inp.tiles, pickers):
-        images = TileImages((s.res, s.res), s, "indirect" in s.maps, picker)
+        images = TileImages(s.shape, s, "indirect" in s.maps, picker)
         bands = Bands(data, tile, s, images)
         for texels, _ in bands():
             if texels.count:

@@ -75,14 +75,13 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     t = time.perf_counter()
     runs: list[RayTile] = []
     pad_s = raster_s = denoise_s = 0.0
-    shape = (settings.res, settings.res)
     # A denoised map is measured on a validation sample (validation.py); a raw one needs none.
     validate = settings.denoise and "ao" in settings.maps
     spp = settings.max_samples if settings.adaptive else settings.samples
-    pickers = (vl.pickers(data, inp.tiles, settings.res, settings.seed, spp) if validate
+    pickers = (vl.pickers(data, inp.tiles, settings.shape, settings.seed, spp) if validate
                else [None] * len(inp.tiles))
     for i, tile in enumerate(inp.tiles):
-        images = TileImages(shape, settings, "indirect" in settings.maps, pickers[i])
+        images = TileImages(settings.shape, settings, "indirect" in settings.maps, pickers[i])
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1)
         run = RayTile(occluders, settings, surface, images)

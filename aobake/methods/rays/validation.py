@@ -114,12 +114,11 @@ class Picker:
             self.sets.append(texels.subset(sel))
 
 
-def pickers(mesh, tiles: list, res: int, seed: int, samples: float) -> list[Picker]:
-    """One ``Picker`` per raster tile (``core.bands.RasterTile``), sharing the bake's
-    validation texels by the tiles' expected texel counts; ``seed`` is the bake's. They pick
-    as many as the fewest validation rays would allow; ``trimmed`` drops the surplus once
-    the rays per texel are known."""
-    shape = (res, res)
+def pickers(mesh, tiles: list, shape: tuple[int, int], seed: int, samples: float) -> list[Picker]:
+    """One ``Picker`` per raster tile (``core.bands.RasterTile``) of an (H, W) ``shape``,
+    sharing the bake's validation texels by the tiles' expected texel counts; ``seed`` is
+    the bake's. They pick as many as the fewest validation rays would allow; ``trimmed``
+    drops the surplus once the rays per texel are known."""
     expected = [tile.expected_texels(mesh, shape) for tile in tiles]
     total = max(sum(expected), 1.0)
     n = target_texels(total, samples)
