@@ -113,3 +113,14 @@ def outward_normals(mesh: MeshData, fn: np.ndarray) -> np.ndarray:
     "front" means for ``--ignore-backfaces``."""
     mean_normal = mesh.normals[mesh.faces].sum(axis=1)
     return np.where(np.einsum("ij,ij->i", fn, mean_normal)[:, None] < 0.0, -fn, fn)
+
+
+def sanitize_normals(positions, faces, normals, warnings: dict) -> np.ndarray:
+    """Unit normals; zero-length or non-finite ones are replaced by smooth normals (counted)."""
+    unit = unit_or_zero(normals)
+    bad = ~np.any(unit != 0.0, axis=1)
+    if bad.any():
+        warnings["bad_file_normals"] = int(bad.sum())
+        with np.errstate(invalid="ignore", over="ignore"):
+            unit[bad] = smooth_normals(positions, faces)[bad]
+    return unit

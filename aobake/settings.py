@@ -176,10 +176,11 @@ class BakeSettings:
         8-bit outputs (``png8``, ``tga``): add triangular noise of one code step before
         rounding, so soft AO gradients do not band (the mean is unchanged; the same seed
         gives the same bytes).
-    uv_set : int
+    uv_set : int or str
         The mesh's UV set to bake into: 0 is the first; N > 0 is a glTF file's
-        ``TEXCOORD_N`` (lightmap and AO layouts often live on ``TEXCOORD_1``, where
-        ``TEXCOORD_0`` overlaps or tiles). The bake's own ``--gltf`` output carries that set as
+        ``TEXCOORD_N`` or an FBX file's N-th UV layer (lightmap and AO layouts often live on
+        ``TEXCOORD_1``, where ``TEXCOORD_0`` overlaps or tiles); a name picks an FBX UV layer
+        by its name (a string of digits is the number). The bake's own ``--gltf`` output carries that set as
         its only one, so its ``occlusionTexture.texCoord`` is 0.
     tiles : str
         ``"auto"``: one image, or one per UDIM tile when the faces span several; ``"0-1"``:
@@ -245,7 +246,7 @@ class BakeSettings:
     disk_threshold: float = 16.0
     name: str | None = None
     tiles: str = "auto"
-    uv_set: int = 0
+    uv_set: int | str = 0
     dither: bool = False
 
     def __post_init__(self) -> None:
@@ -260,6 +261,14 @@ class BakeSettings:
                              ("threads", 0, 1024), ("replicates", 1, 64), ("padding", 0, 1 << 16),
                              ("max_samples", 1, 1 << 20), ("bounces", 0, 1), ("disk_passes", 1, 16), ("uv_set", 0, 7)):
             value = getattr(self, name)
+            if name == "uv_set" and isinstance(value, str):
+                # A name (FBX UV layers have them), or a number written as text.
+                if not value.strip():
+                    raise SettingsError("uv_set: give a UV set's number (0 is the first) or an FBX UV layer's name")
+                if not value.strip().isdigit():
+                    continue
+                value = int(value)
+                object.__setattr__(self, name, value)
             if value is None and name == "padding":  # None: pad the whole background
                 continue
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):

@@ -15,21 +15,23 @@ import numpy as np
 
 from aobake.errors import InputError
 from aobake.formats.images import LUMINANCE, srgb_to_linear
-from aobake.geometry import MeshData, smooth_normals, unit_or_zero
+from aobake.geometry import MeshData, sanitize_normals, smooth_normals
 
-SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
+SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off", ".fbx")
 
 
 #: glTF UV sets read (``TEXCOORD_0`` .. ``TEXCOORD_7``).
 MAX_UV_SETS = 8
 
 
-def load_mesh(path: str | os.PathLike, uv_set: int = 0) -> MeshData:
+def load_mesh(path: str | os.PathLike, uv_set: int | str = 0) -> MeshData:
     """Read ``path`` into a ``MeshData`` (scene transforms applied, seams kept).
 
     uv_set : which UV set becomes ``MeshData.uv``: 0 is the first (an OBJ's, a PLY's, glTF's
     ``TEXCOORD_0``); N > 0 is glTF's ``TEXCOORD_N``, read from the accessors (the file's
-    tangents then belong to another set and are not used).
+    tangents then belong to another set and are not used), or an FBX file's N-th UV layer.
+    A name (str) picks an FBX UV layer by its name. FBX files are read by ``formats.fbx``
+    (the ``fbx`` extra).
 
     Raises ``InputError`` with a one-line message for a missing, empty, unreadable or
     unsupported file, and for a file that holds no triangles.
@@ -44,9 +46,17 @@ def load_mesh(path: str | os.PathLike, uv_set: int = 0) -> MeshData:
         raise InputError(f"{path}: unsupported file type {suffix or '(none)'!r}; use one of {', '.join(SUPPORTED_SUFFIXES)}")
     if path.stat().st_size == 0:
         raise InputError(f"{path}: file is empty; re-export the mesh")
+    if suffix == ".fbx":
+        from aobake.formats.fbx import load_fbx
+
+        return load_fbx(path, uv_set)
+    if isinstance(uv_set, str):
+        what = "names no UV sets" if suffix in (".gltf", ".glb") else "holds one UV set"
+        raise InputError(f"{path}: a {suffix[1:].upper()} file {what}; --uv-set {uv_set} needs an FBX with a UV "
+                         "layer of that name (give a glTF's TEXCOORD_N as the number N)")
     if uv_set and suffix not in (".gltf", ".glb"):
         raise InputError(f"{path}: a {suffix[1:].upper()} file holds one UV set; --uv-set {uv_set} needs a glTF "
-                         f"with TEXCOORD_{uv_set}")
+                         f"with TEXCOORD_{uv_set} or an FBX with that many UV layers")
 
     import trimesh
 
@@ -87,6 +97,9 @@ def material_albedo(path: str | os.PathLike) -> list[tuple[np.ndarray | None, fl
     import trimesh
 
     path = Path(path)
+    if path.suffix.lower() == ".fbx":
+        raise InputError(f"{path}: reading an FBX file's materials is not supported; give the base colour "
+                         "texture as --albedo-map FILE")
     kw = {"split_objects": True, "split_groups": True} if path.suffix.lower() == ".obj" else {}
     scene = trimesh.load_scene(str(path), process=False, **kw)
     out = []
@@ -172,7 +185,7 @@ def _flatten(scene, path: Path, trimesh, uv_set: int = 0) -> MeshData:
     faces = np.vstack(faces)
     warnings: dict[str, int] = {}
     if file_normals:
-        normals = _sanitize_normals(positions, faces, np.vstack(normals), warnings)
+        normals = sanitize_normals(positions, faces, np.vstack(normals), warnings)
     else:
         with np.errstate(invalid="ignore", over="ignore"):
             normals = smooth_normals(positions, faces)
@@ -277,17 +290,6 @@ def _match_primitive(vertices: np.ndarray, primitives, name: str) -> np.ndarray 
                 and np.allclose(p, vertices, rtol=0, atol=1e-6 * (1 + np.abs(p).max()))):
             return prim[name]
     return None
-
-
-def _sanitize_normals(positions, faces, normals, warnings: dict) -> np.ndarray:
-    """Unit normals; zero-length or non-finite ones are replaced by smooth normals (counted)."""
-    unit = unit_or_zero(normals)
-    bad = ~np.any(unit != 0.0, axis=1)
-    if bad.any():
-        warnings["bad_file_normals"] = int(bad.sum())
-        with np.errstate(invalid="ignore", over="ignore"):
-            unit[bad] = smooth_normals(positions, faces)[bad]
-    return unit
 
 
 def export_mesh(mesh: MeshData, path: str | os.PathLike) -> None:

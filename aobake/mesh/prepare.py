@@ -13,14 +13,14 @@ from aobake.formats.meshes import load_mesh, mesh_from_trimesh
 from aobake.geometry import MeshData
 
 
-def as_mesh_data(mesh, uv_set: int = 0) -> tuple[MeshData, str]:
+def as_mesh_data(mesh, uv_set: int | str = 0) -> tuple[MeshData, str]:
     """A path, ``trimesh.Trimesh``/``Scene`` or ``MeshData`` as (MeshData, the file suffix the
-    outputs follow: ".obj" unless a file says otherwise). ``uv_set`` > 0 needs a glTF path
+    outputs follow: ".obj" unless a file says otherwise). ``uv_set`` > 0 (or a name) needs a glTF or FBX path
     (``load_mesh``): the objects in memory hold one UV set."""
     if isinstance(mesh, (str, os.PathLike)):
         return load_mesh(mesh, uv_set), Path(mesh).suffix.lower()
     if uv_set:
-        raise InputError(f"uv_set {uv_set}: a mesh given as an object has one UV set; pass the glTF file's path")
+        raise InputError(f"uv_set {uv_set}: a mesh given as an object has one UV set; pass the glTF or FBX file's path")
     if isinstance(mesh, MeshData):
         return mesh, ".obj"
     return mesh_from_trimesh(mesh), ".obj"

@@ -27,6 +27,18 @@ def parse_maps(ctx, param, value: str) -> tuple[str, ...]:
     return names
 
 
+def parse_uv_set(ctx, param, value):
+    """``--uv-set``: a number 0-7 (int), or a UV layer's name (str, for FBX files)."""
+    text = str(value).strip()
+    if not text:
+        raise click.BadParameter("give a UV set's number (0 is the first) or an FBX UV layer's name")
+    if not text.isdigit():
+        return text
+    if int(text) > 7:
+        raise click.BadParameter(f"{text} is not in the range 0<=x<=7")
+    return int(text)
+
+
 def parse_ground(ctx, param, value):
     """``--ground-plane`` alone -> "auto" (the lowest point); with a value -> that height."""
     if value is None or str(value).lower() in ("auto", "true"):
@@ -204,8 +216,9 @@ def parse_padding(ctx, param, value: str) -> int | None:
               help="Disks: shadowing passes; each weights the shadow casters by their accessibility from the last.")
 @click.option("--disk-threshold", type=click.FloatRange(min=0, min_open=True), default=16.0,
               help="Disks: a tree node stands in for its disks beyond distance^2 = this x its area.")
-@click.option("--uv-set", type=click.IntRange(0, 7), default=0,
-              help="UV set to bake into: 0 = the first; N = a glTF's TEXCOORD_N (e.g. 1 for a lightmap layout).")
+@click.option("--uv-set", default="0", metavar="N|NAME", callback=parse_uv_set,
+              help="UV set to bake into: 0 = the first; N = a glTF's TEXCOORD_N or an FBX's N-th UV layer (e.g. 1 "
+                   "for a lightmap layout); NAME = an FBX UV layer's name.")
 @click.option("--tiles", type=click.Choice(["auto", "0-1", "udim"]), default="auto",
               help="UV tiles to bake: auto (several UDIM tiles when the faces span them), 0-1 (only the 0-1 "
                    "square; shells moved out of it still occlude), udim (one image per tile, always).")
