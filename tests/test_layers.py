@@ -133,7 +133,8 @@ def test_no_private_name_is_imported_from_another_module():
 
 @pytest.mark.parametrize("library, home", [("embreex", "aobake.trace"), ("xatlas", "aobake.mesh.uv"),
                                            ("OpenEXR", "aobake.formats.exr"), ("numba", "aobake._jit"), ("llvmlite", "aobake._jit"),
-                                           ("imagecodecs", "aobake.lighting.envlight"), ("tifffile", "aobake.formats.tiff")])
+                                           ("imagecodecs", "aobake.lighting.envlight"), ("tifffile", "aobake.formats.tiff"),
+                                           ("ufbx", "aobake.formats.fbx")])
 def test_each_heavy_library_is_imported_in_one_module(library, home):
     users = set()
     for module, path in MODULES.items():

@@ -24,14 +24,17 @@ What aobake makes of an FBX file (docs/conventions.md (d)):
   layer) are used with that layer, as glTF's ``TANGENT`` is with ``TEXCOORD_0``; the
   bitangent's side of ``cross(normal, tangent)`` gives the sign w.
 
-A note on ufbx 0.0.5's bindings: they hand out each element's Python object (a ``Node``, a
-``Mesh``) without a reference of its own. The scene keeps the object in a cache but counts
-no reference for it, and a second look-up returns the cached object without counting one
-either, so the object is freed while names still point at it, and Python crashes (found
-here, within a few look-ups, and at exit after one). ``_Elements`` detects that once per
-scene (the reference count does not grow on a second look-up) and then adds the missing
-reference to every element it hands out, which makes the counts exact; a fixed ufbx is left
-alone.
+A note on ufbx 0.0.5's bindings: an element (a ``Node``, a ``Mesh``) taken from a list
+(``scene.nodes[i]``) comes without a reference of its own. The scene keeps each element's
+Python object in a cache and releases it with the scene, but a list look-up hands out that
+cached object without counting a reference for the caller (the first look-up: the one that
+creates it counts only one reference for the cache and the caller together). The object is
+then freed while the cache still points at it, and Python crashes later: at the next look-up,
+in a garbage collection or at exit (found here on the test files). Attributes
+(``node.mesh``, ``scene.root_node``) count their references correctly. ``_Elements`` checks
+once per scene whether a second list look-up adds a reference and, where it does not, adds
+the missing one to every element taken from a list, which makes the counts exact; a fixed
+ufbx is left alone (tests/test_fbx.py stresses it in a child process).
 """
 
 from __future__ import annotations
@@ -82,31 +85,36 @@ def _read(ufbx, path: Path, uv_set: int | str) -> list[dict]:
     except Exception as exc:  # ufbx raises one of its many UfbxError types, or OSError
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{path}: cannot read as FBX ({reason[:160]}); check that the file is complete") from exc
-    # No ``scene.free()``: in ufbx 0.0.5 a garbage collection after it, while the scene
-    # object lives, crashes. The scene goes with its last object.
-    return _read_parts(scene, _Elements(scene), path, uv_set)
+    try:
+        return _read_parts(scene, _Elements(scene), path, uv_set)
+    finally:
+        scene.free()  # the parts are copies; the Python objects that stay only hold a flag
 
 
 class _Elements:
-    """Element objects (``Node``, ``Mesh``) of one scene with their reference counts made
-    right (module docstring): every element look-up goes through ``own``."""
+    """The scene's nodes, with their reference counts made right (module docstring)."""
 
     def __init__(self, scene):
-        first = scene.root_node
+        self.nodes = scene.nodes
+        first = self.nodes[0]
         before = sys.getrefcount(first)
-        second = scene.root_node
+        second = self.nodes[0]
         self.borrowed = sys.getrefcount(first) == before
         if self.borrowed:
             self._incref = ctypes.pythonapi.Py_IncRef
             self._incref.argtypes = [ctypes.py_object]
             self._incref.restype = None
-            self.own(first)
-            self.own(second)
+            self._incref(first)
+            self._incref(second)
 
-    def own(self, element):
-        if element is not None and self.borrowed:
-            self._incref(element)
-        return element
+    def __len__(self) -> int:
+        return len(self.nodes)
+
+    def __getitem__(self, i: int):
+        node = self.nodes[i]
+        if self.borrowed:
+            self._incref(node)
+        return node
 
 
 def _matrix(m) -> np.ndarray:
@@ -122,10 +130,9 @@ def _corners(attr) -> np.ndarray:
 
 def _read_parts(scene, elements: _Elements, path: Path, uv_set: int | str) -> list[dict]:
     parts = []
-    nodes = scene.nodes
-    for i in range(len(nodes)):
-        node = elements.own(nodes[i])
-        mesh = elements.own(node.mesh)
+    for i in range(len(elements)):
+        node = elements[i]
+        mesh = node.mesh
         if mesh is None or mesh.num_faces == 0:
             continue
         name = node.name
@@ -209,8 +216,9 @@ def _ear_clip(ring: np.ndarray) -> np.ndarray:
     as a fan."""
     normal = np.sum(np.cross(ring, np.roll(ring, -1, axis=0)), axis=0)
     axis = int(np.argmax(np.abs(normal)))
-    # Drop the normal's largest axis; swap the other two if that would mirror the polygon.
-    keep = [a for a in range(3) if a != axis]
+    # Drop the normal's largest axis and keep the other two in cyclic order (y, z for x;
+    # z, x for y; x, y for z), so the polygon keeps its winding seen from its normal.
+    keep = [(axis + 1) % 3, (axis + 2) % 3]
     if normal[axis] < 0:
         keep = keep[::-1]
     xy = ring[:, keep]
