@@ -68,7 +68,8 @@ def test_file_normals_are_used(tmp_path):
     ("", ".obj", "file is empty"),
     ("v 0 0 0\nv 1 0 0\n", ".obj", "point cloud"),
     ("# nothing here\n", ".obj", "no triangles"),
-    ("hello", ".fbx", "unsupported file type"),
+    ("hello", ".dae", "unsupported file type"),
+    ("hello", ".fbx", "cannot read as FBX"),
 ])
 def test_bad_files_give_one_line_errors(tmp_path, content, suffix, message):
     p = tmp_path / f"bad{suffix}"

@@ -52,7 +52,7 @@ TOP_KEYS = ("defaults", "assets")
 #: Options of the bake command that a manifest cannot set (they are about the terminal).
 NOT_IN_MANIFEST = tuple(META_OPTIONS) + ("quiet",)
 #: Mesh file types a glob picks up (as ``load.SUPPORTED_SUFFIXES``; checked by a test).
-MESH_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off")
+MESH_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off", ".fbx")
 
 
 class ManifestError(SettingsError):

@@ -71,9 +71,9 @@ def bake_settings(draw):
           suppress_health_check=[HealthCheck.too_slow])
 @given(mesh=meshes(), kw=bake_settings())
 def test_any_mesh_bakes_sanely_or_raises_aobake_error(mesh, kw):
-    from aobake.formats.meshes import _sanitize_normals
+    from aobake.geometry import sanitize_normals
 
-    mesh.normals = _sanitize_normals(mesh.positions, mesh.faces, mesh.normals, mesh.warnings)
+    mesh.normals = sanitize_normals(mesh.positions, mesh.faces, mesh.normals, mesh.warnings)
     try:
         res = aobake.bake(mesh, **kw)
     except aobake.AobakeError:
