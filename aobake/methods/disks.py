@@ -53,7 +53,8 @@ error against ray-traced references.
 Per-disk results are interpolated to texels with each texel's face and barycentrics, like a
 vertex colour. The traversal is a numba kernel over chunks of receivers on a thread pool;
 every receiver's sum runs in a fixed order into its own slot, so results do not depend on
-the thread count. No Embree, no rays: the only error is the model's.
+the thread count. No rays make the maps: the only error is the model's, which the validation
+sample measures with rays at a few hundred texels (``_validate``).
 """
 
 from __future__ import annotations
@@ -643,7 +644,8 @@ def _texel_values(data, texels, points, values):
 
 def bake_disks(inp: BakeInput) -> BakeResult:
     """The disk method after the raster stage: disks, their passes, then per-vertex values
-    interpolated into every tile's texels. No Embree: nothing here imports ``embreex``."""
+    interpolated into every tile's texels. The disks need no Embree; the one scene built is the
+    validation sample's (with ``ao`` in the maps), which measures the model's error."""
     data, s, timings = inp.mesh, inp.settings, inp.timings  # options that need rays were refused by BakeSettings
     t = time.perf_counter()
     disks = make_disks(data.positions, data.faces, data.normals)
