@@ -124,3 +124,29 @@ def sanitize_normals(positions, faces, normals, warnings: dict) -> np.ndarray:
         with np.errstate(invalid="ignore", over="ignore"):
             unit[bad] = smooth_normals(positions, faces)[bad]
     return unit
+
+
+def joined_parts(positions: list, faces: list, normals: list | None, uvs: list, tangents: list, part: list,
+                 names: list, warnings: dict, *, name: str, source: str) -> MeshData:
+    """One ``MeshData`` from a file's parts, as every loader ends.
+
+    positions, faces, uvs, tangents, part : per-part arrays ((n_i, 3), (m_i, 3) offset into
+    the joined vertices, (n_i, 2) or None, (n_i, 4) or None, (m_i,) int32).  normals :
+    per-part (n_i, 3) file normals, or None to compute smooth ones. The UVs are kept when
+    every part has them (parts without are counted in ``warnings``), the tangents when every
+    part has them as well.
+    """
+    positions = np.vstack(positions)
+    faces = np.vstack(faces)
+    if normals is not None:
+        unit = sanitize_normals(positions, faces, np.vstack(normals), warnings)
+    else:
+        with np.errstate(invalid="ignore", over="ignore"):
+            unit = smooth_normals(positions, faces)
+    uv = None if any(u is None for u in uvs) else np.vstack(uvs)
+    if uv is None and any(u is not None for u in uvs):
+        warnings["parts_without_uv"] = sum(u is None for u in uvs)
+    keep_tangents = uv is not None and bool(tangents) and all(t is not None for t in tangents)
+    return MeshData(positions=positions, faces=faces, normals=unit, uv=uv, part=np.concatenate(part), name=name,
+                    source=source, normals_from_file=normals is not None, warnings=warnings,
+                    part_names=tuple(names), tangents=np.vstack(tangents) if keep_tangents else None)

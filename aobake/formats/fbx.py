@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from aobake.errors import InputError
-from aobake.geometry import MeshData, sanitize_normals, smooth_normals
+from aobake.geometry import MeshData, joined_parts
 
 #: The one line a ``.fbx`` gets without the extra.
 INSTALL_HINT = "pip install 'aobake[fbx]'"
@@ -275,21 +275,10 @@ def _assemble(parts: list[dict], path: Path) -> MeshData:
         part_ids.append(np.full(len(p["faces"]), k, dtype=np.int32))
         names.append(p["name"])
         offset += len(corners)
-    positions = np.vstack(positions)
-    faces = np.vstack(faces)
     warnings: dict[str, int] = {}
     dropped = sum(p["dropped"] for p in parts)
     if dropped:
         warnings["fbx_point_or_line_faces"] = dropped
-    if file_normals:
-        unit = sanitize_normals(positions, faces, np.vstack(normals), warnings)
-    else:
-        with np.errstate(invalid="ignore", over="ignore"):
-            unit = smooth_normals(positions, faces)
-    uv = None if any(u is None for u in uvs) else np.vstack(uvs)
-    if uv is None and any(u is not None for u in uvs):
-        warnings["parts_without_uv"] = sum(u is None for u in uvs)
-    keep_tangents = uv is not None and file_normals and all(t is not None for t in tangents)
-    return MeshData(positions=positions, faces=faces, normals=unit, uv=uv, part=np.concatenate(part_ids),
-                    name=path.stem, source=str(path), normals_from_file=file_normals, warnings=warnings,
-                    part_names=tuple(names), tangents=np.vstack(tangents) if keep_tangents else None)
+    # An FBX layer's tangents go with the file's normals: without those, MikkTSpace of aobake's own.
+    return joined_parts(positions, faces, normals if file_normals else None, uvs,
+                        tangents if file_normals else [], part_ids, names, warnings, name=path.stem, source=str(path))

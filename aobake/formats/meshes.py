@@ -15,7 +15,7 @@ import numpy as np
 
 from aobake.errors import InputError
 from aobake.formats.images import LUMINANCE, srgb_to_linear
-from aobake.geometry import MeshData, sanitize_normals, smooth_normals
+from aobake.geometry import MeshData, joined_parts
 
 SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off", ".fbx")
 
@@ -181,30 +181,8 @@ def _flatten(scene, path: Path, trimesh, uv_set: int = 0) -> MeshData:
         what = "a point cloud" if has_points else "no triangles"
         raise InputError(f"{path}: holds {what}; aobake needs a triangle mesh")
 
-    positions = np.vstack(positions)
-    faces = np.vstack(faces)
-    warnings: dict[str, int] = {}
-    if file_normals:
-        normals = sanitize_normals(positions, faces, np.vstack(normals), warnings)
-    else:
-        with np.errstate(invalid="ignore", over="ignore"):
-            normals = smooth_normals(positions, faces)
-    uv = None if any(u is None for u in uvs) else np.vstack(uvs)
-    if uv is None and any(u is not None for u in uvs):
-        warnings["parts_without_uv"] = sum(u is None for u in uvs)
-    return MeshData(
-        positions=positions,
-        faces=faces,
-        normals=normals,
-        uv=uv,
-        part=np.concatenate(parts),
-        name=path.stem,
-        source=str(path),
-        normals_from_file=file_normals,
-        warnings=warnings,
-        part_names=tuple(names),
-        tangents=np.vstack(tangents) if tangents and all(t is not None for t in tangents) and uv is not None else None,
-    )
+    return joined_parts(positions, faces, normals if file_normals else None, uvs, tangents, parts, names, {},
+                        name=path.stem, source=str(path))
 
 
 _COMPONENTS = {5126: np.float32, 5123: np.uint16, 5125: np.uint32, 5121: np.uint8}
