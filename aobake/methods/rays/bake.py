@@ -77,6 +77,8 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     pad_s = raster_s = denoise_s = 0.0
     # A denoised map is measured on a validation sample (validation.py); a raw one needs none.
     validate = settings.denoise and "ao" in settings.maps
+    # An adaptive bake's rays are known only afterwards: pick for the most it may trace,
+    # validate_tiles keeps what the rays it did trace pay for.
     spp = settings.max_samples if settings.adaptive else settings.samples
     pickers = (vl.pickers(data, inp.tiles, settings.shape, settings.seed, spp) if validate
                else [None] * len(inp.tiles))
@@ -114,8 +116,10 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     validation = None
     if validate:
         t = time.perf_counter()
+        # The rays each texel got (an adaptive bake's mean, rays known without tracing counted).
+        spent = sum(r.rays_traced + r.rays_known for r in runs) / max(sum(b.texel_count for b in baked), 1)
         validation = validate_tiles(baked, [r.images.picker for r in runs], occluders, surface, settings,
-                                    kind="denoised", samples=spp, gamma=runs[0].calibration["gamma"])
+                                    kind="denoised", samples=spent, gamma=runs[0].calibration["gamma"])
         timings["validate"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - inp.t_start
 
