@@ -364,18 +364,21 @@ def plane_truth(res: int) -> tuple[np.ndarray, float]:
 # --------------------------------------------------------------------------------------
 
 
-def run_aobake(obj: Path, res: int, samples: int, seed: int, threads: int, estimator: str = "net") -> dict:
+def run_aobake(obj: Path, res: int, samples: int, seed: int, threads: int, estimator: str = "net",
+               denoise: bool = False) -> dict:
     """One timed ``aobake.bake``: ``ao`` and ``error`` (res, res) float32, ``mask`` (res, res)
     bool, the wall time, the report's timings and error, and other processes' CPU share.
     ``estimator``: "net" (the default: one scrambled sequence per texel) or "replicates"
-    (four independently scrambled sequences, aobake's estimator before issue 13)."""
+    (four independently scrambled sequences, aobake's estimator before issue 13). ``denoise``:
+    ``--denoise`` (no error map; the reported RMSE is the validation sample's)."""
     import aobake
 
     cpu0, t0 = cpu_counters(), time.perf_counter()
     result = aobake.bake(str(obj), res=res, samples=samples, seed=seed, threads=threads, estimator=estimator,
-                         maps=("ao", "error"), padding=0, max_distance=math.inf)
+                         maps=("ao",) if denoise else ("ao", "error"), padding=0, max_distance=math.inf,
+                         denoise=denoise)
     wall, cpu1 = time.perf_counter() - t0, cpu_counters()
-    return {"ao": result.images["ao"], "error": result.images["error"], "mask": result.mask,
+    return {"ao": result.images["ao"], "error": result.images.get("error"), "mask": result.mask,
             "wall_s": wall, "cpu_s": cpu1[1] - cpu0[1], "other_cpu_fraction": other_cpu_fraction(cpu0, cpu1, wall),
             "timings_s": result.report["timings_s"], "rays_traced": result.report["rays_traced"],
             "reported_rmse": result.report["error"]["ao_estimated_rmse"],
@@ -498,10 +501,26 @@ def bench_scene(name: str, args, log) -> dict:
             row[tool]["rmse"] = rmse(bakes[row["samples"]][tool]["ao"][mask].astype(np.float64), t, tvar)
         row["rmse_ratio_aobake_to_blender"] = row["aobake"]["rmse"] / row["blender"]["rmse"]
         row["aobake"]["reported_over_measured"] = row["aobake"]["reported_rmse"] / row["aobake"]["rmse"]
+    denoised = []
+    for n in ([] if plane else args.denoise_samples):
+        log(f"{name} {res}² {n} spp, denoised")
+        d = least_disturbed(lambda: run_aobake(obj, res, n, 0, args.threads, denoise=True), args)
+        denoised.append({"samples": n, "rmse": rmse(d["ao"][mask].astype(np.float64), t, tvar),
+                         **{k: d[k] for k in ("wall_s", "cpu_s", "timings_s", "rays_traced", "reported_rmse",
+                                              "other_cpu_fraction", "attempts")}})
+        denoised[-1]["reported_over_measured"] = denoised[-1]["reported_rmse"] / denoised[-1]["rmse"]
+    if denoised:
+        record["denoised_runs"] = denoised
     record["time_to_rmse"] = {}
     for goal in args.goals:
         entry = {f"{tool}_{sec}": time_at(goal, [(r[tool][sec], r[tool]["rmse"]) for r in rows])
                  for tool, sec in SECONDS}
+        if denoised:
+            for sec in ("wall_s", "cpu_s"):
+                entry[f"aobake_denoised_{sec}"] = time_at(goal, [(r[sec], r["rmse"]) for r in denoised])
+            for key, b_, a_ in (("wall", entry["blender_bake_s"], entry["aobake_denoised_wall_s"]),
+                                ("cpu", entry["blender_cpu_s"], entry["aobake_denoised_cpu_s"])):
+                entry[f"blender_over_aobake_denoised_{key}"] = b_ / a_ if b_ and a_ else None
         for key, b_, a_ in (("wall", entry["blender_bake_s"], entry["aobake_wall_s"]),
                             ("cpu", entry["blender_cpu_s"], entry["aobake_cpu_s"])):
             entry[f"blender_over_aobake_{key}"] = b_ / a_ if b_ and a_ else None
@@ -584,6 +603,22 @@ def markdown(doc: dict) -> str:
                        f"{fmt(e['aobake_replicates_wall_s'], 2)} | {fmt(e['blender_over_aobake_wall'], 1)} | "
                        f"{fmt(e['blender_cpu_s'], 2)} | {fmt(e['aobake_cpu_s'], 2)} | "
                        f"{fmt(e['aobake_replicates_cpu_s'], 2)} | {fmt(e['blender_over_aobake_cpu'], 1)} |")
+    den = [sc for sc in timed if sc.get("denoised_runs")]
+    if den:
+        out += ["", "aobake --denoise (the same truth and texels; reported RMSE from its validation sample):", "",
+                "| scene | spp | RMSE | reported/measured | s | CPU s |", "| --- |" + " ---: |" * 5]
+        for sc in den:
+            for r in sc["denoised_runs"]:
+                out.append(f"| {sc['scene']} {sc['res']}² | {r['samples']} | {r['rmse']:.4f} | "
+                           f"{r['reported_over_measured']:.2f} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} |")
+        out += ["", "| scene | RMSE goal | Blender bake s | aobake --denoise s | Blender/aobake --denoise s "
+                "| Blender CPU s | aobake --denoise CPU s | Blender/aobake --denoise CPU s |", "| --- |" + " ---: |" * 7]
+        for sc in den:
+            for goal, e in sc["time_to_rmse"].items():
+                out.append(f"| {sc['scene']} {sc['res']}² | {goal} | {fmt(e['blender_bake_s'], 2)} | "
+                           f"{fmt(e['aobake_denoised_wall_s'], 2)} | {fmt(e['blender_over_aobake_denoised_wall'], 1)} | "
+                           f"{fmt(e['blender_cpu_s'], 2)} | {fmt(e['aobake_denoised_cpu_s'], 2)} | "
+                           f"{fmt(e['blender_over_aobake_denoised_cpu'], 1)} |")
     out += ["", "Conventions at the highest count (mean differences with z; noise and systematic parts of "
             "the RMSE; Blender's image against the truth as read and under the best other flip/rotation):", "",
             "| scene | spp | Blender − truth | aobake − truth | aobake − Blender | Blender noise / systematic RMS "
@@ -619,6 +654,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="sphere_over_plane samples per texel [16,64,256,1024]")
     p.add_argument("--res", type=int, default=512, help="spot texture size [512]")
     p.add_argument("--samples", type=ints, default=[16, 64, 256, 1024], help="spot samples per texel [16,64,256,1024]")
+    p.add_argument("--denoise-samples", type=ints, default=[],
+                   help="spot: also bake with aobake --denoise at these samples per texel (time to the goals)")
     p.add_argument("--reference-samples", type=int, default=4096,
                    help="spot's aobake reference; 0 = none, timings only [4096]")
     p.add_argument("--goals", type=lambda s: [float(x) for x in s.split(",")], default=[0.01, 0.005],

@@ -85,7 +85,7 @@ def denoise_images(images: dict, mask: np.ndarray, surface: SurfaceRecord, mesh:
     import pyoidn
 
     t = time.perf_counter()
-    fill = SeamFill(mask, surface, mesh, uv_offset)
+    fill = SeamFill(mask, surface, mesh, uv_offset, threads=threads)
     device = pyoidn.Device()
     if threads:
         device.set_int("numThreads", int(threads))
@@ -149,7 +149,8 @@ class SeamFill:
     copy of ``img`` with the gutter filled, ``nearest(img)`` one with nearest-texel padding.
     """
 
-    def __init__(self, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray):
+    def __init__(self, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray, *,
+                 threads: int = 0):
         from scipy.spatial import cKDTree
 
         h, w = mask.shape
@@ -187,7 +188,10 @@ class SeamFill:
         area3 = 0.5 * np.linalg.norm(np.cross(corners[f, 1] - corners[f, 0], corners[f, 2] - corners[f, 0]), axis=1)
         texel = np.sqrt(area3 / np.maximum(0.5 * np.abs(det), 1e-30))
         step = np.hypot(x - source % w, y - source // w)
-        dist, nearest = cKDTree(pos).query(point, workers=1)
+        # An unbalanced tree builds in a third of the time at 2048² and finds the same nearest
+        # texels; the query's threads do not change its answer.
+        tree = cKDTree(pos, balanced_tree=False, compact_nodes=False)
+        dist, nearest = tree.query(point, workers=threads or -1)
         ok &= np.isfinite(dist) & (dist <= SEAM_SLACK * step * texel + texel)
         self.gutter, self.across = gutter[ok], baked[nearest[ok]]
         self.matched, self.unmatched = int(ok.sum()), int((~ok).sum())
