@@ -3,6 +3,8 @@ error over the measured one, and seconds.
 
     python benchmarks/bench_denoise.py --res 512 --samples 4,16,64 --reference-samples 4096 \
         --out benchmarks/results/denoise_512.json
+    python benchmarks/bench_denoise.py --res 512 --samples 4,16,64 --reference-samples 2048 --no-plane \
+        --meshes ../shared/meshes/bob/bob_tri.obj,../shared/meshes/blub/blub_triangulated.obj,../shared/meshes/damaged_helmet/DamagedHelmet.glb --out benchmarks/results/denoise_512_meshes.json
 
 Spot (the repository's example) against a bake of ``--reference-samples`` rays with another
 seed (its own variance is subtracted from the squared error), and the plane under a sphere
@@ -33,8 +35,8 @@ def _rmse(d, ref_var):
     return float(np.sqrt(max(np.mean(d * d) - np.mean(ref_var), 0.0)))
 
 
-def spot(a) -> list[dict]:
-    mesh = str(ROOT / "examples" / "spot" / "spot.obj")
+def textured(a, mesh: str, label: str) -> list[dict]:
+    """One mesh with its own UVs, raw and denoised, against a high-ray bake of it."""
     t = time.perf_counter()
     ref = aobake.bake(mesh, res=a.res, samples=a.reference_samples, maps=("ao",), padding=0, seed=99)
     print(f"reference: {a.reference_samples} spp in {time.perf_counter() - t:.1f}s", file=sys.stderr)
@@ -51,7 +53,7 @@ def spot(a) -> list[dict]:
                 times.append(time.perf_counter() - t)
             d = r.images["ao"] - truth
             e = r.report["error"]
-            row = {"scene": f"spot {a.res}²", "spp": spp, "denoise": denoise, "seconds": float(np.median(times)),
+            row = {"scene": f"{label} {a.res}²", "spp": spp, "denoise": denoise, "seconds": float(np.median(times)),
                    "rmse": _rmse(d[mask], ref_var[mask]), "interior": _rmse(d[inner], ref_var[inner]),
                    "edge": _rmse(d[edge], ref_var[edge]), "bias": float(d[mask].mean()),
                    "reported_rmse": e["ao_estimated_rmse"], "reported_ci95": e.get("ao_rmse_ci95"),
@@ -100,10 +102,17 @@ def main() -> None:
     ap.add_argument("--samples", type=lambda s: [int(x) for x in s.split(",")], default=[4, 16, 64])
     ap.add_argument("--reference-samples", type=int, default=4096)
     ap.add_argument("--repeats", type=int, default=1, help="timed runs per row (the median is quoted)")
+    ap.add_argument("--meshes", type=lambda s: [Path(x) for x in s.split(",") if x], default=[],
+                    help="more meshes with UVs to measure beside spot (comma list of paths)")
+    ap.add_argument("--no-plane", action="store_true", help="skip the analytic plane")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     aobake.bake(str(ROOT / "examples" / "spot" / "spot.obj"), res=32, samples=4, maps=("ao",), denoise=True)  # compile
-    rows = spot(a) + plane(a)
+    rows = textured(a, str(ROOT / "examples" / "spot" / "spot.obj"), "spot")
+    for path in a.meshes:
+        rows += textured(a, str(path), path.stem)
+    if not a.no_plane:
+        rows += plane(a)
     md = table(rows)
     print(md)
     if a.out:

@@ -124,11 +124,12 @@ def _measured_lines(report: dict) -> list[str]:
     e, v = report["error"], report.get("validation", {})
     if e["ao_estimated_rmse"] is None:
         return ["  AO error: no validation texel was baked"]
-    lo, hi = e["ao_rmse_ci95"]
+    ci = e["ao_rmse_ci95"]
+    interval = f"95% {ci[0]:.4f} to {ci[1]:.4f}" if ci else "one texel: no interval"
     edge, inner = e["chart_edge"], e["interior"]
     split = ", ".join(f"{name} {part['rmse']:.4f}" for name, part in (("interior", inner), ("chart edge", edge))
                       if part["rmse"] is not None)
-    out = [f"  AO error ({e['kind']}, measured): RMSE {e['ao_estimated_rmse']:.4f} (95% {lo:.4f} to {hi:.4f}), "
+    out = [f"  AO error ({e['kind']}, measured): RMSE {e['ao_estimated_rmse']:.4f} ({interval}), "
            f"bias {e['ao_bias']:+.4f}; {split}",
            f"  validation: {v.get('texels', 0):,} texels at {v.get('samples_per_texel')} rays, independent seed, "
            f"{v.get('rays_traced', 0):,} rays in {v.get('seconds', 0.0):.2f}s"]

@@ -732,8 +732,10 @@ def _validate(data, baked: list, pickers: list, settings) -> dict:
     frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
     local = frame.to_local(data.positions)
     occluders = Occluders(data, local, unit_or_zero(face_normals(local, data.faces)), frame, settings)
-    # The disk model's error (about 0.01 to 0.02) is sized as a 16-ray bake's after denoising.
-    return validate_tiles(baked, pickers, occluders, None, settings, kind="disk model", samples=16, gamma=1.5)
+    # Texels and the ray cap as for a 16-ray bake of the same texels.
+    texels = sum(b.texel_count for b in baked)
+    return validate_tiles(baked, pickers, occluders, None, settings, kind="disk model", samples=16,
+                          bake_rays=16 * texels)
 
 
 def _report(inp: BakeInput, disks: Disks, result: DiskResult, baked: list, warnings: dict,

@@ -117,9 +117,10 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     if validate:
         t = time.perf_counter()
         # The rays each texel got (an adaptive bake's mean, rays known without tracing counted).
-        spent = sum(r.rays_traced + r.rays_known for r in runs) / max(sum(b.texel_count for b in baked), 1)
+        spent = sum(r.rays_traced + r.rays_known for r in runs)
         validation = validate_tiles(baked, [r.images.picker for r in runs], occluders, surface, settings,
-                                    kind="denoised", samples=spent, gamma=runs[0].calibration["gamma"])
+                                    kind="denoised", samples=spent / max(sum(b.texel_count for b in baked), 1),
+                                    bake_rays=spent)
         timings["validate"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - inp.t_start
 
@@ -198,36 +199,45 @@ def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
 
 
 def validate_tiles(baked: list[TileBake], pickers: list, occluders: Occluders, surface, settings: BakeSettings, *,
-                   kind: str, samples: float, gamma: float, denoised_fraction: float = vl.DENOISED_FRACTION) -> dict:
+                   kind: str, samples: float, bake_rays: int) -> dict:
     """Trace the validation texels each tile's ``validation.Picker`` kept and measure the AO
-    map on them; ``kind`` names what the map is for the report. ``samples`` and ``gamma`` (the
-    bake's rays per texel and variance exponent) size the validation rays."""
+    map on them; ``kind`` names what the map is for the report. ``samples`` (the bake's rays
+    per texel) sets how many texels are kept, ``bake_rays`` caps the validation rays
+    (``validation.next_batch``)."""
     t = time.perf_counter()
     vsettings = dataclasses.replace(settings, seed=vl.validation_seed(settings.seed))
     tracer = RayTile(occluders, vsettings, surface, None)
-    rays = vl.validation_samples(samples, gamma, denoised_fraction)
     expected = sum(b.texel_count for b in baked)
-    keep = vl.target_texels(expected, samples, rays)
-    values, ao, spread, coarse, edge = [], [], [], [], []
+    keep = vl.target_texels(expected, samples)
+    sets, values, edge = [], [], []
     for b, picker in zip(baked, pickers):
         on_edge = vl.chart_edge(b.mask).reshape(-1)
         share = max(1, round(keep * b.texel_count / max(expected, 1)))
         for texels in vl.trimmed(picker.sets, share, vsettings.seed):
-            # Independent replicates: their spread is an unbiased variance, which the MSE
-            # subtracts; the net's rescaled spread is not unbiased texel by texel.
-            result = tracer._bake(texels, None, samples=rays, want_bent=False, want_indirect=False,
-                                  estimator="replicates", replicates=vl.REPLICATES)
+            sets.append(texels)
             values.append(b.images["ao"].reshape(-1)[texels.index])
-            ao.append(result.ao)
-            spread.append(result.spread)
-            coarse.append(result.coarse)
             edge.append(on_edge[texels.index])
+
     def cat(xs, dt):
         return np.concatenate(xs) if xs else np.zeros(0, dt)
 
-    se, _ = calibrated_error(cat(spread, float), cat(coarse, float), "replicates")
-    error = vl.error_report(cat(values, np.float32), cat(ao, np.float32), se, cat(edge, bool), kind=kind)
-    return {"error": error, "texels": len(se), "samples_per_texel": rays,
+    def trace(rays: int, stream: int) -> tuple[np.ndarray, np.ndarray]:
+        # Independent replicates of REPLICATE_RAYS rays: their spread is an unbiased variance
+        # of the mean, which the MSE subtracts (a net's rescaled spread is not, texel by texel).
+        parts = [tracer._bake(texels, None, samples=rays, want_bent=False, want_indirect=False,
+                              estimator="replicates", replicates=rays // vl.REPLICATE_RAYS, stream=stream)
+                 for texels in sets]
+        return cat([p.ao for p in parts], np.float32).astype(np.float64), cat([p.spread for p in parts], float)
+
+    map_values = cat(values, np.float32).astype(np.float64)
+    rays = vl.MIN_SAMPLES
+    ao, var = trace(rays, 0)
+    while vl.next_batch(map_values - ao, var, rays, tracer.rays_traced, bake_rays):
+        # One more batch as large as all so far, on sequences numbered after theirs.
+        more_ao, more_var = trace(rays, rays // vl.REPLICATE_RAYS)
+        ao, var, rays = (ao + more_ao) / 2, (var + more_var) / 4, 2 * rays
+    error = vl.error_report(map_values, ao, np.sqrt(var), cat(edge, bool), kind=kind)
+    return {"error": error, "texels": len(ao), "samples_per_texel": rays,
             "rays_traced": int(tracer.rays_traced), "seed": vsettings.seed,
             "seconds": round(time.perf_counter() - t, 4)}
 

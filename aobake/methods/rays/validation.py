@@ -3,7 +3,8 @@ them (a denoised bake, the disk method).
 
 A jittered grid of texels (one candidate per cell of ``cell`` x ``cell`` texels, at a place
 drawn from the seed, kept when it is baked) is traced again with an independent seed and
-``validation_samples`` rays each, in ``REPLICATES`` independent scramblings. With ``d`` the map's value minus the validation value and
+``MIN_SAMPLES`` rays each or more (``next_batch``), in independent scramblings of
+``REPLICATE_RAYS`` rays. With ``d`` the map's value minus the validation value and
 ``s`` the validation value's standard error, E[d²] = (map − truth)² + s², so
 
     MSE = mean(d²) − mean(s²),    bias = mean(d),
@@ -21,19 +22,19 @@ import numpy as np
 
 from aobake.core.raster import TexelSet
 
-#: Rays per validation texel, at least and at most (``validation_samples``).
+#: Rays per validation texel to start with, and at most (``next_batch``).
 MIN_SAMPLES, MAX_SAMPLES = 512, 8192
 
-#: Independent scramblings per validation texel: their spread estimates its variance without
-#: bias (a net's rescaled block spread does not, texel by texel).
-REPLICATES = 8
+#: Rays per independent scrambling of a validation texel: the scramblings' spread estimates
+#: the variance of their mean without bias (a net's rescaled block spread does not, texel by
+#: texel).
+REPLICATE_RAYS = 64
 
-#: The map's error after denoising is guessed at this fraction of its raw error (0.07 to 0.2
-#: measured on the analytic plane and spot at 16 rays) to size the validation rays.
-DENOISED_FRACTION = 0.125
+#: Validation rays, all batches together, stop growing at this share of the bake's rays.
+RAY_CAP = 0.3
 
-#: Validation texels aimed for: at least MIN (the error's interval is then about ±4 % of
-#: it), at most MAX, otherwise a tenth of the bake's rays.
+#: Validation texels aimed for: at least MIN, at most MAX, otherwise a tenth of the bake's
+#: rays at ``MIN_SAMPLES`` each.
 MIN_TEXELS, MAX_TEXELS = 512, 4096
 RAY_SHARE = 0.1
 
@@ -52,22 +53,28 @@ def validation_seed(seed: int) -> int:
     return int(seed) ^ SEED_FLIP
 
 
-def validation_samples(samples: float, gamma: float, denoised_fraction: float = DENOISED_FRACTION) -> int:
-    """Rays per validation texel for a map baked at ``samples`` rays whose variance falls as
-    n^-gamma: enough that the validation values' variance is half the map's guessed squared
-    error. For a fixed number of validation rays that split makes the interval of the map's
-    MSE narrowest (its relative width goes as (1 + r) sqrt(V) with r = var_v / MSE ~ V^-gamma,
-    least at r = 1/2). A power of two (Sobol' nets are balanced there)."""
-    ratio = (1.0 / (2.0 * denoised_fraction ** 2)) ** (1.0 / max(gamma, 1.0))
-    # Replicates of n/R rays have R^(gamma-1) times a net's variance: that many more rays.
-    v = samples * ratio * REPLICATES ** ((max(gamma, 1.0) - 1.0) / max(gamma, 1.0))
-    return int(min(MAX_SAMPLES, max(MIN_SAMPLES, 2 ** math.ceil(math.log2(max(v, 1.0))))))
+def next_batch(difference: np.ndarray, variance: np.ndarray, rays: int, traced: int, bake_rays: int) -> bool:
+    """Whether to trace another batch of validation rays as large as all before it.
+
+    difference : (k,) map − validation values.  variance : (k,) the validation values'
+    variance.  rays : rays per texel so far; traced : validation rays so far.
+
+    The MSE subtracts mean(variance) from mean(difference²); when that variance is larger
+    than the MSE itself, the subtraction is most of the estimate and its interval is wide.
+    Doubling the rays halves the variance. At a fixed number of validation rays the interval
+    is narrowest with the variance at about half the MSE, and each doubling stops at or
+    below it. Batches stop at ``MAX_SAMPLES`` rays per texel or ``RAY_CAP`` of the bake's rays.
+    """
+    if not len(difference) or 2 * rays > MAX_SAMPLES or 2 * traced > max(RAY_CAP * bake_rays, traced):
+        return False
+    noise = float(np.mean(variance))
+    return noise > float(np.mean(difference ** 2)) - noise
 
 
-def target_texels(expected_texels: float, samples_per_texel: float, validation_rays: int = MIN_SAMPLES) -> int:
+def target_texels(expected_texels: float, samples_per_texel: float) -> int:
     """How many validation texels a bake of ``expected_texels`` at ``samples_per_texel`` gets
-    with ``validation_rays`` rays each."""
-    share = RAY_SHARE * expected_texels * samples_per_texel / validation_rays
+    (``MIN_SAMPLES`` rays each to start with)."""
+    share = RAY_SHARE * expected_texels * samples_per_texel / MIN_SAMPLES
     return int(min(MAX_TEXELS, max(MIN_TEXELS, share)))
 
 
@@ -151,14 +158,19 @@ def measured_error(difference: np.ndarray, validation_se: np.ndarray) -> dict:
     if k == 0:
         return {"texels": 0, "rmse": None, "rmse_ci95": None, "bias": None, "bias_ci95": None}
     q = d * d - s2
-    mse = float(q.mean())
-    half = Z95 * float(q.std(ddof=1)) / math.sqrt(k) if k > 1 else math.inf
-    bias = float(d.mean())
-    bias_half = Z95 * float(d.std(ddof=1)) / math.sqrt(k) if k > 1 else math.inf
-    root = (lambda v: math.sqrt(max(v, 0.0)))
-    return {"texels": k, "rmse": root(mse), "rmse_ci95": [root(mse - half), root(mse + half)],
-            "bias": bias, "bias_ci95": [bias - bias_half, bias + bias_half],
-            "validation_rmse_of_reference": math.sqrt(float(s2.mean()))}
+    mse, bias = float(q.mean()), float(d.mean())
+    out = {"texels": k, "rmse": _root(mse), "rmse_ci95": None, "bias": bias, "bias_ci95": None,
+           "validation_standard_error_rms": math.sqrt(float(s2.mean()))}
+    if k > 1:  # one texel gives no spread, so no interval
+        half = Z95 * float(q.std(ddof=1)) / math.sqrt(k)
+        bias_half = Z95 * float(d.std(ddof=1)) / math.sqrt(k)
+        out.update(rmse_ci95=[_root(mse - half), _root(mse + half)], bias_ci95=[bias - bias_half, bias + bias_half])
+    return out
+
+
+def _root(v: float) -> float:
+    """The RMSE of an MSE estimate, which noise can take below zero."""
+    return math.sqrt(max(v, 0.0))
 
 
 def error_report(map_values: np.ndarray, validation_ao: np.ndarray, validation_se: np.ndarray,
