@@ -1,12 +1,13 @@
 """Unwrap coverage and time on the shared meshes, against xatlas's own charting.
 
-    python benchmarks/bench_unwrap.py --res 1024,2048 --out benchmarks/results/unwrap.json
+    python benchmarks/bench_unwrap.py --res 1024,2048 --repeat 3 --out benchmarks/results/unwrap.json
 
 For each mesh (its own UVs ignored, as with ``--unwrap``) and resolution: the share of the
 texture the charts cover, the faces left with zero UV area (and how many of those have zero
 area in 3-D too, so nothing to bake), aobake's unwrap seconds, and
 the seconds of xatlas's own ``generate`` (charts plus one pack) on the same mesh, which the
-unwrap's re-packing adds to.
+unwrap's re-packing adds to. With ``--repeat N`` the two alternate N times and the
+seconds are medians, the ratio the ratio of the medians (the machine's noise is seconds).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", default="1024,2048")
+    ap.add_argument("--repeat", type=int, default=1, help="alternating runs; medians are reported")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--meshes", default=",".join(MESHES), help="comma-separated paths under shared/meshes")
     a = ap.parse_args()
@@ -55,21 +57,25 @@ def main() -> None:
             continue
         mesh = load_mesh(path)
         for res in (int(r) for r in a.res.split(",")):
-            t = time.perf_counter()
-            out = unwrap(mesh, res, 8)
-            seconds = time.perf_counter() - t
+            ours, theirs = [], []
+            for _ in range(a.repeat):
+                t = time.perf_counter()
+                out = unwrap(mesh, res, 8)
+                ours.append(time.perf_counter() - t)
+                theirs.append(xatlas_alone(mesh, res))
+            seconds, alone = float(np.median(ours)), float(np.median(theirs))
             covered, flat = coverage(out.uv, out.faces)
             p = out.positions[out.faces]
             area3 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
             flat_3d = int(np.count_nonzero(area3 == 0.0))
-            alone = xatlas_alone(mesh, res)
             rows.append({"mesh": name, "faces": int(mesh.face_count), "res": res, "coverage": covered,
                          "zero_area_uv_faces": flat, "zero_area_3d_faces": flat_3d, "unwrap_s": seconds,
-                         "xatlas_generate_s": alone})
+                         "xatlas_generate_s": alone, "unwrap_runs_s": ours, "xatlas_runs_s": theirs})
             print(f"| {name} | {mesh.face_count:,} | {res} | {100 * covered:.1f}% | {flat} ({flat_3d}) | "
-                  f"{seconds:.1f} | {alone:.1f} | {seconds / alone:.2f} |", flush=True)
+                  f"{seconds:.2f} | {alone:.2f} | {seconds / alone:.2f} |", flush=True)
     if a.out:
-        a.out.write_text(json.dumps({"command": "python benchmarks/bench_unwrap.py --res " + a.res, "rows": rows},
+        a.out.write_text(json.dumps({"command": f"python benchmarks/bench_unwrap.py --res {a.res} --repeat {a.repeat}",
+                                     "rows": rows},
                                     indent=1))
 
 

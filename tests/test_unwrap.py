@@ -4,8 +4,8 @@ import numpy as np
 import trimesh
 
 import aobake
-from aobake.formats.meshes import load_mesh
 from aobake.core.raster import rasterize
+from aobake.formats.meshes import load_mesh
 
 
 def test_mesh_without_uvs_is_unwrapped_and_written(tmp_path):
@@ -149,3 +149,99 @@ def test_an_unwrap_of_several_pieces_keeps_face_order_and_fits_one_atlas(tmp_pat
     assert out.uv.min() >= 0 and out.uv.max() <= 1
     assert res.report["unwrap"]["zero_area_uv_faces"] == 0
     assert "udim_tiles" not in res.report
+
+
+def _chart_labels(mesh):
+    """(m,) int64 chart of each face of an unwrapped mesh: faces joined where they share a UV
+    point (charts lie apart; a vertex split only for its normal keeps its UV)."""
+    from aobake.mesh.uv import _pieces
+
+    _, at = np.unique(mesh.uv, axis=0, return_inverse=True)
+    return _pieces(at.reshape(-1)[mesh.faces], int(at.max()) + 1)
+
+
+def test_charts_are_the_gap_apart_and_no_further_than_needed():
+    """At 1024² charts are res/256 = 4 texels apart: no two texels of different charts lie
+    within 4 texels of each other (Chebyshev), so padding 2 texels around each never bleeds
+    into a neighbour. xatlas's padding p leaves 2p + 1 texels, so p = 2 here, not 4 (which
+    left 9 and cost the DamagedHelmet 10 points of coverage)."""
+    from aobake.mesh.uv import unwrap
+
+    rng = np.random.default_rng(5)
+    s = trimesh.creation.icosphere(subdivisions=4)
+    s.vertices *= 1.0 + 0.05 * rng.standard_normal((len(s.vertices), 1))
+    mesh = load_mesh(_export(s))
+    res, gap = 1024, 4
+    out = unwrap(mesh, res, 8)
+    texels = rasterize(out.uv, out.faces, (res, res))
+    label = np.full(res * res, -1, np.int64)
+    label[texels.index] = _chart_labels(out)[texels.face]
+    label = label.reshape(res, res)
+    assert label.max() >= 3  # several charts, so there are neighbours to measure
+    closest = None
+    for dy in range(0, 2 * gap + 3):
+        for dx in range(-2 * gap - 2, 2 * gap + 3):
+            if dy == 0 and dx <= 0:
+                continue
+            a = label[dy:, max(dx, 0):res + min(dx, 0)]
+            b = label[:res - dy, max(-dx, 0):res - max(dx, 0)]
+            if np.any((a >= 0) & (b >= 0) & (a != b)):
+                d = max(dy, abs(dx))
+                closest = d if closest is None else min(closest, d)
+    assert closest is not None and closest > gap
+    # ...and packed tight: the closest charts are within twice the gap (a padding of 4 left 10).
+    assert closest <= 2 * gap, closest
+
+
+def _export(mesh):
+    import tempfile
+
+    path = tempfile.mkdtemp() + "/m.ply"
+    trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(path)
+    return path
+
+
+def test_a_mesh_split_at_every_face_is_welded_for_charting():
+    """A sphere written with a vertex per face corner (1,280 pieces) is charted as one
+    surface: a handful of charts, not one per face; the surface, the face order and the
+    file's per-corner normals are kept. A two-sided card (front and back on the same
+    positions, so welded onto the same vertices) gets its two sides apart in UV."""
+    from aobake.geometry import MeshData
+    from aobake.mesh.uv import coverage, unwrap
+
+    sph = trimesh.creation.icosphere(subdivisions=3)
+    corners = np.asarray(sph.vertices)[np.asarray(sph.faces)].reshape(-1, 3)
+    fn = np.repeat(np.asarray(sph.face_normals), 3, axis=0)  # flat normals: differ at every corner
+    faces = np.arange(len(corners)).reshape(-1, 3)
+    mesh = MeshData(corners, faces, fn, None, np.zeros(len(faces), np.int32))
+    out = unwrap(mesh, 256, 8)
+    charts = len(np.unique(_chart_labels(out)))
+    assert charts < 60, charts
+    np.testing.assert_allclose(out.positions[out.faces], corners[faces])
+    np.testing.assert_allclose(out.normals[out.faces], fn[faces])
+    assert coverage(out.uv, out.faces)[1] == 0
+    # A two-sided card: a grid and the same grid wound the other way, a vertex per corner.
+    n = 8
+    xy = np.stack(np.meshgrid(np.arange(n + 1.0), np.arange(n + 1.0), indexing="ij"), -1).reshape(-1, 2)
+    grid = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
+    q = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]).reshape(-1)
+    quads = np.concatenate([np.stack([q, q + n + 1, q + n + 2], 1), np.stack([q, q + n + 2, q + 1], 1)])
+    front = grid[quads]
+    card = np.concatenate([front, front[:, ::-1]]).reshape(-1, 3)
+    cf = np.arange(len(card)).reshape(-1, 3)
+    normals = np.tile([0.0, 0.0, 1.0], (len(card), 1))
+    normals[len(card) // 2:] *= -1
+    out = unwrap(MeshData(card, cf, normals, None, np.zeros(len(cf), np.int32)), 256, 2)
+    texels = rasterize(out.uv, out.faces, (256, 256))
+    assert texels.overlapped == 0 and coverage(out.uv, out.faces)[1] == 0
+
+
+def test_a_non_square_unwrap_fills_the_texture_like_a_square_one(spot_path):
+    """The squeezed charts of a 1024x256 layout cover as much of their texture as a square
+    layout would: at least 40% (the search's first try counts the squeeze in the charts'
+    area; without it the charts stopped at 21%)."""
+    from aobake.mesh.prepare import as_mesh_data
+    from aobake.mesh.uv import coverage, unwrap
+
+    out = unwrap(as_mesh_data(spot_path)[0], (1024, 256), 8)
+    assert coverage(out.uv, out.faces)[0] >= 0.40

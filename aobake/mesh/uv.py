@@ -13,11 +13,22 @@ import numpy as np
 from aobake.errors import UVError
 from aobake.geometry import MeshData
 
-
 #: Below this share of the texture covered by charts, the summary says how to get more.
 LOW_COVERAGE = 0.40
-#: Below this coverage the unwrap grows the charts (each try costs a re-pack).
-GROW_BELOW = 0.45
+#: A square texture's first pack aims the charts' own area at this share of the texture
+#: (most layouts fit at once; a pack that spills is shrunk).
+FIRST_FILL = 0.55
+#: Otherwise the resolution of the pack that comes with computing the charts (only their
+#: shapes are kept).
+FIRST_PACK = 256
+#: Textures of at least twice this side search for their scale on a half-resolution proxy.
+PROXY_MIN = 512
+#: The share of the proxy the charts' own area fills at the first try (above what xatlas
+#: packs with gutters, so the first try spills and the spill sets the shrink).
+FIRST_TRY = 0.7
+#: After a shrink that fits, one try this much larger (the shrink often overshoots); also
+#: at full resolution when the layout covers less than LOW_COVERAGE.
+GROW = 1.07
 
 
 def needs_unwrap(mesh: MeshData, force: bool) -> bool:
@@ -37,18 +48,28 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     """Return a copy of ``mesh`` with a fresh xatlas layout for a ``res`` x ``res`` texture, or
     a ``(width, height)`` one.
 
+    Computing the charts is the slow part on a dense mesh (tens of seconds for 60k
+    triangles), packing them the slow part on a small one (a 2048² pack costs several times
+    the charting of a 15k-triangle mesh), and the Python binding cannot re-pack charts it
+    computed. So a square texture is packed with the charting, at the density that makes the
+    charts' area ``FIRST_FILL`` of the texture; most layouts fit there, in xatlas's own time.
+    Charts that spill into a second atlas say how much spilled: the charts are re-packed as a
+    UV mesh (``add_uv_mesh``) shrunk by that share (``_shrink``). Where that does not fit
+    either, and for a non-square texture (whose first pack only gives the charts' shapes), the
+    scale is searched for on a half-resolution proxy of the atlas (a quarter of a full pack's
+    time; its gutters and texel rounding are proportionally wider, so a scale that fits the
+    proxy fits the texture), then packed once at full resolution.
+
     ``PackOptions.resolution`` alone does not bound the atlas size in xatlas; it is exact only
     when ``texels_per_unit`` is set as well, and then charts may spill into several atlases
-    (docs/conventions.md (c)). Computing the charts is the slow part (tens of seconds for
-    60k triangles), and the Python binding cannot re-pack charts it computed, so the charts
-    are computed once and then re-packed as a UV mesh (``add_uv_mesh``, about a second),
-    shrinking their scale until they fit one ``res`` x ``res`` atlas, then, when they cover
-    less than ``GROW_BELOW`` of it, growing it (a bisection) while they still fit. The
-    mesh's connected pieces are charted as separate xatlas meshes (``piece_groups``), and
-    faces xatlas leaves uncharted get charts of their own (``chart_missed_faces``). Charts
-    are res/256 texels apart (2 to ``padding``; less when the texture is too small for that:
-    the gutter used is in ``warnings["unwrap_padding"]`` then). Face order is preserved;
-    seam vertices are duplicated.
+    (docs/conventions.md (c)). The mesh's connected pieces are charted as separate xatlas
+    meshes (``piece_groups``); a mesh of hundreds of pieces that meet at their edges (UV
+    seams of the file, or a vertex per face corner) is welded by position for the charting,
+    so xatlas is not forced to cut a chart at every old seam. Faces xatlas leaves uncharted
+    get charts of their own (``chart_missed_faces``). Charts are ``gap`` = res/256 texels
+    apart (2 to ``padding``; less when the texture is too small for that: the gap used is in
+    ``warnings["unwrap_padding"]`` then). Face order is preserved; each output vertex is one
+    of the mesh's vertices (its normal kept) with one new UV.
 
     A non-square texture: xatlas packs only into squares, so the charts (in texels, square
     texels) are squeezed by S/W along u and S/H along v, S = min(W, H), packed into an S x S
@@ -59,13 +80,14 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     import xatlas
 
     width, height = (res, res) if isinstance(res, int) else res
-    res = min(width, height)  # the side of the square xatlas packs into
+    side = min(width, height)  # the side of the square xatlas packs into
     # Chart texels -> square-atlas texels; (1, 1) for a square texture.
-    squeeze = np.array([res / width, res / height])
+    squeeze = np.array([side / width, side / height])
+    rotate = width == height
 
-    def options(pad: int, texels_per_unit: float, rotate: bool = True):
+    def options(resolution: int, pad: int, texels_per_unit: float):
         pack = xatlas.PackOptions()
-        pack.resolution = res
+        pack.resolution = resolution
         pack.padding = pad
         pack.bilinear = True
         pack.texels_per_unit = texels_per_unit
@@ -74,88 +96,141 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
             pack.rotate_charts_to_axis = False
         return pack
 
-    def pack(scale: float, pad: int):
-        """The charts re-packed at ``scale`` texels per first-layout texel, or None if they
-        do not fit one res x res atlas."""
+    def pack(scale: float, resolution: int, gap: int):
+        """(atlas, share of the chart area that spilled out of the first atlas) for the
+        charts re-packed at ``scale`` resolution texels per first-layout texel."""
         atlas = xatlas.Atlas()
         atlas.add_uv_mesh((uv_texels * scale * squeeze).astype(np.float32), np.asarray(faces1, np.uint32))
-        atlas.generate(pack_options=options(pad, 1.0, rotate=width == height))
-        return atlas if atlas.atlas_count == 1 and atlas.width <= res and atlas.height <= res else None
+        # xatlas leaves 2 * padding + 1 texels between charts.
+        atlas.generate(pack_options=options(resolution, gap // 2, 1.0))
+        if atlas.atlas_count == 1 and atlas.width <= resolution and atlas.height <= resolution:
+            return atlas, 0.0
+        which, _ = atlas.get_mesh_vertex_assignment(0)
+        _, indices, _ = atlas[0]
+        out = np.asarray(which)[np.asarray(indices, np.int64)].max(axis=1) > 0
+        return atlas, max(float(area1[out].sum() / area1.sum()), 0.01)
 
-    # Gutters in proportion to the texture (2 texels at 512², 4 at 1024², 8 at 2048²), at most
-    # the bake's padding: thousands of charts of a dense scan cannot each afford 8 texels.
-    gutter = max(1, min(padding, max(2, res // 256)))
+    def fit(scale: float, resolution: int, gap: int, grow: bool, tries: int = 24):
+        """The first atlas at ``scale`` or below that holds every chart, and its scale; (None,
+        scale) when ``tries`` packs do not fit. Each try shrinks by the share that spilled
+        out of the last (``_shrink``); with ``grow``, one try GROW larger (when that is still
+        below the last scale that spilled) is kept if it fits."""
+        spilled_at = None
+        for _ in range(tries):
+            atlas, spilled = pack(scale, resolution, gap)
+            if not spilled:
+                break
+            spilled_at = scale
+            scale *= _shrink(spilled)
+        else:
+            return None, scale
+        if grow and spilled_at is not None and spilled_at > GROW * scale:
+            grown, spilled = pack(GROW * scale, resolution, gap)
+            if not spilled:
+                return grown, GROW * scale
+        return atlas, scale
+
+    def search(gap: int):
+        """(atlas, scale, gap): the scale searched for on the proxy, then one full pack."""
+        # From a chart area of FIRST_TRY of the proxy, which spills: the spill sets the shrink.
+        squeezed_area = float(area1.sum()) * squeeze[0] * squeeze[1]
+        scale = math.sqrt(FIRST_TRY * proxy * proxy / max(squeezed_area, 1e-300))
+        while True:
+            # The proxy's gap rounded up: its gutters at least as wide as the texture's.
+            atlas, scale = fit(scale, proxy, -(-gap * proxy // side), grow=True)
+            if atlas is not None:
+                break
+            if gap <= 1:
+                raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {width}x{height} "
+                              "atlas; raise --res")
+            # Small textures cannot afford wide gutters: halve the gap.
+            gap //= 2
+        if proxy != side:
+            atlas, scale = fit(scale * side / proxy, side, gap, grow=False)
+            if atlas is None:
+                raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {width}x{height} "
+                              "atlas; raise --res")
+        return atlas, scale, gap
+
+    # Gaps in proportion to the texture (2 texels at 512², 4 at 1024², 8 at 2048²), at most
+    # the bake's padding: thousands of charts of a dense scan cannot each afford 16 texels.
+    gap = max(1, min(padding, max(2, side // 256)))
+    # The search runs on a half-resolution proxy where its gutters stay at least as wide.
+    proxy = side // 2 if side >= 2 * PROXY_MIN else side
     try:
+        positions, faces, normals = _chart_input(mesh)
         charts = xatlas.Atlas()
         # One xatlas mesh per group of connected pieces: xatlas charts its meshes in
         # parallel, and no chart can cross from one piece to another anyway.
-        groups = piece_groups(mesh.positions, mesh.faces)
+        groups = piece_groups(positions, faces)
         for faces_g, vertices_g in groups:
-            local = np.searchsorted(vertices_g, mesh.faces[faces_g])
-            charts.add_mesh(mesh.positions[vertices_g].astype(np.float32), local.astype(np.uint32),
-                            mesh.normals[vertices_g].astype(np.float32))
-        charts.generate(pack_options=options(gutter, 0.0))
-        vmap1, faces1, uv1 = _merge_meshes(charts, groups, len(mesh.faces))
-        # Chart UVs in texels of that first, unconstrained layout.
+            local = np.searchsorted(vertices_g, faces[faces_g])
+            charts.add_mesh(positions[vertices_g].astype(np.float32), local.astype(np.uint32),
+                            normals[vertices_g].astype(np.float32))
+        # A square texture is packed at once at the density that makes the charts cover
+        # FIRST_FILL of it (xatlas's charts keep their surface area). A squeezed layout
+        # keeps only the charts' shapes from this pack, so it is made small and cheap.
+        area3 = float(np.linalg.norm(np.cross(positions[faces[:, 1]] - positions[faces[:, 0]],
+                                              positions[faces[:, 2]] - positions[faces[:, 0]]), axis=1).sum() / 2)
+        direct = rotate and area3 > 0.0
+        charts.generate(pack_options=options(side, gap // 2, math.sqrt(FIRST_FILL * side * side / area3))
+                        if direct else options(FIRST_PACK, 1, 0.0))
+        vmap1, faces1, uv1, atlas_of_face = _merge_meshes(charts, groups, len(faces))
+        # Chart UVs in texels of that first layout.
         uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
-        vmap1, faces1, uv_texels, uncharted = chart_missed_faces(mesh.positions, np.asarray(vmap1, np.int64),
+        vmap1, faces1, uv_texels, uncharted = chart_missed_faces(positions, np.asarray(vmap1, np.int64),
                                                                  np.asarray(faces1, np.int64), uv_texels)
-        start = min(width / max(charts.width, 1), height / max(charts.height, 1))
-        pad = gutter
-        while True:
-            scale = start
-            for _ in range(24):
-                atlas = pack(scale, pad)
-                if atlas is not None:
-                    break
-                scale *= 0.95
-            else:
-                if pad <= 1:
-                    raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {width}x{height} "
-                                  "atlas; raise --res")
-                # Small textures cannot afford wide gutters: halve the padding.
-                pad //= 2
-                continue
-            break
-        # The first layout's density is xatlas's guess. Where it leaves much of the texture
-        # empty (many small charts: a dense scan), grow the charts while they still fit; the
-        # gutters stay fixed in texels, so larger charts waste less of the texture. Each try
-        # is a re-pack, so a layout that already fills the texture is kept as it is.
-        low, high = scale, scale * 2.5
-        for _ in range(6):
-            if _fill(atlas, res) >= GROW_BELOW:
-                break
-            mid = math.sqrt(low * high)
-            grown = pack(mid, pad)
-            if grown is None:
-                high = mid
-            else:
-                low, atlas = mid, grown
-        vmap2, indices, uvs = atlas[0]
+        t = uv_texels[faces1]
+        area1 = 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                             - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+        if direct and not uncharted and charts.atlas_count == 1 and max(charts.width, charts.height) <= side:
+            layout = (charts.width, charts.height, faces1, uv1)
+        else:
+            atlas = None
+            if direct:
+                # A direct pack that spilled is shrunk by what spilled and packed again at
+                # full resolution: one more pack, most of the time.
+                spilled = float(area1[atlas_of_face > 0].sum() / area1.sum())
+                atlas, scale = fit(_shrink(max(spilled, 0.01)), side, gap, grow=False, tries=2)
+            if atlas is None:
+                atlas, scale, gap = search(gap)
+            if _fill(atlas, side) < LOW_COVERAGE:
+                # The proxy's wider gutters may leave room: one try larger, only where the
+                # texture is poorly covered, since a full-resolution pack costs the most.
+                grown, spilled = pack(GROW * scale, side, gap)
+                if not spilled:
+                    atlas = grown
+            _, indices, uvs = atlas[0]
+            layout = (atlas.width, atlas.height, indices, uvs)
     except (RuntimeError, ValueError) as exc:
         raise UVError(f"{mesh.source or mesh.name}: xatlas could not unwrap the mesh ({exc})") from exc
 
-    # The packed atlas is at most res x res; rescale so one UV unit is exactly the texture
+    # The packed atlas is at most side x side; rescale so one UV unit is exactly the texture
     # (for a non-square one, this also stretches the squeezed charts back).
+    atlas_width, atlas_height, indices, uvs = layout
     uv = np.asarray(uvs, dtype=np.float64)
-    uv[:, 0] *= atlas.width / res
-    uv[:, 1] *= atlas.height / res
+    uv[:, 0] *= atlas_width / side
+    uv[:, 1] *= atlas_height / side
     # xatlas's v runs down the image; MeshData's runs up.
     uv[:, 1] = 1.0 - uv[:, 1]
-    vmapping = np.asarray(vmap1, dtype=np.int64)[np.asarray(vmap2, dtype=np.int64)]
+    # One output vertex per (layout vertex, mesh vertex) pair that a face corner uses: the
+    # welded charting may have put two mesh vertices (a hard edge's two normals) on one
+    # layout vertex. Sorted, so deterministic.
+    corners = np.asarray(indices, dtype=np.int64).reshape(-1)
+    pairs, new_faces = np.unique(np.stack([corners, mesh.faces.reshape(-1)], axis=1), axis=0, return_inverse=True)
     warnings = dict(mesh.warnings)
-    if pad != gutter:
-        warnings["unwrap_padding"] = pad
+    if gap != max(1, min(padding, max(2, side // 256))):
+        warnings["unwrap_padding"] = gap
     if uncharted:
         warnings["unwrap_faces_charted_alone"] = uncharted
     return dataclasses.replace(
         mesh,
         warnings=warnings,
         tangents=None,  # the file's tangents belong to the file's UVs
-        positions=mesh.positions[vmapping],
-        normals=mesh.normals[vmapping],
-        faces=np.asarray(indices, dtype=np.int64),
-        uv=uv,
+        positions=mesh.positions[pairs[:, 1]],
+        normals=mesh.normals[pairs[:, 1]],
+        faces=new_faces.reshape(-1, 3).astype(np.int64),
+        uv=uv[pairs[:, 0]],
     )
 
 
@@ -205,13 +280,6 @@ def chart_missed_faces(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarra
     faces[missed] = new
     return (np.concatenate([vmap, vmap[old].reshape(-1)]), faces,
             np.concatenate([uv, flat.reshape(-1, 2)]), len(missed))
-
-
-def _fill(atlas, res: int) -> float:
-    """The share of a res x res texture that ``atlas``'s one layout covers."""
-    _, indices, uvs = atlas[0]
-    uv = np.asarray(uvs, dtype=np.float64) * (atlas.width / res, atlas.height / res)
-    return coverage(uv, np.asarray(indices, dtype=np.int64))[0]
 
 
 #: At most this many xatlas meshes: pieces are grouped, largest first, so that a triangle
@@ -268,9 +336,43 @@ def piece_groups(positions: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndar
     return [(np.flatnonzero(face_group == g), np.unique(faces[face_group == g])) for g in range(count)]
 
 
+def _shrink(spilled: float) -> float:
+    """The scale factor for the next pack after one that spilled share ``spilled`` of the
+    chart area out of its first atlas. Gutters and the packer's own waste make a spill of
+    share p need more than a 1 - p smaller area: the side shrinks by p (at least 4%)."""
+    return min(0.96, 0.98 * (1.0 - min(spilled, 0.5)))
+
+
+def _fill(atlas, side: int) -> float:
+    """The share of a side x side texture that ``atlas``'s one layout covers."""
+    _, indices, uvs = atlas[0]
+    uv = np.asarray(uvs, dtype=np.float64) * (atlas.width / side, atlas.height / side)
+    return coverage(uv, np.asarray(indices, dtype=np.int64))[0]
+
+
+def _chart_input(mesh: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions (n, 3), faces (m, 3) int64, normals (n, 3)) for xatlas to chart: the mesh
+    itself, or, when its vertex indices split it into more than ``MAX_INDEX_PIECES`` pieces
+    (the DamagedHelmet: 942, split at its own UV seams; blub and Suzanne: a vertex per face
+    corner), the mesh welded by position, with the normals averaged. Welded, xatlas may grow a
+    chart across an old seam (the helmet: 662 charts instead of 847). A two-sided card's front
+    and back then share vertices; xatlas charts them apart (tested)."""
+    if _pieces(mesh.faces, len(mesh.positions)).max(initial=0) + 1 <= MAX_INDEX_PIECES:
+        return mesh.positions, mesh.faces, mesh.normals
+    positions, weld = np.unique(mesh.positions, axis=0, return_inverse=True)
+    faces = weld.reshape(-1)[mesh.faces]
+    normals = np.zeros_like(positions)
+    np.add.at(normals, weld.reshape(-1), mesh.normals)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    # Opposite normals at one point (a card's two sides) sum to nothing: xatlas then uses
+    # the faces' own.
+    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 1e-12)
+    return positions, faces, normals
+
+
 def _merge_meshes(atlas, groups: list, face_count: int):
-    """One (vmapping, indices, uvs) over all of ``atlas``'s meshes (``piece_groups``): vertex
-    mapping into the whole mesh, faces in the mesh's own order.
+    """One (vmapping, indices, uvs, atlas of each face) over all of ``atlas``'s meshes
+    (``piece_groups``): vertex mapping into the whole mesh, faces in the mesh's own order.
 
     Where xatlas spread the charts over several atlases, the UVs of each atlas are
     normalised on their own; placing atlas i at u offset i keeps charts apart for the
@@ -278,6 +380,7 @@ def _merge_meshes(atlas, groups: list, face_count: int):
     """
     vmaps, uvs = [], []
     faces = np.zeros((face_count, 3), np.int64)
+    atlas_of_face = np.zeros(face_count, np.int64)
     offset = 0
     for i, (faces_g, vertices_g) in enumerate(groups):
         vmapping, indices, uv = atlas[i]
@@ -285,8 +388,10 @@ def _merge_meshes(atlas, groups: list, face_count: int):
         if atlas.atlas_count > 1:
             which, _ = atlas.get_mesh_vertex_assignment(i)
             uv[:, 0] += np.asarray(which, dtype=np.float64)
+            corners = np.asarray(indices, np.int64).reshape(-1, 3)
+            atlas_of_face[faces_g] = np.asarray(which, np.int64)[corners].max(axis=1)
         vmaps.append(vertices_g[np.asarray(vmapping, dtype=np.int64)])
         faces[faces_g] = np.asarray(indices, dtype=np.int64).reshape(-1, 3) + offset
         uvs.append(uv)
         offset += len(uv)
-    return np.concatenate(vmaps), faces, np.concatenate(uvs)
+    return np.concatenate(vmaps), faces, np.concatenate(uvs), atlas_of_face
