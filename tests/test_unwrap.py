@@ -83,7 +83,7 @@ def test_faces_left_without_a_chart_get_their_own():
         flat = np.array([[0, 0], [la, 0], [a @ b / la, np.linalg.norm(np.cross(a, b)) / la]]) * 40.0
         uv[faces[f]] = flat + [100.0 * f, 0.0]
     uv[[6, 7, 8]] = [5.0, 5.0]  # face 2 collapsed
-    uv[[9, 10, 11]] = [7.0, 1.0]  # face 3 collapsed
+    uv[[9, 10, 11]] = [1e12, 1.0]  # face 3 collapsed, far outside (as xatlas can leave one)
     vmap2, faces2, uv2, count = chart_missed_faces(positions, vmap, faces, uv)
     assert count == 2
     np.testing.assert_array_equal(faces2[[0, 1, 4]], faces[[0, 1, 4]])
@@ -94,7 +94,9 @@ def test_faces_left_without_a_chart_get_their_own():
         p, t = positions[faces[f]], uv2[faces2[f]]
         for i, j in ((0, 1), (1, 2), (2, 0)):  # true shape at 40 texels per unit
             assert np.isclose(np.linalg.norm(t[i] - t[j]), 40.0 * np.linalg.norm(p[i] - p[j]))
-        assert t[:, 0].min() > uv[:12, 0].max()  # right of the layout, clear of it
+        # Right of the charted layout, clear of it, and next to it: not beyond where the
+        # collapsed face was left (float32 would flatten it there).
+        assert uv[:6, 0].max() < t[:, 0].min() and t[:, 0].max() < uv[:6, 0].max() + 1000.0
     boxes = [(uv2[faces2[f], 0].min(), uv2[faces2[f], 0].max()) for f in (2, 3)]
     assert boxes[0][1] < boxes[1][0] or boxes[1][1] < boxes[0][0]
     # Degenerate in 3-D (two corners the same vertex): left as it was, zero UV area.

@@ -218,6 +218,12 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     # layout vertex. Sorted, so deterministic.
     corners = np.asarray(indices, dtype=np.int64).reshape(-1)
     pairs, new_faces = np.unique(np.stack([corners, mesh.faces.reshape(-1)], axis=1), axis=0, return_inverse=True)
+    uv = uv[pairs[:, 0]]
+    if not (np.all(np.isfinite(uv)) and uv.min() >= 0.0 and uv.max() <= 1.0):
+        # Never bake a layout that leaves the texture (xatlas can leave a stray face at 4e12
+        # texels; chart_missed_faces repairs the ones known).
+        raise UVError(f"{mesh.source or mesh.name}: xatlas gave UVs outside the texture; "
+                      "unwrap in a DCC tool and bake with those UVs")
     warnings = dict(mesh.warnings)
     if gap != max(1, min(padding, max(2, side // 256))):
         warnings["unwrap_padding"] = gap
@@ -230,7 +236,7 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         positions=mesh.positions[pairs[:, 1]],
         normals=mesh.normals[pairs[:, 1]],
         faces=new_faces.reshape(-1, 3).astype(np.int64),
-        uv=uv[pairs[:, 0]],
+        uv=uv,
     )
 
 
@@ -270,9 +276,12 @@ def chart_missed_faces(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarra
     flat[:, 2, 0] = np.einsum("ij,ij->i", a, b) / la_safe
     flat[:, 2, 1] = 2.0 * area3[missed] / la_safe
     flat *= density
-    # Side by side to the right of the layout, a texel apart, so none overlaps another.
+    # Side by side to the right of the charted layout, a texel apart, so none overlaps
+    # another. The missed faces' own UVs do not count: xatlas may leave them anywhere (at
+    # u = 4e12 texels in a 1024² pack of the bunny, where float32 would flatten them again).
     width = flat[:, :, 0].max(axis=1) - flat[:, :, 0].min(axis=1)
-    offset = uv[:, 0].max() + 2.0 + np.concatenate([[0.0], np.cumsum(width[:-1] + 1.0)]) - flat[:, :, 0].min(axis=1)
+    right = uv[faces[charted]][:, :, 0].max()
+    offset = right + 2.0 + np.concatenate([[0.0], np.cumsum(width[:-1] + 1.0)]) - flat[:, :, 0].min(axis=1)
     flat[:, :, 0] += offset[:, None]
     new = len(uv) + np.arange(3 * len(missed)).reshape(-1, 3)
     faces = faces.copy()
