@@ -160,6 +160,23 @@ def test_validation_interval_covers_the_true_error(bakes, name):
     assert v["seed"] != r.settings.seed
 
 
+@pytest.mark.parametrize("shape", [(RES, RES // 2), (RES // 2, RES)])
+def test_a_non_square_map_is_denoised_the_right_way_round(shape):
+    """A W x H map goes through the filter, the seam fill and the validation sample without a
+    transposition: the denoised plane agrees with the closed form (a transposed image would
+    put each texel's value at another point, far off), its error is cut as on a square map,
+    and the validation interval still covers the true error."""
+    kw = {**KW, "res": shape}
+    den = aobake.bake(whole_plane(), denoise=True, **kw)
+    raw = aobake.bake(whole_plane(), **kw)
+    assert den.images["ao"].shape == (shape[1], shape[0])
+    d, _ = _plane_error(den)
+    r, _ = _plane_error(raw)
+    assert _rmse(d) < _rmse(r) / 16 ** 0.75, (_rmse(r), _rmse(d))
+    lo, hi = den.report["error"]["ao_rmse_ci95"]
+    assert lo <= _rmse(d) <= hi, (_rmse(d), (lo, hi))
+
+
 def test_disk_method_reports_its_measured_error():
     r = aobake.bake(plane_under_sphere(), res=64, method="disks", maps=("ao",), padding=0)
     from scenes import texel_points as plane_points
