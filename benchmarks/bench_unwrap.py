@@ -25,7 +25,9 @@ MESHES = ["spot/spot.obj", "bob/bob_tri.obj", "blub/blub_triangulated.obj", "fan
           "stanford-bunny.obj", "ogre.obj"]
 
 
-def xatlas_alone(mesh, res: int) -> float:
+def xatlas_alone(mesh, res: int, padding: int = 0) -> float:
+    """Seconds of xatlas's charting plus one pack at ``res`` (texels per unit estimated,
+    so the atlas's size is not bounded), with xatlas's default padding unless given."""
     import xatlas
 
     t = time.perf_counter()
@@ -33,6 +35,8 @@ def xatlas_alone(mesh, res: int) -> float:
     atlas.add_mesh(mesh.positions.astype(np.float32), mesh.faces.astype(np.uint32), mesh.normals.astype(np.float32))
     pack = xatlas.PackOptions()
     pack.resolution = res
+    if padding:
+        pack.padding = padding
     atlas.generate(pack_options=pack)
     return time.perf_counter() - t
 
@@ -44,6 +48,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", default="1024,2048")
     ap.add_argument("--repeat", type=int, default=1, help="alternating runs; medians are reported")
+    ap.add_argument("--same-gutters", action="store_true",
+                    help="give xatlas's generate the unwrap's gutters (padding res/512) instead of its default 0")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--meshes", default=",".join(MESHES), help="comma-separated paths under shared/meshes")
     a = ap.parse_args()
@@ -62,7 +68,7 @@ def main() -> None:
                 t = time.perf_counter()
                 out = unwrap(mesh, res, 8)
                 ours.append(time.perf_counter() - t)
-                theirs.append(xatlas_alone(mesh, res))
+                theirs.append(xatlas_alone(mesh, res, max(1, res // 512) if a.same_gutters else 0))
             seconds, alone = float(np.median(ours)), float(np.median(theirs))
             covered, flat = coverage(out.uv, out.faces)
             p = out.positions[out.faces]
@@ -74,7 +80,8 @@ def main() -> None:
             print(f"| {name} | {mesh.face_count:,} | {res} | {100 * covered:.1f}% | {flat} ({flat_3d}) | "
                   f"{seconds:.2f} | {alone:.2f} | {seconds / alone:.2f} |", flush=True)
     if a.out:
-        a.out.write_text(json.dumps({"command": f"python benchmarks/bench_unwrap.py --res {a.res} --repeat {a.repeat}",
+        a.out.write_text(json.dumps({"command": f"python benchmarks/bench_unwrap.py --res {a.res} --repeat {a.repeat}"
+                                                + (" --same-gutters" if a.same_gutters else ""),
                                      "rows": rows},
                                     indent=1))
 
