@@ -247,3 +247,31 @@ def test_a_non_square_unwrap_fills_the_texture_like_a_square_one(spot_path):
 
     out = unwrap(as_mesh_data(spot_path)[0], (1024, 256), 8)
     assert coverage(out.uv, out.faces)[0] >= 0.40
+
+
+def test_the_unwrap_does_not_depend_on_scale_or_position(spot_path):
+    """xatlas works in float32 with absolute tolerances: spot 1e-5 across, or 1e5 from the
+    origin, used to fail to fit any atlas ("could not fit the charts"). The layout is the
+    same at any scale (bit for bit) and, far from the origin, as good as at it; the bake of
+    the tiny mesh agrees with the unit one."""
+    import dataclasses
+
+    from aobake.mesh.prepare import as_mesh_data
+    from aobake.mesh.uv import coverage, unwrap
+
+    data = as_mesh_data(spot_path)[0]
+    ref = unwrap(data, 256, 8)
+    ref_cov = coverage(ref.uv, ref.faces)[0]
+    for scale, offset in ((1e-5, 0.0), (1e5, 0.0), (1e-9, 0.0), (1.0, 1e5), (1e-3, 1e3)):
+        out = unwrap(dataclasses.replace(data, positions=data.positions * scale + offset), 256, 8)
+        cov, flat = coverage(out.uv, out.faces)
+        assert flat == 0 and abs(cov - ref_cov) < 0.02, (scale, offset, cov, ref_cov)
+        if offset == 0.0:
+            np.testing.assert_array_equal(out.uv, ref.uv)
+    tiny = trimesh.load(spot_path, process=False)
+    tiny.apply_scale(1e-5)
+    a = aobake.bake(tiny, res=64, samples=16, maps=("ao",), unwrap=True, seed=1)
+    b = aobake.bake(trimesh.load(spot_path, process=False), res=64, samples=16, maps=("ao",), unwrap=True, seed=1)
+    assert np.array_equal(a.mask, b.mask)
+    d = a.images["ao"][a.mask] - b.images["ao"][b.mask]
+    assert abs(d.mean()) < 4 * d.std() / np.sqrt(d.size) + 1e-6, (d.mean(), d.std())

@@ -68,8 +68,9 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     so xatlas is not forced to cut a chart at every old seam. Faces xatlas leaves uncharted
     get charts of their own (``chart_missed_faces``). Charts are ``gap`` = res/256 texels
     apart (2 to ``padding``; less when the texture is too small for that: the gap used is in
-    ``warnings["unwrap_padding"]`` then). Face order is preserved; each output vertex is one
-    of the mesh's vertices (its normal kept) with one new UV.
+    ``warnings["unwrap_padding"]`` then). xatlas sees the mesh centred and about 1 across,
+    so the layout is the same at any scale and position. Face order is preserved; each
+    output vertex is one of the mesh's vertices (its normal kept) with one new UV.
 
     A non-square texture: xatlas packs only into squares, so the charts (in texels, square
     texels) are squeezed by S/W along u and S/H along v, S = min(W, H), packed into an S x S
@@ -159,6 +160,13 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     proxy = side // 2 if side >= 2 * PROXY_MIN else side
     try:
         positions, faces, normals = _chart_input(mesh)
+        # xatlas works in float32 and its tolerances are absolute: a mesh 1e-5 across, or one
+        # 1e5 from the origin, would not chart. The layout does not depend on where the mesh
+        # is or how large it is, so xatlas gets it centred and about 1 across.
+        low, high = positions.min(axis=0, initial=np.inf), positions.max(axis=0, initial=-np.inf)
+        size = float(np.max(high - low)) if len(positions) else 0.0
+        if size > 0.0 and np.isfinite(size):
+            positions = (positions - (low + high) / 2.0) / size
         charts = xatlas.Atlas()
         # One xatlas mesh per group of connected pieces: xatlas charts its meshes in
         # parallel, and no chart can cross from one piece to another anyway.
