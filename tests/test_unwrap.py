@@ -275,3 +275,21 @@ def test_the_unwrap_does_not_depend_on_scale_or_position(spot_path):
     assert np.array_equal(a.mask, b.mask)
     d = a.images["ao"][a.mask] - b.images["ao"][b.mask]
     assert abs(d.mean()) < 4 * d.std() / np.sqrt(d.size) + 1e-6, (d.mean(), d.std())
+
+
+def test_a_mesh_with_no_area_to_unwrap_gets_one_line(tmp_path):
+    """Every face degenerate (or a sliver float32 cannot resolve): one line naming the file
+    and the fix, exit status 1, nothing written; it used to say "raise --res"."""
+    from click.testing import CliRunner
+
+    from aobake.cli import main
+
+    for name, third in (("flat.obj", "2 0 0"), ("sliver.obj", "0.5 1e-8 0")):
+        p = tmp_path / name
+        p.write_text(f"v 0 0 0\nv 1 0 0\nv {third}\nf 1 2 3\n")
+        out = CliRunner().invoke(main, [str(p), "--res", "32", "--out-dir", str(tmp_path / "out")])
+        assert out.exit_code == 1, out.output
+        lines = out.output.strip().splitlines()
+        assert len(lines) == 1 and str(p) in lines[0] and "no face has an area" in lines[0], out.output
+        assert "Traceback" not in out.output
+        assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

@@ -191,6 +191,10 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         t = uv_texels[faces1]
         area1 = 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
                              - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+        if not area1.sum() > 0.0:
+            # Nothing to pack: every face degenerate, or slivers thinner than float32 resolves.
+            raise UVError(f"{mesh.source or mesh.name}: no face has an area to unwrap (all are degenerate "
+                          "or too thin); repair the mesh, or give it UVs")
         if direct and not uncharted and charts.atlas_count == 1 and max(charts.width, charts.height) <= side:
             layout = (charts.width, charts.height, faces1, uv1)
         else:
