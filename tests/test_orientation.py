@@ -85,3 +85,32 @@ def test_cli_flip_normals(tmp_path, spot):
     report = json.loads((tmp_path / "inside_out_bake.json").read_text())
     assert report["orientation"]["flipped_normals"] and report["settings"]["flip_normals"]
     assert "inside_out_shells" not in report["warnings"]
+
+
+def test_consistent_flips_turn_exactly_the_faces_wound_against_their_shell():
+    """Faces of a closed sphere and of an open grid (two shells) turned at random: the flips
+    undo exactly that set in each shell, up to turning the whole shell (its first face
+    decides), after which the check finds no inconsistent shell; a consistent mesh gets
+    none."""
+    import trimesh
+
+    from aobake.mesh.orientation import consistent_flips
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    grid = trimesh.creation.box().subdivide()
+    positions = np.concatenate([sphere.vertices, grid.vertices + [5.0, 0.0, 0.0]])
+    faces = np.concatenate([sphere.faces, np.asarray(grid.faces)[: len(grid.faces) // 2] + len(sphere.vertices)])
+    shell = np.repeat([0, 1], [len(sphere.faces), len(faces) - len(sphere.faces)])
+    assert not consistent_flips(faces).any()
+    rng = np.random.default_rng(4)
+    turned = rng.random(len(faces)) < 0.3
+    bad = faces.copy()
+    bad[turned] = bad[turned][:, ::-1]
+    assert orientation(positions, bad).inconsistent[0] == 2
+    flips = consistent_flips(bad)
+    for s in (0, 1):
+        sel = shell == s
+        assert np.array_equal(flips[sel], turned[sel]) or np.array_equal(flips[sel], ~turned[sel])
+    fixed = bad.copy()
+    fixed[flips] = fixed[flips][:, ::-1]
+    assert orientation(positions, fixed).inconsistent == (0, 0)

@@ -293,3 +293,33 @@ def test_a_mesh_with_no_area_to_unwrap_gets_one_line(tmp_path):
         assert len(lines) == 1 and str(p) in lines[0] and "no face has an area" in lines[0], out.output
         assert "Traceback" not in out.output
         assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_winding_defects_and_duplicated_faces_do_not_shred_the_layout(spot_path):
+    """Spot with every other face wound the other way, and spot with every face given twice
+    (the copy's corners rotated), unwrap as well as spot itself: xatlas cut a chart at every
+    flip (3% coverage) and made non-manifold edges of the copies (4%). The faces keep their
+    own corner order and normals; a copy gets exactly its original's UV triangle."""
+    import dataclasses
+
+    from aobake.mesh.prepare import as_mesh_data
+    from aobake.mesh.uv import coverage, unwrap
+
+    data = as_mesh_data(spot_path)[0]
+    ref = unwrap(data, 256, 8)
+    plain = coverage(ref.uv, ref.faces)[0]
+    turned = data.faces.copy()
+    turned[::2] = turned[::2, ::-1]
+    doubled = np.concatenate([data.faces, data.faces[:, [1, 2, 0]]])
+    for faces in (turned, doubled):
+        m = dataclasses.replace(data, faces=faces, part=np.zeros(len(faces), np.int32))
+        out = unwrap(m, 256, 8)
+        cov, flat = coverage(out.uv, out.faces)
+        assert flat == 0 and abs(cov - plain) < 0.02, (cov, plain)
+        np.testing.assert_array_equal(out.positions[out.faces], m.positions[m.faces])
+        np.testing.assert_array_equal(out.normals[out.faces], m.normals[m.faces])
+        texels = rasterize(out.uv, out.faces, (256, 256))
+        if faces is turned:
+            assert texels.overlapped == 0
+    n = len(data.faces)
+    np.testing.assert_array_equal(out.uv[out.faces[n:]], out.uv[out.faces[:n]][:, [1, 2, 0]])

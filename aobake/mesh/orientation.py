@@ -90,6 +90,63 @@ def orientation(positions: np.ndarray, faces: np.ndarray) -> Orientation:
                        (int(is_inconsistent.sum()), int(size[is_inconsistent].sum())))
 
 
+def consistent_flips(faces: np.ndarray) -> np.ndarray:
+    """(m,) bool: the faces to turn so that every shell's winding agrees with its first face.
+
+    faces : (m, 3) int64 into vertices welded by position. Faces meet where they share an
+    edge of exactly two faces; across each such edge two faces agree when they run it in
+    opposite directions. Each shell's faces are visited breadth first from its lowest face,
+    and a face is turned when it disagrees with the face it was reached from (after that
+    face's own turn). A shell that cannot be made consistent (a Moebius strip) keeps the
+    parity of its tree. All False when every shell already agrees.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    m = len(faces)
+    flip = np.zeros(m, bool)
+    if m == 0:
+        return flip
+    a = faces[:, [0, 1, 2]].reshape(-1)
+    b = faces[:, [1, 2, 0]].reshape(-1)
+    owner = np.repeat(np.arange(m), 3)
+    real = a != b
+    a, b, owner = a[real], b[real], owner[real]
+    # One integer per undirected edge (a 1-D unique is several times faster than rows).
+    key = np.minimum(a, b) * (int(faces.max()) + 1) + np.maximum(a, b)
+    _, edge, count = np.unique(key, return_inverse=True, return_counts=True)
+    order = np.argsort(edge, kind="stable")
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])[count == 2]
+    i0, i1 = order[start], order[start + 1]
+    f0, f1 = owner[i0], owner[i1]
+    disagree = a[i0] == a[i1]
+    if not disagree.any():
+        return flip
+    pair = f0 != f1
+    f0, f1, disagree = f0[pair], f1[pair], disagree[pair]
+    # One extra node joined to the lowest face of every shell: one search visits them all.
+    _, label = connected_components(coo_matrix((np.ones(len(f0)), (f0, f1)), shape=(m, m)), directed=False)
+    roots = np.unique(label, return_index=True)[1]
+    rows = np.concatenate([f0, np.full(len(roots), m)])
+    cols = np.concatenate([f1, roots])
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(m + 1, m + 1)).tocsr()
+    visit, parent = breadth_first_order(graph, m, directed=False, return_predecessors=True)
+    # Whether each face disagrees with the one it was reached from.
+    lo, hi = np.minimum(f0, f1), np.maximum(f0, f1)
+    pair_key = lo * m + hi
+    by_key = np.argsort(pair_key, kind="stable")
+    child = visit[1:]
+    up = parent[child]
+    from_face = up != m
+    tree_key = np.minimum(child, up) * m + np.maximum(child, up)
+    at = by_key[np.searchsorted(pair_key[by_key], tree_key[from_face])]
+    step = np.zeros(m, bool)
+    step[child[from_face]] = disagree[at]
+    for face, via in zip(child[from_face].tolist(), up[from_face].tolist()):
+        flip[face] = flip[via] ^ step[face]
+    return flip
+
+
 def flipped(mesh: MeshData) -> MeshData:
     """The mesh turned inside out: every face's winding and every normal reversed. Tangents
     from the file no longer fit the flipped frame and are dropped (MikkTSpace recomputes)."""

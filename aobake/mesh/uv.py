@@ -37,11 +37,16 @@ def needs_unwrap(mesh: MeshData, force: bool) -> bool:
 
 def coverage(uv: np.ndarray, faces: np.ndarray) -> tuple[float, int]:
     """(share of the unit square the UV triangles cover, faces with zero UV area).
-    uv : (n, 2) float64.  faces : (m, 3) int64. Overlaps count twice (an atlas has none)."""
+    uv : (n, 2) float64.  faces : (m, 3) int64. Coincident UV triangles (a duplicated face
+    given its original's UVs) count once; other overlaps twice (an unwrap has none)."""
     t = uv[faces]
     area2 = np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
                    - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
-    return float(area2.sum() / 2.0), int(np.count_nonzero(area2 == 0.0))
+    # Each triangle's corners in (u, v) order, so coincident triangles compare equal.
+    order = np.lexsort((t[..., 1], t[..., 0]), axis=-1)
+    canonical = np.take_along_axis(t, order[..., None], axis=1).reshape(len(t), 6)
+    _, once = np.unique(canonical, axis=0, return_index=True)
+    return float(area2[once].sum() / 2.0), int(np.count_nonzero(area2 == 0.0))
 
 
 def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData:
@@ -159,7 +164,8 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     # The search runs on a half-resolution proxy where its gutters stay at least as wide.
     proxy = side // 2 if side >= 2 * PROXY_MIN else side
     try:
-        positions, faces, normals = _chart_input(mesh)
+        chart_input = _chart_input(mesh)
+        positions, faces, normals = chart_input.positions, chart_input.faces, chart_input.normals
         # xatlas works in float32 and its tolerances are absolute: a mesh 1e-5 across, or one
         # 1e5 from the origin, would not chart. The layout does not depend on where the mesh
         # is or how large it is, so xatlas gets it centred and about 1 across.
@@ -228,7 +234,7 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     # One output vertex per (layout vertex, mesh vertex) pair that a face corner uses: the
     # welded charting may have put two mesh vertices (a hard edge's two normals) on one
     # layout vertex. Sorted, so deterministic.
-    corners = np.asarray(indices, dtype=np.int64).reshape(-1)
+    corners = chart_input.corners(indices).reshape(-1)
     pairs, new_faces = np.unique(np.stack([corners, mesh.faces.reshape(-1)], axis=1), axis=0, return_inverse=True)
     uv = uv[pairs[:, 0]]
     if not (np.all(np.isfinite(uv)) and uv.min() >= 0.0 and uv.max() <= 1.0):
@@ -371,24 +377,88 @@ def _fill(atlas, side: int) -> float:
     return coverage(uv, np.asarray(indices, dtype=np.int64))[0]
 
 
-def _chart_input(mesh: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(positions (n, 3), faces (m, 3) int64, normals (n, 3)) for xatlas to chart: the mesh
-    itself, or, when its vertex indices split it into more than ``MAX_INDEX_PIECES`` pieces
-    (the DamagedHelmet: 942, split at its own UV seams; blub and Suzanne: a vertex per face
-    corner), the mesh welded by position, with the normals averaged. Welded, xatlas may grow a
-    chart across an old seam (the helmet: 662 charts instead of 847). A two-sided card's front
-    and back then share vertices; xatlas charts them apart (tested)."""
+@dataclasses.dataclass
+class _ChartInput:
+    """What xatlas charts, and how it maps back to the mesh's faces.
+
+    positions, normals : (n, 3) float64.  faces : (k, 3) int64, the kept faces, turned where
+    ``flip`` says.  keep : (m,) bool, faces given to xatlas.  original : (m,) int64, for each
+    face the kept face it duplicates (itself if kept).  flip : (m,) bool, faces whose corner
+    order was reversed for xatlas.  welded : (m, 3) int64, the mesh's faces on vertices
+    welded by position.
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    keep: np.ndarray
+    original: np.ndarray
+    flip: np.ndarray
+    welded: np.ndarray
+
+    def corners(self, indices: np.ndarray) -> np.ndarray:
+        """(m, 3) int64 layout vertex of every corner of the mesh's faces, in the mesh's own
+        corner order, from the layout's (k, 3) ``indices`` of the kept faces. A duplicate
+        face takes the layout vertices of its original at the same welded vertices."""
+        kept = np.asarray(indices, np.int64).reshape(-1, 3).copy()
+        turned = self.flip[self.keep]
+        kept[turned] = kept[turned][:, ::-1]
+        out = np.empty((len(self.keep), 3), np.int64)
+        out[self.keep] = kept
+        dup = np.flatnonzero(~self.keep)
+        if len(dup):
+            orig = self.original[dup]
+            # Corner j of the duplicate is the corner of its original on the same vertex.
+            at = np.argmax(self.welded[orig][:, None, :] == self.welded[dup][:, :, None], axis=2)
+            out[dup] = out[orig[:, None], at]
+        return out
+
+
+def _chart_input(mesh: MeshData) -> _ChartInput:
+    """The mesh as xatlas should chart it, so that a defect does not shred the layout.
+
+    - Hundreds of pieces: when its vertex indices split the mesh into more than
+      ``MAX_INDEX_PIECES`` pieces (the DamagedHelmet: 942, split at its own UV seams; blub
+      and Suzanne: a vertex per face corner), it is welded by position, with the normals
+      averaged. Welded, xatlas may grow a chart across an old seam (the helmet: 662 charts
+      instead of 847). A two-sided card's front and back then share vertices; xatlas charts
+      them apart (tested).
+    - Faces wound against their neighbours: turned for the charting (``consistent_flips``).
+      xatlas cuts a chart wherever the winding flips: spot with every other face turned
+      covered 3% of the texture.
+    - Coincident duplicated faces (the same vertices in the same cyclic order): charted once;
+      the copy gets the same UVs, as if the file had given it them (the lower face index
+      then owns the texels). A face and its reverse are two sides, and charted apart. Charted twice they
+      made non-manifold edges everywhere, and spot doubled covered 4%.
+    """
+    from aobake.mesh.orientation import consistent_flips
+
+    unique, weld = np.unique(mesh.positions, axis=0, return_inverse=True)
+    weld = weld.reshape(-1)
+    welded = weld[mesh.faces]
+    # A duplicate is the same three vertices in the same cyclic order: a face and its
+    # reverse are a two-sided card's two sides, which see different hemispheres.
+    lowest = np.argmin(welded, axis=1)
+    cyclic = np.take_along_axis(welded, (lowest[:, None] + np.arange(3)) % 3, axis=1)
+    _, first, group = np.unique(cyclic, axis=0, return_index=True, return_inverse=True)
+    original = first[group.reshape(-1)]
+    keep = original == np.arange(len(welded))
+    flip = np.zeros(len(welded), bool)
+    flip[keep] = consistent_flips(welded[keep])
     if _pieces(mesh.faces, len(mesh.positions)).max(initial=0) + 1 <= MAX_INDEX_PIECES:
-        return mesh.positions, mesh.faces, mesh.normals
-    positions, weld = np.unique(mesh.positions, axis=0, return_inverse=True)
-    faces = weld.reshape(-1)[mesh.faces]
-    normals = np.zeros_like(positions)
-    np.add.at(normals, weld.reshape(-1), mesh.normals)
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    # Opposite normals at one point (a card's two sides) sum to nothing: xatlas then uses
-    # the faces' own.
-    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 1e-12)
-    return positions, faces, normals
+        positions, faces, normals = mesh.positions, mesh.faces, mesh.normals
+    else:
+        positions, faces = unique, welded
+        normals = np.zeros_like(positions)
+        np.add.at(normals, weld, mesh.normals)
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        # Opposite normals at one point (a card's two sides) sum to nothing: xatlas then uses
+        # the faces' own.
+        normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 1e-12)
+    faces = faces[keep]
+    turned = flip[keep]
+    faces[turned] = faces[turned][:, ::-1]
+    return _ChartInput(positions, faces, normals, keep, original, flip, welded)
 
 
 def _merge_meshes(atlas, groups: list, face_count: int):
