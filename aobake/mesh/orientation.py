@@ -49,6 +49,31 @@ class Orientation:
         return "; ".join(parts) or None
 
 
+def _edge_pairs(f: np.ndarray):
+    """The edges of faces ``f`` (m, 3) int64 on welded vertices, and the face pairs that share one.
+
+    Returns owner (e,) the face of each directed edge a -> b (edges of a repeated vertex
+    left out), edge (e,) its undirected edge, count (u,) the faces on each undirected edge,
+    and for every edge of exactly two faces: f0, f1 (p,) those faces and against (p,) True
+    where both run it in the same direction, so disagree on their winding.
+    """
+    m = len(f)
+    a = f[:, [0, 1, 2]].reshape(-1)
+    b = f[:, [1, 2, 0]].reshape(-1)
+    owner = np.repeat(np.arange(m), 3)
+    real = a != b
+    a, b, owner = a[real], b[real], owner[real]
+    # One integer per undirected edge (a 1-D unique is several times faster than rows).
+    key = np.minimum(a, b) * (int(f.max(initial=0)) + 1) + np.maximum(a, b)
+    _, edge, count = np.unique(key, return_inverse=True, return_counts=True)
+    # The two directed edges of every edge that two faces share.
+    order = np.argsort(edge, kind="stable")
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])[count == 2]
+    i0, i1 = order[start], order[start + 1]
+    # Two faces that agree on their winding run a shared edge in opposite directions.
+    return owner, edge, count, owner[i0], owner[i1], a[i0] == a[i1]
+
+
 def orientation(positions: np.ndarray, faces: np.ndarray) -> Orientation:
     """Shells and their orientation. positions : (n, 3) float64.  faces : (m, 3) int64."""
     from scipy.sparse import coo_matrix
@@ -58,23 +83,7 @@ def orientation(positions: np.ndarray, faces: np.ndarray) -> Orientation:
     if m == 0:
         return Orientation(0, 0, (0, 0), (0, 0))
     _, weld = np.unique(positions, axis=0, return_inverse=True)
-    f = weld.reshape(-1)[faces]
-    # Directed edges a -> b of every face, and which face each belongs to.
-    a = f[:, [0, 1, 2]].reshape(-1)
-    b = f[:, [1, 2, 0]].reshape(-1)
-    owner = np.repeat(np.arange(m), 3)
-    real = a != b
-    a, b, owner = a[real], b[real], owner[real]
-    key = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
-    _, edge, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    edge = edge.reshape(-1)
-    # The two directed edges of every edge that two faces share.
-    order = np.argsort(edge, kind="stable")
-    start = np.concatenate([[0], np.cumsum(count)[:-1]])[count == 2]
-    i0, i1 = order[start], order[start + 1]
-    f0, f1 = owner[i0], owner[i1]
-    # Two faces that agree on their winding run a shared edge in opposite directions.
-    against = a[i0] == a[i1]
+    owner, edge, count, f0, f1, against = _edge_pairs(weld.reshape(-1)[faces])
     graph = coo_matrix((np.ones(len(f0)), (f0, f1)), shape=(m, m))
     shells, label = connected_components(graph, directed=False)
     open_edge = count[edge] != 2
@@ -107,19 +116,7 @@ def consistent_flips(faces: np.ndarray) -> np.ndarray:
     flip = np.zeros(m, bool)
     if m == 0:
         return flip
-    a = faces[:, [0, 1, 2]].reshape(-1)
-    b = faces[:, [1, 2, 0]].reshape(-1)
-    owner = np.repeat(np.arange(m), 3)
-    real = a != b
-    a, b, owner = a[real], b[real], owner[real]
-    # One integer per undirected edge (a 1-D unique is several times faster than rows).
-    key = np.minimum(a, b) * (int(faces.max()) + 1) + np.maximum(a, b)
-    _, edge, count = np.unique(key, return_inverse=True, return_counts=True)
-    order = np.argsort(edge, kind="stable")
-    start = np.concatenate([[0], np.cumsum(count)[:-1]])[count == 2]
-    i0, i1 = order[start], order[start + 1]
-    f0, f1 = owner[i0], owner[i1]
-    disagree = a[i0] == a[i1]
+    _, _, _, f0, f1, disagree = _edge_pairs(faces)
     if not disagree.any():
         return flip
     pair = f0 != f1
