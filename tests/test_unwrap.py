@@ -268,6 +268,10 @@ def test_the_unwrap_does_not_depend_on_scale_or_position(spot_path):
         assert flat == 0 and abs(cov - ref_cov) < 0.02, (scale, offset, cov, ref_cov)
         if offset == 0.0:
             np.testing.assert_array_equal(out.uv, ref.uv)
+    # An isolated vertex 1e6 away (no face uses it) does not shrink the mesh for xatlas.
+    lone = dataclasses.replace(data, positions=np.vstack([data.positions, [[1e6, 0.0, 0.0]]]),
+                               normals=np.vstack([data.normals, [[0.0, 0.0, 1.0]]]))
+    np.testing.assert_array_equal(unwrap(lone, 256, 8).uv, ref.uv)
     tiny = trimesh.load(spot_path, process=False)
     tiny.apply_scale(1e-5)
     a = aobake.bake(tiny, res=64, samples=16, maps=("ao",), unwrap=True, seed=1)

@@ -168,9 +168,11 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         positions, faces, normals = chart_input.positions, chart_input.faces, chart_input.normals
         # xatlas works in float32 and its tolerances are absolute: a mesh 1e-5 across, or one
         # 1e5 from the origin, would not chart. The layout does not depend on where the mesh
-        # is or how large it is, so xatlas gets it centred and about 1 across.
-        low, high = positions.min(axis=0, initial=np.inf), positions.max(axis=0, initial=-np.inf)
-        size = float(np.max(high - low)) if len(positions) else 0.0
+        # is or how large it is, so xatlas gets it centred and about 1 across: the box of the
+        # vertices the faces use (an isolated vertex far away must not shrink the rest).
+        used = positions[np.unique(faces)]
+        low, high = used.min(axis=0, initial=np.inf), used.max(axis=0, initial=-np.inf)
+        size = float(np.max(high - low)) if len(used) else 0.0
         if size > 0.0 and np.isfinite(size):
             positions = (positions - (low + high) / 2.0) / size
         charts = xatlas.Atlas()
