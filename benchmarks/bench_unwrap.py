@@ -41,6 +41,16 @@ def xatlas_alone(mesh, res: int, padding: int = 0) -> float:
     return time.perf_counter() - t
 
 
+def centred(mesh):
+    """``mesh`` moved and scaled as the unwrap gives it to xatlas: the box of the vertices
+    its faces use centred on the origin, its longest side 1."""
+    import dataclasses
+
+    used = mesh.positions[np.unique(mesh.faces)]
+    low, high = used.min(axis=0), used.max(axis=0)
+    return dataclasses.replace(mesh, positions=(mesh.positions - (low + high) / 2) / np.max(high - low))
+
+
 def main() -> None:
     from aobake.formats.meshes import load_mesh
     from aobake.mesh.uv import coverage, unwrap
@@ -50,6 +60,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="alternating runs; medians are reported")
     ap.add_argument("--same-gutters", action="store_true",
                     help="give xatlas's generate the unwrap's gutters (padding res/512) instead of its default 0")
+    ap.add_argument("--centred", action="store_true",
+                    help="give xatlas's generate the mesh centred and about 1 across, as the unwrap does")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--meshes", default=",".join(MESHES), help="comma-separated paths under shared/meshes")
     a = ap.parse_args()
@@ -68,7 +80,8 @@ def main() -> None:
                 t = time.perf_counter()
                 out = unwrap(mesh, res, 8)
                 ours.append(time.perf_counter() - t)
-                theirs.append(xatlas_alone(mesh, res, max(1, res // 512) if a.same_gutters else 0))
+                theirs.append(xatlas_alone(centred(mesh) if a.centred else mesh, res,
+                                           max(1, res // 512) if a.same_gutters else 0))
             seconds, alone = float(np.median(ours)), float(np.median(theirs))
             covered, flat = coverage(out.uv, out.faces)
             p = out.positions[out.faces]
@@ -81,7 +94,8 @@ def main() -> None:
                   f"{seconds:.2f} | {alone:.2f} | {seconds / alone:.2f} |", flush=True)
     if a.out:
         a.out.write_text(json.dumps({"command": f"python benchmarks/bench_unwrap.py --res {a.res} --repeat {a.repeat}"
-                                                + (" --same-gutters" if a.same_gutters else ""),
+                                                + (" --same-gutters" if a.same_gutters else "")
+                                                + (" --centred" if a.centred else ""),
                                      "rows": rows},
                                     indent=1))
 

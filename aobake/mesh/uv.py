@@ -40,13 +40,18 @@ def coverage(uv: np.ndarray, faces: np.ndarray) -> tuple[float, int]:
     uv : (n, 2) float64.  faces : (m, 3) int64. Coincident UV triangles (a duplicated face
     given its original's UVs) count once; other overlaps twice (an unwrap has none)."""
     t = uv[faces]
-    area2 = np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                   - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+    area = _areas(t)
     # Each triangle's corners in (u, v) order, so coincident triangles compare equal.
     order = np.lexsort((t[..., 1], t[..., 0]), axis=-1)
     canonical = np.take_along_axis(t, order[..., None], axis=1).reshape(len(t), 6)
     _, once = np.unique(canonical, axis=0, return_index=True)
-    return float(area2[once].sum() / 2.0), int(np.count_nonzero(area2 == 0.0))
+    return float(area[once].sum()), int(np.count_nonzero(area == 0.0))
+
+
+def _areas(t: np.ndarray) -> np.ndarray:
+    """(m,) float64 areas of the 2-D triangles ``t`` (m, 3, 2)."""
+    return 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                        - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
 
 
 def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData:
@@ -196,9 +201,7 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
         vmap1, faces1, uv_texels, uncharted = chart_missed_faces(positions, np.asarray(vmap1, np.int64),
                                                                  np.asarray(faces1, np.int64), uv_texels)
-        t = uv_texels[faces1]
-        area1 = 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                             - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+        area1 = _areas(uv_texels[faces1])
         if not area1.sum() > 0.0:
             # Nothing to pack: every face degenerate, or slivers thinner than float32 resolves.
             raise UVError(f"{mesh.source or mesh.name}: no face has an area to unwrap (all are degenerate "
@@ -278,9 +281,7 @@ def chart_missed_faces(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarra
     """
     p = positions[vmap[faces]]
     area3 = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-    t = uv[faces]
-    area2 = 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                         - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+    area2 = _areas(uv[faces])
     missed = np.flatnonzero((area2 == 0.0) & (area3 > 0.0))
     charted = (area2 > 0.0) & (area3 > 0.0)
     if not len(missed) or not charted.any():

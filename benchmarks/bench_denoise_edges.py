@@ -1,0 +1,110 @@
+"""Where the chart-edge error of a denoised map comes from: spot at 512², 16 rays, against a
+high-ray bake, split by the distance (in texels, chessboard) to the nearest texel outside
+the chart, with the seam fill varied.
+
+    python benchmarks/bench_denoise_edges.py [--reference-samples 2048] [--seeds 3]
+
+Variants, each the same rays (seed 3 unless --seeds gives more):
+- ``raw``: no denoising;
+- ``denoised``: ``--denoise`` as shipped;
+- ``16 rings`` / ``slack x2``: the seam fill reaching twice as far (``SEAM_RINGS``) or
+  matching twice as loosely (``SEAM_SLACK``);
+- ``noise-free gutter``: the gutter filled across the seam from the reference instead of
+  the noisy bake (what a perfect fill could give the filter);
+- ``edge averaged``: each texel within two of an edge averaged with the filter's output at
+  the gutter texels across the seam that map onto it.
+The reference's own noise is not subtracted (2,048 rays: about 0.002 here).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+import aobake
+from aobake.core import denoise as dn
+from aobake.methods.rays.validation import chart_edge
+
+SPOT = Path(__file__).resolve().parents[1] / "examples" / "spot" / "spot.obj"
+KW = dict(res=512, samples=16, maps=("ao",), padding=0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reference-samples", type=int, default=2048)
+    ap.add_argument("--seeds", default="3", help="comma-separated bake seeds, pooled")
+    a = ap.parse_args()
+    seeds = [int(s) for s in a.seeds.split(",")]
+    ref = aobake.bake(SPOT, res=512, samples=a.reference_samples, maps=("ao",), padding=0, seed=99)
+    truth, mask = ref.images["ao"], ref.mask
+    edge = chart_edge(mask)[mask]
+    ring = ndimage.distance_transform_cdt(mask, metric="chessboard")[mask]
+
+    state = {}
+    fill_init, fill_call, run_filter = dn.SeamFill.__init__, dn.SeamFill.__call__, dn._run
+
+    def keep_fill(self, *args, **kw):
+        fill_init(self, *args, **kw)
+        state["fill"] = self
+
+    def clean_gutter(self, img):
+        out = fill_call(self, img)
+        if np.asarray(img).ndim == 2:
+            out.reshape(-1)[self.gutter] = truth.reshape(-1)[self.across]
+        return out
+
+    def edge_averaged(pyoidn, device, rgb, *, directional):
+        out = run_filter(pyoidn, device, rgb, directional=directional)
+        f = state["fill"]
+        flat = out[..., 0].reshape(-1)
+        total = np.zeros(flat.size)
+        count = np.zeros(flat.size)
+        np.add.at(total, f.across, flat[f.gutter])
+        np.add.at(count, f.across, 1)
+        near = np.zeros(flat.size, bool)
+        near[np.flatnonzero(mask.reshape(-1))[ring <= 2]] = True
+        sel = near & (count > 0)
+        flat = flat.copy()
+        flat[sel] = 0.5 * flat[sel] + 0.5 * total[sel] / count[sel]
+        out = out.copy()
+        out[..., 0] = flat.reshape(out.shape[:2])
+        return out
+
+    def bake(denoise: bool) -> np.ndarray:
+        return np.concatenate([(aobake.bake(SPOT, denoise=denoise, seed=s, **KW).images["ao"] - truth)[mask]
+                               for s in seeds])
+
+    variants = [("raw", lambda: bake(False)), ("denoised", lambda: bake(True))]
+
+    def patched(name, value, attr=dn):
+        def go():
+            old = getattr(attr, name)
+            setattr(attr, name, value)
+            try:
+                return bake(True)
+            finally:
+                setattr(attr, name, old)
+        return go
+
+    variants += [("16 rings", patched("SEAM_RINGS", 16)), ("slack x2", patched("SEAM_SLACK", 2 * dn.SEAM_SLACK)),
+                 ("noise-free gutter", patched("__call__", clean_gutter, dn.SeamFill))]
+    dn.SeamFill.__init__ = keep_fill
+    variants += [("edge averaged", patched("_run", edge_averaged))]
+
+    e, r = np.tile(edge, len(seeds)), np.tile(ring, len(seeds))
+    rms = lambda x: float(np.sqrt(np.mean(x * x)))  # noqa: E731
+    print(f"spot 512², {KW['samples']} rays, seeds {a.seeds}, against {a.reference_samples} rays (seed 99)\n")
+    print("| variant | interior | chart edge | edge/interior | ring 1 | ring 2 | ring 3 | ring 5 |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for name, run in variants:
+        d = run()
+        print(f"| {name} | {rms(d[~e]):.4f} | {rms(d[e]):.4f} | {rms(d[e]) / rms(d[~e]):.2f} | {rms(d[r == 1]):.4f} | "
+              f"{rms(d[r == 2]):.4f} | {rms(d[r == 3]):.4f} | {rms(d[r == 5]):.4f} |", flush=True)
+    print(f"\nmean reference AO: ring 1 {truth[mask][ring == 1].mean():.3f}, interior {truth[mask][~edge].mean():.3f}")
+
+
+if __name__ == "__main__":
+    main()
