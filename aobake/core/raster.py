@@ -317,8 +317,11 @@ def _border_pass(tri, usable, h, w, r0, r1, owner, dist):
                     if sep:
                         continue
                     d = np.inf
+                    # As floats: integer texel coordinates would compile a second _point_segment.
+                    fc, fr = np.float64(c), np.float64(r)
                     for k in range(3):
-                        dk, _ = _point_segment(c, r, tri[f, k, 0], tri[f, k, 1], tri[f, (k + 1) % 3, 0], tri[f, (k + 1) % 3, 1])
+                        dk, _ = _point_segment(fc, fr, tri[f, k, 0], tri[f, k, 1], tri[f, (k + 1) % 3, 0],
+                                               tri[f, (k + 1) % 3, 1])
                         d = min(d, dk)
                     if d < dist[t]:
                         dist[t] = d
