@@ -1,18 +1,24 @@
-"""Where the chart-edge error of a denoised map comes from: spot at 512², 16 rays, against a
-high-ray bake, split by the distance (in texels, chessboard) to the nearest texel outside
-the chart, with the seam fill varied.
+"""Where the chart-edge error of a denoised map comes from, and what more rays there buy:
+spot at 512², 16 rays, against a high-ray bake, split by the distance (in texels,
+chessboard) to the nearest texel outside the chart, with the seam fill and the rays at
+chart edges varied.
 
-    python benchmarks/bench_denoise_edges.py [--reference-samples 2048] [--seeds 3]
+    python benchmarks/bench_denoise_edges.py [--reference-samples 2048] [--seeds 3] [--mesh M] [--res N]
+    python benchmarks/bench_denoise_edges.py --seeds 3,4,5 --only edge    # the edge-ray rows
 
-Variants, each the same rays (seed 3 unless --seeds gives more):
+Variants, each with 16 rays per texel on average (seed 3 unless --seeds gives more); all
+but the last two give every texel the same rays (``EDGE_RAYS`` = 1):
 - ``raw``: no denoising;
-- ``denoised``: ``--denoise`` as shipped;
+- ``denoised``: ``--denoise`` with the same rays at every texel;
 - ``16 rings`` / ``slack x2``: the seam fill reaching twice as far (``SEAM_RINGS``) or
   matching twice as loosely (``SEAM_SLACK``);
 - ``noise-free gutter``: the gutter filled across the seam from the reference instead of
   the noisy bake (what a perfect fill could give the filter);
 - ``edge averaged``: each texel within two of an edge averaged with the filter's output at
-  the gutter texels across the seam that map onto it.
+  the gutter texels across the seam that map onto it;
+- ``edge rays 3x`` (``--denoise`` as shipped) and ``edge rays 4x``: chart-edge texels
+  (``denoise.chart_edge``) get that many times an interior texel's rays, at the same rays
+  in all.
 The reference's own noise is not subtracted (2,048 rays: about 0.002 here).
 """
 
@@ -26,19 +32,27 @@ from scipy import ndimage
 
 import aobake
 from aobake.core import denoise as dn
-from aobake.methods.rays.validation import chart_edge
+from aobake.core.denoise import chart_edge
 
 SPOT = Path(__file__).resolve().parents[1] / "examples" / "spot" / "spot.obj"
-KW = dict(res=512, samples=16, maps=("ao",), padding=0)
+KW = dict(samples=16, maps=("ao",), padding=0)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reference-samples", type=int, default=2048)
     ap.add_argument("--seeds", default="3", help="comma-separated bake seeds, pooled")
+    ap.add_argument("--mesh", type=Path, default=SPOT)
+    ap.add_argument("--res", type=int, default=512)
+    ap.add_argument("--only", choices=("all", "edge"), default="all",
+                    help="'edge': only raw, the same rays everywhere, and the edge-ray variants")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
-    ref = aobake.bake(SPOT, res=512, samples=a.reference_samples, maps=("ao",), padding=0, seed=99)
+    mesh = a.mesh
+    KW["res"] = a.res
+    # The diagnosis below gives every texel the same rays; the edge-ray variants set their own.
+    dn.EDGE_RAYS = 1
+    ref = aobake.bake(mesh, res=a.res, samples=a.reference_samples, maps=("ao",), padding=0, seed=99)
     truth, mask = ref.images["ao"], ref.mask
     edge = chart_edge(mask)[mask]
     ring = ndimage.distance_transform_cdt(mask, metric="chessboard")[mask]
@@ -73,9 +87,18 @@ def main() -> None:
         out[..., 0] = flat.reshape(out.shape[:2])
         return out
 
+    rays = {}
+
     def bake(denoise: bool) -> np.ndarray:
-        return np.concatenate([(aobake.bake(SPOT, denoise=denoise, seed=s, **KW).images["ao"] - truth)[mask]
-                               for s in seeds])
+        out = []
+        total = 0
+        for s in seeds:
+            r = aobake.bake(mesh, denoise=denoise, seed=s, **KW)
+            out.append((r.images["ao"] - truth)[mask])
+            total += r.report["rays_traced"] + r.report["rays_known_without_tracing"]
+            rays["plan"] = r.report.get("denoise", {}).get("rays_per_texel")
+        rays["mean"] = total / (len(seeds) * mask.sum())
+        return np.concatenate(out)
 
     variants = [("raw", lambda: bake(False)), ("denoised", lambda: bake(True))]
 
@@ -89,20 +112,28 @@ def main() -> None:
                 setattr(attr, name, old)
         return go
 
-    variants += [("16 rings", patched("SEAM_RINGS", 16)), ("slack x2", patched("SEAM_SLACK", 2 * dn.SEAM_SLACK)),
-                 ("noise-free gutter", patched("__call__", clean_gutter, dn.SeamFill))]
-    dn.SeamFill.__init__ = keep_fill
-    variants += [("edge averaged", patched("_run", edge_averaged))]
+    if a.only == "all":
+        variants += [("16 rings", patched("SEAM_RINGS", 16)), ("slack x2", patched("SEAM_SLACK", 2 * dn.SEAM_SLACK)),
+                     ("noise-free gutter", patched("__call__", clean_gutter, dn.SeamFill))]
+        dn.SeamFill.__init__ = keep_fill
+        variants += [("edge averaged", patched("_run", edge_averaged))]
+    variants += [("edge rays 3x (shipped)", patched("EDGE_RAYS", 3)), ("edge rays 4x", patched("EDGE_RAYS", 4))]
 
     e, r = np.tile(edge, len(seeds)), np.tile(ring, len(seeds))
     rms = lambda x: float(np.sqrt(np.mean(x * x)))  # noqa: E731
-    print(f"spot 512², {KW['samples']} rays, seeds {a.seeds}, against {a.reference_samples} rays (seed 99)\n")
-    print("| variant | interior | chart edge | edge/interior | ring 1 | ring 2 | ring 3 | ring 5 |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print(f"{mesh.stem} {a.res}², {KW['samples']} rays per texel on average, seeds {a.seeds}, against "
+          f"{a.reference_samples} rays (seed 99); chart-edge texels {edge.mean():.1%}\n")
+    print("| variant | rays inside / edge | mean rays | RMSE | interior | chart edge | edge/interior | ring 1 | "
+          "ring 2 | ring 3 | ring 5 |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name, run in variants:
+        rays.clear()
         d = run()
-        print(f"| {name} | {rms(d[~e]):.4f} | {rms(d[e]):.4f} | {rms(d[e]) / rms(d[~e]):.2f} | {rms(d[r == 1]):.4f} | "
-              f"{rms(d[r == 2]):.4f} | {rms(d[r == 3]):.4f} | {rms(d[r == 5]):.4f} |", flush=True)
+        plan = rays.get("plan")
+        split = f"{plan['interior']} / {plan['chart_edge']}" if plan else f"{KW['samples']} / {KW['samples']}"
+        print(f"| {name} | {split} | {rays['mean']:.2f} | {rms(d):.4f} | {rms(d[~e]):.4f} | {rms(d[e]):.4f} | "
+              f"{rms(d[e]) / rms(d[~e]):.2f} | {rms(d[r == 1]):.4f} | {rms(d[r == 2]):.4f} | {rms(d[r == 3]):.4f} | "
+              f"{rms(d[r == 5]):.4f} |", flush=True)
     print(f"\nmean reference AO: ring 1 {truth[mask][ring == 1].mean():.3f}, interior {truth[mask][~edge].mean():.3f}")
 
 

@@ -16,7 +16,6 @@ from click.testing import CliRunner
 import aobake
 from aobake.core import denoise as dn
 from aobake.core.raster import rasterize
-from aobake.methods.rays import validation as vl
 from scenes import _mesh, icosphere, plane_under_sphere, sphere_over_plane_ao
 
 pytest.importorskip("pyoidn")
@@ -133,15 +132,67 @@ def test_denoising_cuts_the_error_on_the_analytic_plane(bakes):
     assert _rmse(den) < _rmse(raw) / 16 ** 0.75, (_rmse(raw), _rmse(den))
 
 
-def test_the_seam_fill_lowers_the_error_at_the_seam(bakes, monkeypatch):
+def test_the_seam_fill_lowers_the_error_at_the_seam(monkeypatch):
     """Same rays, same filter: only the gutter differs. Filled from across the seam, the seam
-    texels come out closer to the closed form than with nearest-texel padding."""
+    texels come out closer to the closed form than with nearest-texel padding. (Every texel
+    gets the same rays here: more rays at chart edges lower the same error, measured below.)"""
     texel = HALF / (0.40 * RES)
-    seam, _ = _plane_error(bakes["seamed"], near_seam=2 * texel)
+    monkeypatch.setattr(dn, "EDGE_RAYS", 1)
+    seam, _ = _plane_error(aobake.bake(seamed_plane(), denoise=True, **KW), near_seam=2 * texel)
     monkeypatch.setattr(dn, "SEAM_RINGS", 0)
     padded = aobake.bake(seamed_plane(), denoise=True, **KW)
     plain, _ = _plane_error(padded, near_seam=2 * texel)
     assert _rmse(seam) < 0.8 * _rmse(plain), (_rmse(seam), _rmse(plain))
+
+
+def _edge_split(result):
+    """The map's errors against the closed form at chart-edge texels and inside the charts."""
+    d, _ = _plane_error(result)
+    _, rows, cols = texel_points(result)
+    edge = dn.chart_edge(result.mask)[rows, cols]
+    return d[edge], d[~edge]
+
+
+def test_chart_edge_texels_get_more_rays_at_the_same_rays_in_all(bakes):
+    """EDGE_RAYS times an interior texel's rays at every texel within EDGE_TEXELS of the
+    chart's edge, found from the finished map's coverage, and the same rays over the map as
+    a bake at ``samples`` per texel (to within the rounding of two whole numbers)."""
+    r = bakes["seamed"]
+    plan = r.report["denoise"]["rays_per_texel"]
+    n_edge = int(dn.chart_edge(r.mask).sum())
+    n = int(r.mask.sum())
+    assert plan["chart_edge_texels"] == n_edge > 0
+    assert abs(plan["chart_edge"] - dn.EDGE_RAYS * plan["interior"]) <= dn.EDGE_RAYS / 2
+    rays = r.report["rays_traced"] + r.report["rays_known_without_tracing"]
+    assert rays == plan["interior"] * (n - n_edge) + plan["chart_edge"] * n_edge
+    assert abs(rays / n - KW["samples"]) <= 0.5 * dn.EDGE_RAYS
+
+
+def test_more_rays_at_chart_edges_lower_their_error_after_denoising(monkeypatch):
+    """The filter removes less noise next to a chart's edge than inside (it sees the gutter
+    there): at the same rays in all, giving the edge texels EDGE_RAYS times as many lowers
+    their error against the closed form, and brings it within the issue's 1.5x of the
+    interior's. Pooled over three fixed seeds of the seamed plane."""
+    def pooled(edge_rays):
+        monkeypatch.setattr(dn, "EDGE_RAYS", edge_rays)
+        parts = [_edge_split(aobake.bake(seamed_plane(), denoise=True, **{**KW, "seed": s})) for s in (3, 4, 5)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    edge_flat, inner_flat = pooled(1)
+    edge, inner = pooled(3)
+    assert _rmse(edge) < _rmse(edge_flat), (_rmse(edge), _rmse(edge_flat))
+    assert _rmse(edge) <= 1.5 * _rmse(inner), (_rmse(edge), _rmse(inner), _rmse(edge_flat), _rmse(inner_flat))
+
+
+def test_chart_edges_found_band_by_band_give_the_same_bake(bakes, monkeypatch):
+    """A map baked in bands of a few rows finds the same chart-edge texels (each band looks
+    EDGE_TEXELS rows beyond itself) and so the same bytes as one baked in one band."""
+    from aobake.core import bands
+
+    monkeypatch.setattr(bands, "BAND_TEXELS", 7 * RES)
+    r = aobake.bake(seamed_plane(), denoise=True, **KW)
+    assert r.report["denoise"]["rays_per_texel"] == bakes["seamed"].report["denoise"]["rays_per_texel"]
+    assert np.array_equal(r.images["ao"], bakes["seamed"].images["ao"])
 
 
 @pytest.mark.parametrize("name", ["whole", "seamed"])

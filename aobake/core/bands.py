@@ -15,7 +15,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from aobake.core.denoise import SurfaceRecord
+from aobake.core.denoise import EDGE_TEXELS, SurfaceRecord, chart_edge
 from aobake.core.dilate import pad
 from aobake.core.raster import (
     Prepared,
@@ -210,11 +210,19 @@ class Bands:
         the texels before they are baked (high-to-low projection). The first pass records
         every rasterised texel in ``images.mask`` and the missed ones in ``images.missed``.
     progress : callable(done, total) for the whole tile over ``passes`` passes, or None.
+    edges : find each band's chart-edge texels (``denoise.chart_edge`` of the tile's whole
+        coverage) for ``on_edge``; each band is then rasterised with ``EDGE_TEXELS`` rows
+        either side.
     """
 
     def __init__(self, mesh: MeshData, tile: RasterTile, settings: BakeSettings, images: TileImages, *,
-                 transform=None, progress=None, passes: int = 1):
+                 transform=None, progress=None, passes: int = 1, edges: bool = False):
         self.mesh, self.tile, self.settings, self.images = mesh, tile, settings, images
+        self.edges = edges
+        #: (j,) int64 ascending: the chart-edge texels of the band last yielded (``edges``).
+        self.band_edges = np.zeros(0, np.int64)
+        # The only band, with its chart-edge texels, kept by edge_share for the bake.
+        self._kept: tuple[TexelSet, np.ndarray] | None = None
         self.transform = transform
         self.progress = progress
         self.passes = passes
@@ -224,20 +232,59 @@ class Bands:
         self.rows = [(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
         self.raster_s = 0.0
 
+    def _rasterise(self, r0: int, r1: int) -> TexelSet:
+        f = self.settings.supersample_factor
+        uv, faces, prepared = self.mesh.uv, self.mesh.faces, self.tile.prepared
+        if f > 1:
+            texels = rasterize_supersampled(uv, faces, self.shape, f, (r0, r1), prepared_fine=prepared)
+        else:
+            texels = rasterize(uv, faces, self.shape, rows=(r0, r1), prepared=prepared)
+        return texels if self.tile.faces is None else texels.on_faces(self.tile.faces)
+
+    def _band(self, r0: int, r1: int) -> tuple[TexelSet, np.ndarray]:
+        """The band's texels and (``edges``) its chart-edge texels' indices."""
+        if self._kept is not None:
+            return self._kept
+        t = time.perf_counter()
+        texels = self._rasterise(r0, r1)
+        edge = self.band_edges[:0]
+        if self.edges:
+            # The coverage of EDGE_TEXELS rows either side decides the band's own edge texels.
+            h, w = self.shape
+            a0, a1 = max(0, r0 - EDGE_TEXELS), min(h, r1 + EDGE_TEXELS)
+            covered = np.zeros((a1 - a0) * w, bool)
+            covered[texels.index - a0 * w] = True
+            for lo, hi in ((a0, r0), (r1, a1)):
+                if hi > lo:
+                    covered[self._rasterise(lo, hi).index - a0 * w] = True
+            edge = np.flatnonzero(chart_edge(covered.reshape(a1 - a0, w))[r0 - a0:r1 - a0]) + r0 * w
+        self.raster_s += time.perf_counter() - t
+        return texels, edge
+
+    def edge_share(self) -> tuple[int, int]:
+        """(chart-edge texels, texels) of the whole tile, by rasterising it ahead of the bake
+        (``edges``). A tile of one band keeps its raster for the bake, so only larger images
+        rasterise twice."""
+        edge = total = 0
+        for r0, r1 in self.rows:
+            texels, band_edges = self._band(r0, r1)
+            edge, total = edge + len(band_edges), total + texels.count
+            if len(self.rows) == 1:
+                self._kept = texels, band_edges
+        return edge, total
+
+    def on_edge(self, texels: TexelSet) -> np.ndarray:
+        """(k,) bool: which of ``texels`` (of the band last yielded) are chart-edge texels."""
+        if not len(self.band_edges):
+            return np.zeros(texels.count, bool)
+        pos = np.minimum(np.searchsorted(self.band_edges, texels.index), len(self.band_edges) - 1)
+        return self.band_edges[pos] == texels.index
+
     def __call__(self, pass_index: int = 0) -> Iterator[tuple[TexelSet, BandProgress]]:
         """(texels, progress of this band) for each band of the tile."""
         h = self.shape[0]
-        f = self.settings.supersample_factor
-        uv, faces, prepared = self.mesh.uv, self.mesh.faces, self.tile.prepared
         for r0, r1 in self.rows:
-            t = time.perf_counter()
-            if f > 1:
-                texels = rasterize_supersampled(uv, faces, self.shape, f, (r0, r1), prepared_fine=prepared)
-            else:
-                texels = rasterize(uv, faces, self.shape, rows=(r0, r1), prepared=prepared)
-            if self.tile.faces is not None:
-                texels = texels.on_faces(self.tile.faces)
-            self.raster_s += time.perf_counter() - t
+            texels, self.band_edges = self._band(r0, r1)
             if self.transform is not None:
                 texels, missed = self.transform(texels)
                 if pass_index == 0:

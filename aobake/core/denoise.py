@@ -36,6 +36,36 @@ SEAM_SLACK = 2.0
 
 INSTALL_HINT = "pip install 'aobake[denoise]'"
 
+#: Texels within this many texels (chessboard) of a texel outside the chart are chart-edge:
+#: the filter, which sees the gutter beside them, removes the least of their noise.
+EDGE_TEXELS = 2
+
+#: A denoised bake gives each chart-edge texel this many times an interior texel's rays, at
+#: the same rays in all. The filter cuts the interior's error 6x but the edge's only 3x, and a
+#: gutter filled with the noise-free truth still left edges at 1.9x the interior's error: what
+#: is left comes from the filter near a boundary, and shrinks with the edge's own noise. On
+#: spot (512², 16 rays, seeds 3-5; docs/accuracy.md, "Rays at chart edges") edges went from
+#: 2.08x to 1.43x the interior's error with 3x, 1.38x with 4x, at the same RMSE over the map.
+EDGE_RAYS = 3
+
+
+def chart_edge(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: baked texels within ``EDGE_TEXELS`` of a texel that is not baked (or of
+    the image's border)."""
+    from scipy import ndimage
+
+    size = 2 * EDGE_TEXELS + 1
+    return mask & ~ndimage.binary_erosion(mask, np.ones((size, size), bool), border_value=0)
+
+
+def edge_rays(samples: int, edge_texels: int, texels: int) -> tuple[int, int]:
+    """(interior, chart-edge) rays per texel: ``EDGE_RAYS`` times as many at the edge, and
+    ``samples`` per texel on average (to within rounding), at least one each."""
+    share = edge_texels / max(texels, 1)
+    x = samples / (1.0 + (EDGE_RAYS - 1) * share)
+    interior = max(1, round(x))
+    return interior, max(interior, round(EDGE_RAYS * x))
+
 
 def require() -> None:
     """Raise a one-line ``SettingsError`` naming the extra when pyoidn is not installed."""

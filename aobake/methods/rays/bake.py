@@ -19,7 +19,7 @@ from aobake.core.bands import (
     layout_warnings,
     tile_progress,
 )
-from aobake.core.denoise import denoise_images
+from aobake.core.denoise import denoise_images, edge_rays
 from aobake.core.project import Projector
 from aobake.core.raster import TexelSet
 from aobake.core.report import standard_error_summary, texture_report
@@ -84,8 +84,11 @@ def bake_rays(inp: BakeInput) -> BakeResult:
                else [None] * len(inp.tiles))
     for i, tile in enumerate(inp.tiles):
         images = TileImages(settings.shape, settings, "indirect" in settings.maps, pickers[i])
+        # A denoised map spends more of its rays at chart edges (denoise.EDGE_RAYS); an adaptive
+        # bake places its rays by the measured variance instead.
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
-                      progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1)
+                      progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
+                      edges=settings.denoise and not settings.adaptive)
         run = RayTile(occluders, settings, surface, images)
         run.bake(bands)
         raster_s += bands.raster_s
@@ -150,6 +153,9 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     }, error=error, warnings=warnings, thread_seconds=thread_seconds)
     if settings.denoise:
         report["denoise"] = denoise_summary([r.denoised for r in runs], settings)
+        plans = [r.edge_rays for r in runs if r.edge_rays is not None]
+        if plans:
+            report["denoise"]["rays_per_texel"] = plans[0] if len(plans) == 1 else {"tiles": plans}
         if validation is not None:
             report["validation"] = {**validation, "share_of_bake_rays": round(validation["rays_traced"] / max(rays_traced, 1), 4)}
     # The rate gamma of var ~ n^-gamma the error estimate was scaled with, per image.
@@ -270,14 +276,22 @@ class RayTile:
         self._plan: dict | None = None
         self.calibration: dict = {}
         self.denoised: dict | None = None
+        #: Rays per texel inside the charts and at their edges, when they differ (denoising).
+        self.edge_rays: dict | None = None
 
     def bake(self, bands: Bands) -> None:
         """Run the pass(es): the spreads go into ``images``, the errors follow once the whole
         map is baked (``calibrate``)."""
         s = self.settings
         if not s.adaptive:
+            interior = edge = s.samples
+            if bands.edges:
+                edge_texels, texels_in_all = bands.edge_share()
+                interior, edge = edge_rays(s.samples, edge_texels, texels_in_all)
+                self.edge_rays = {"interior": interior, "chart_edge": edge, "chart_edge_texels": edge_texels}
             for texels, report in bands(0):
-                result = self._bake(texels, report, samples=s.samples, want_bent=self.want_bent)
+                samples = np.where(bands.on_edge(texels), edge, interior) if bands.edges else s.samples
+                result = self._bake(texels, report, samples=samples, want_bent=self.want_bent)
                 self.images.store(texels, _values(result))
         else:
             self._bake_adaptive(bands)

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from aobake.core.denoise import EDGE_TEXELS, chart_edge  # noqa: F401 (the report splits by them)
 from aobake.core.raster import TexelSet
 
 #: Rays per validation texel to start with, and at most (``next_batch``).
@@ -41,9 +42,6 @@ RAY_SHARE = 0.1
 #: A seed for the validation rays that no bake seed shares, so its scrambles are independent
 #: of the map's (bake seeds are below 2^63).
 SEED_FLIP = 1 << 62
-
-#: Texels within this many texels (chessboard) of a texel outside the chart are chart-edge.
-EDGE_TEXELS = 2
 
 #: z of a two-sided 95 % interval.
 Z95 = 1.959963984540054
@@ -139,14 +137,6 @@ def _mix(x: np.ndarray) -> np.ndarray:
         x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
         x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
         return x ^ (x >> np.uint64(31))
-
-
-def chart_edge(mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: baked texels within ``EDGE_TEXELS`` of a texel that is not baked."""
-    from scipy import ndimage
-
-    size = 2 * EDGE_TEXELS + 1
-    return mask & ~ndimage.binary_erosion(mask, np.ones((size, size), bool), border_value=0)
 
 
 def measured_error(difference: np.ndarray, validation_se: np.ndarray) -> dict:
