@@ -76,10 +76,12 @@ class BakeSettings:
         closed shells wound inward, which the report names; ``mesh/orientation.py``).
     denoise : bool
         Filter the AO, bent-normal and indirect maps with Open Image Denoise's lightmap
-        filter, seam-aware (the ``denoise`` extra; ``core/denoise.py``). The map's error is
-        then measured on a validation sample traced with an independent seed (its RMSE, bias
-        and their intervals in the report), and the per-texel ``error`` map is not written:
-        a denoised texel's error is not known texel by texel.
+        filter, seam-aware (the ``denoise`` extra; ``core/denoise.py``). Texels at chart edges,
+        where the filter removes less noise, get ``denoise.EDGE_RAYS`` times an interior
+        texel's rays, ``samples`` per texel staying the average. The map's error is then
+        measured on a validation sample traced with an independent seed (its RMSE, bias and
+        their intervals in the report), and the per-texel ``error`` map is not written: a
+        denoised texel's error is not known texel by texel.
     estimator : str
         How a texel's rays are drawn and its error estimated (docs/accuracy.md, "The
         estimator"): ``"net"`` (the default) draws all of them from one Owen-scrambled Sobol'

@@ -134,7 +134,28 @@ def main() -> None:
         print(f"| {name} | {split} | {rays['mean']:.2f} | {rms(d):.4f} | {rms(d[~e]):.4f} | {rms(d[e]):.4f} | "
               f"{rms(d[e]) / rms(d[~e]):.2f} | {rms(d[r == 1]):.4f} | {rms(d[r == 2]):.4f} | {rms(d[r == 3]):.4f} | "
               f"{rms(d[r == 5]):.4f} |", flush=True)
+        if name == "denoised":
+            same_rays = d
     print(f"\nmean reference AO: ring 1 {truth[mask][ring == 1].mean():.3f}, interior {truth[mask][~edge].mean():.3f}")
+    if a.only == "all":
+        # Is it where the seams run? Compare edge and interior texels whose reference AO changes
+        # as fast (the largest difference to a baked 8-neighbour), in five bins of that change.
+        t = np.where(mask, truth.astype(np.float64), np.nan)
+        change = np.zeros(mask.shape)
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                if dr or dc:
+                    change = np.fmax(change, np.abs(np.roll(t, (dr, dc), (0, 1)) - t))
+        g = np.tile(change[mask], len(seeds))
+        print("\ndenoised, same rays everywhere, by how fast the reference AO changes per texel:")
+        print("| change per texel | edge texels | edge | interior | edge/interior |")
+        print("| --- | ---: | ---: | ---: | ---: |")
+        cuts = np.quantile(g, np.linspace(0.0, 1.0, 6))
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            b = (g >= lo) & (g <= hi)
+            de, di = same_rays[b & e], same_rays[b & ~e]
+            print(f"| {lo:.4f}–{hi:.4f} | {len(de) // len(seeds)} | {rms(de):.4f} | {rms(di):.4f} | "
+                  f"{rms(de) / rms(di):.2f} |")
 
 
 if __name__ == "__main__":
