@@ -9,7 +9,7 @@ error over the measured one, and seconds.
 Spot (the repository's example) against a bake of ``--reference-samples`` rays with another
 seed (its own variance is subtracted from the squared error), and the plane under a sphere
 (tests/scenes.py) against the closed form. Chart-edge texels are those within two texels of
-a texel outside the chart (``validation.chart_edge``), as the report splits them.
+a texel outside the chart (``denoise.chart_edge``), as the report splits them.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 import aobake
+from aobake.core.denoise import chart_edge
 from aobake.core.raster import rasterize
-from aobake.methods.rays.validation import chart_edge
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))

@@ -16,6 +16,8 @@ but the last two give every texel the same rays (``EDGE_RAYS`` = 1):
   the noisy bake (what a perfect fill could give the filter);
 - ``edge averaged``: each texel within two of an edge averaged with the filter's output at
   the gutter texels across the seam that map onto it;
+- ``RT filter`` (``--only filters``): Open Image Denoise's filter for rendered frames in
+  place of the lightmap filter, at its three qualities;
 - ``edge rays 3x`` (``--denoise`` as shipped) and ``edge rays 4x``: chart-edge texels
   (``denoise.chart_edge``) get that many times an interior texel's rays, at the same rays
   in all.
@@ -44,8 +46,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="3", help="comma-separated bake seeds, pooled")
     ap.add_argument("--mesh", type=Path, default=SPOT)
     ap.add_argument("--res", type=int, default=512)
-    ap.add_argument("--only", choices=("all", "edge"), default="all",
-                    help="'edge': only raw, the same rays everywhere, and the edge-ray variants")
+    ap.add_argument("--only", choices=("all", "edge", "filters"), default="all",
+                    help="'edge': only raw, the same rays everywhere, and the edge-ray variants; 'filters': "
+                         "Open Image Denoise's general RT filter instead of the lightmap one")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
     mesh = a.mesh
@@ -117,6 +120,24 @@ def main() -> None:
                      ("noise-free gutter", patched("__call__", clean_gutter, dn.SeamFill))]
         dn.SeamFill.__init__ = keep_fill
         variants += [("edge averaged", patched("_run", edge_averaged))]
+    if a.only == "filters":
+        def general_filter(quality: str, hdr: bool):
+            # The RT filter (for rendered frames) in place of RTLightmap: faster at "fast".
+            def run(pyoidn, device, rgb, *, directional):
+                out = np.empty_like(rgb)
+                flt = pyoidn.Filter(device, pyoidn.OIDN_FILTER_TYPE_RT)
+                flt.set_image(pyoidn.OIDN_IMAGE_COLOR, rgb, pyoidn.OIDN_FORMAT_FLOAT3)
+                flt.set_image(pyoidn.OIDN_IMAGE_OUTPUT, out, pyoidn.OIDN_FORMAT_FLOAT3)
+                flt.set_bool("hdr", hdr)
+                flt.set_quality(getattr(pyoidn, f"OIDN_QUALITY_{quality.upper()}"))
+                flt.commit()
+                flt.execute()
+                flt.release()
+                return out
+            return run
+
+        variants += [(f"RT filter, {q}, {'HDR' if hdr else 'LDR'}", patched("_run", general_filter(q, hdr)))
+                     for q, hdr in (("fast", True), ("fast", False), ("balanced", False), ("high", False))]
     variants += [("edge rays 3x (shipped)", patched("EDGE_RAYS", 3)), ("edge rays 4x", patched("EDGE_RAYS", 4))]
 
     e, r = np.tile(edge, len(seeds)), np.tile(ring, len(seeds))

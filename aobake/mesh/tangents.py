@@ -483,8 +483,8 @@ def _generate_tspaces(group_orient, group_start, group_tri, group_corner, by_tri
 
     For each triangle of a group, the subgroup is the members whose projected tangent and
     bitangent are both within the threshold of its own, plus any group-with-any member and
-    the triangle itself. Members are taken in triangle order (``by_tri``), so equal subgroups are recognised
-    and evaluated once, and EvalTspace sums in that order as the C code does.
+    the triangle itself. Members are taken in triangle order (``by_tri``), so equal subgroups
+    are recognised and evaluated once, and EvalTspace sums in that order as the C code does.
     """
     flt_min = np.float32(1.1754943508222875e-38)
     n_groups = group_orient.shape[0]

@@ -14,7 +14,7 @@ from PIL import Image
 from scipy import ndimage
 
 import aobake
-from aobake.methods.rays.validation import chart_edge
+from aobake.core.denoise import chart_edge
 
 ROOT = Path(__file__).resolve().parents[2]
 RES, WIN, ZOOM = 512, 48, 4

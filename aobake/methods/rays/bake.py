@@ -19,7 +19,7 @@ from aobake.core.bands import (
     layout_warnings,
     tile_progress,
 )
-from aobake.core.denoise import denoise_images, edge_rays
+from aobake.core.denoise import chart_edge, denoise_images, edge_rays
 from aobake.core.project import Projector
 from aobake.core.raster import TexelSet
 from aobake.core.report import standard_error_summary, texture_report
@@ -217,7 +217,7 @@ def validate_tiles(baked: list[TileBake], pickers: list, occluders: Occluders, s
     keep = vl.target_texels(expected, samples)
     sets, values, edge = [], [], []
     for b, picker in zip(baked, pickers):
-        on_edge = vl.chart_edge(b.mask).reshape(-1)
+        on_edge = chart_edge(b.mask).reshape(-1)
         share = max(1, round(keep * b.texel_count / max(expected, 1)))
         for texels in vl.trimmed(picker.sets, share, vsettings.seed):
             sets.append(texels)

@@ -20,7 +20,6 @@ import math
 
 import numpy as np
 
-from aobake.core.denoise import EDGE_TEXELS, chart_edge  # noqa: F401 (the report splits by them)
 from aobake.core.raster import TexelSet
 
 #: Rays per validation texel to start with, and at most (``next_batch``).
