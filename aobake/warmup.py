@@ -23,15 +23,15 @@ from aobake import _jit, embree
 #: Extra seconds of a run that compiles what the README's first command calls (raster,
 #: tangents, rays with the packet tracer, padding), for the line "compiling kernels once,
 #: about N s". Measured with ``benchmarks/compile_cost.py`` (empty NUMBA_CACHE_DIR, then
-#: again): cold minus warm 20.8 and 18.7 s, of which compiling (``_jit.compile_seconds()``)
-#: 19.9 and 18.0 s, on 2 cores, numba 0.68.1, Python 3.11.7. Other paths compile other
-#: kernels: see ``WARM_UP_SECONDS``.
-FIRST_RUN_COMPILE_SECONDS = 19
+#: again), three runs: cold minus warm 11.0-11.5 s, of which compiling
+#: (``_jit.compile_seconds()``) 10.7-11.0 s, on 2 cores, numba 0.68.1, Python 3.11.7. Other
+#: paths compile other kernels: see ``WARM_UP_SECONDS``.
+FIRST_RUN_COMPILE_SECONDS = 11
 
 #: What ``warm_up()`` takes with an empty cache (every kernel, for every argument type the
-#: CLI and the library pass, the packet tracer's included): 84.6 s (32 kernels), measured as
-#: above; 2.2 s once warm.
-WARM_UP_SECONDS = 85
+#: CLI and the library pass, the packet tracer's included): 51.2 s (32 kernels, 49.8 s of
+#: compiling), measured as above; 1.3 s once warm.
+WARM_UP_SECONDS = 51
 
 #: How a module that defines kernels imports the decorators (``from aobake._jit import
 #: njit``; also inside a function, for lazy kernels).
