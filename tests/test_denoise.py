@@ -166,6 +166,10 @@ def test_chart_edge_texels_get_more_rays_at_the_same_rays_in_all(bakes):
     rays = r.report["rays_traced"] + r.report["rays_known_without_tracing"]
     assert rays == plan["interior"] * (n - n_edge) + plan["chart_edge"] * n_edge
     assert abs(rays / n - KW["samples"]) <= 0.5 * dn.EDGE_RAYS
+    from aobake.core.report import summary
+
+    assert (f"16 samples on average ({plan['interior']} inside the charts, {plan['chart_edge']} at their edges)"
+            in summary(r.report).splitlines()[0])
 
 
 def test_more_rays_at_chart_edges_lower_their_error_after_denoising(monkeypatch):

@@ -79,6 +79,11 @@ def summary(report: dict) -> str:
         spp = f"adaptive to {goal} ({adaptive['mean_samples_per_texel']:.1f} samples per texel on average)"
     else:
         spp = f"{report['samples_per_texel']} samples"
+        split = report.get("denoise", {}).get("rays_per_texel")
+        if split and "tiles" in split:
+            split = split["tiles"][0]  # UDIM: the first tile's split stands for the others
+        if split:
+            spp += f" on average ({split['interior']} inside the charts, {split['chart_edge']} at their edges)"
     where = ("" if "per_vertex" in report else
              f"{report['texels_baked']:,} texels at {report['resolution'][0]}x{report['resolution'][1]}, ")
     if report.get("udim_tiles"):
