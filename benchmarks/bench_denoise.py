@@ -77,22 +77,34 @@ def plane(a) -> list[dict]:
             e = r.report["error"]
             rows.append({"scene": "plane under sphere 256²", "spp": spp, "denoise": denoise,
                          "rmse": float(np.sqrt(np.mean(d * d))), "bias": float(d.mean()),
-                         "reported_rmse": e["ao_estimated_rmse"], "reported_ci95": e.get("ao_rmse_ci95")})
+                         "reported_rmse": e["ao_estimated_rmse"], "reported_ci95": e.get("ao_rmse_ci95"),
+                         "validation_share": r.report.get("validation", {}).get("share_of_bake_rays")})
             print(json.dumps(rows[-1]), file=sys.stderr)
     return rows
 
 
+def _f(x, spec: str) -> str:
+    return "" if x is None else format(x, spec)
+
+
+def _share(share) -> str:
+    """The validation rays as a share of the bake's, or blank (a raw bake has none)."""
+    return "" if share is None else f"{100 * share:.0f}%"
+
+
 def table(rows: list[dict]) -> str:
     out = ["| scene | spp | denoised | RMSE | interior | chart edge | edge/interior | bias | reported RMSE (95%) | "
-           "reported/measured | s |", "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |"]
+           "reported/measured | validation rays | s |",
+           "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |"]
     for r in rows:
         ci = r.get("reported_ci95")
         rep = f"{r['reported_rmse']:.4f}" + (f" ({ci[0]:.4f}–{ci[1]:.4f})" if ci else "")
         edge = r.get("edge")
         out.append(f"| {r['scene']} | {r['spp']} | {'yes' if r['denoise'] else 'no'} | {r['rmse']:.4f} | "
-                   f"{r.get('interior', float('nan')):.4f} | {edge if edge is None else format(edge, '.4f')} | "
-                   f"{(edge / r['interior']) if edge else float('nan'):.2f} | {r['bias']:+.5f} | {rep} | "
-                   f"{r['reported_rmse'] / r['rmse']:.2f} | {r.get('seconds', float('nan')):.2f} |")
+                   f"{_f(r.get('interior'), '.4f')} | {_f(edge, '.4f')} | "
+                   f"{_f(edge / r['interior'] if edge else None, '.2f')} | {r['bias']:+.5f} | {rep} | "
+                   f"{r['reported_rmse'] / r['rmse']:.2f} | {_share(r.get('validation_share'))} | "
+                   f"{_f(r.get('seconds'), '.2f')} |")
     return "\n".join(out)
 
 
@@ -106,7 +118,14 @@ def main() -> None:
                     help="more meshes with UVs to measure beside spot (comma list of paths)")
     ap.add_argument("--no-plane", action="store_true", help="skip the analytic plane")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--ray-cap", type=float, default=None,
+                    help="validation.RAY_CAP to try instead of the shipped one (share of the bake's rays)")
+    ap.add_argument("--ray-share", type=float, default=None, help="validation.RAY_SHARE to try (the first batch)")
     a = ap.parse_args()
+    from aobake.methods.rays import validation
+
+    validation.RAY_CAP = validation.RAY_CAP if a.ray_cap is None else a.ray_cap
+    validation.RAY_SHARE = validation.RAY_SHARE if a.ray_share is None else a.ray_share
     aobake.bake(str(ROOT / "examples" / "spot" / "spot.obj"), res=32, samples=4, maps=("ao",), denoise=True)  # compile
     rows = textured(a, str(ROOT / "examples" / "spot" / "spot.obj"), "spot")
     for path in a.meshes:
