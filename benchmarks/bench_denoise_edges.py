@@ -20,7 +20,7 @@ but the last two give every texel the same rays (``EDGE_RAYS`` = 1):
   place of the lightmap filter, at its three qualities;
 - ``edge rays 3x`` (``--denoise`` as shipped) and ``edge rays 4x``: chart-edge texels
   (``denoise.chart_edge``) get that many times an interior texel's rays, at the same rays
-  in all.
+  in all, the interior keeping ``INTERIOR_KEEP`` of them; and 3x without that floor.
 The reference's own noise is not subtracted (2,048 rays: about 0.002 here).
 """
 
@@ -139,6 +139,16 @@ def main() -> None:
         variants += [(f"RT filter, {q}, {'HDR' if hdr else 'LDR'}", patched("_run", general_filter(q, hdr)))
                      for q, hdr in (("fast", True), ("fast", False), ("balanced", False), ("high", False))]
     variants += [("edge rays 3x (shipped)", patched("EDGE_RAYS", 3)), ("edge rays 4x", patched("EDGE_RAYS", 4))]
+
+    def no_floor():
+        old = dn.INTERIOR_KEEP
+        dn.INTERIOR_KEEP = 0.0
+        try:
+            return patched("EDGE_RAYS", 3)()
+        finally:
+            dn.INTERIOR_KEEP = old
+
+    variants += [("edge rays 3x, no interior floor", no_floor)]
 
     e, r = np.tile(edge, len(seeds)), np.tile(ring, len(seeds))
     rms = lambda x: float(np.sqrt(np.mean(x * x)))  # noqa: E731

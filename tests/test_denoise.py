@@ -162,6 +162,7 @@ def test_chart_edge_texels_get_more_rays_at_the_same_rays_in_all(bakes):
     n_edge = int(dn.chart_edge(r.mask).sum())
     n = int(r.mask.sum())
     assert plan["chart_edge_texels"] == n_edge > 0
+    assert n_edge / n < 0.2  # a share at which the interior floor does not bind
     assert abs(plan["chart_edge"] - dn.EDGE_RAYS * plan["interior"]) <= dn.EDGE_RAYS / 2
     rays = r.report["rays_traced"] + r.report["rays_known_without_tracing"]
     assert rays == plan["interior"] * (n - n_edge) + plan["chart_edge"] * n_edge
@@ -170,6 +171,21 @@ def test_chart_edge_texels_get_more_rays_at_the_same_rays_in_all(bakes):
 
     assert (f"16 samples on average ({plan['interior']} inside the charts, {plan['chart_edge']} at their edges)"
             in summary(r.report).splitlines()[0])
+
+
+@pytest.mark.parametrize("samples", [1, 2, 4, 16, 64, 1024])
+@pytest.mark.parametrize("share", [0.0, 0.02, 0.1, 0.35, 0.9, 1.0])
+def test_edge_rays_keep_the_average_and_the_interior_floor(samples, share):
+    """Whatever the share of edge texels: the average stays ``samples`` to within rounding,
+    the interior keeps INTERIOR_KEEP of it, and the edge gets at most EDGE_RAYS times the
+    interior's rays and never fewer than it."""
+    texels = 10_000
+    edge_texels = round(share * texels)
+    inner, edge = dn.edge_rays(samples, edge_texels, texels)
+    f = edge_texels / texels
+    assert 1 <= inner <= edge <= dn.EDGE_RAYS * (inner + 0.5) + 0.5  # each count rounded on its own
+    assert inner >= round(dn.INTERIOR_KEEP * samples) - 1 or inner == 1
+    assert abs(inner * (1 - f) + edge * f - samples) <= 0.5 + 0.5 * (samples == 1)
 
 
 def test_more_rays_at_chart_edges_lower_their_error_after_denoising(monkeypatch):

@@ -48,6 +48,13 @@ EDGE_TEXELS = 2
 #: 2.08x to 1.43x the interior's error with 3x, 1.38x with 4x, at the same RMSE over the map.
 EDGE_RAYS = 3
 
+#: ... but an interior texel keeps at least this share of ``samples``: where edge texels are
+#: a large share of the map (small images, many small charts), three times the rays there
+#: would starve the interior. On spot at 128² (35% of the texels at an edge, 16 rays, seeds
+#: 3-5) the map's RMSE was 0.0157 with the same rays everywhere, 0.0175 with 9 inside and 28
+#: at the edges, and 0.0164 with this floor (13 and 22), edges at 1.49x the interior.
+INTERIOR_KEEP = 0.8
+
 
 def chart_edge(mask: np.ndarray) -> np.ndarray:
     """(H, W) bool: baked texels within ``EDGE_TEXELS`` of a texel that is not baked (or of
@@ -59,12 +66,17 @@ def chart_edge(mask: np.ndarray) -> np.ndarray:
 
 
 def edge_rays(samples: int, edge_texels: int, texels: int) -> tuple[int, int]:
-    """(interior, chart-edge) rays per texel: ``EDGE_RAYS`` times as many at the edge, and
-    ``samples`` per texel on average (to within rounding), at least one each."""
+    """(interior, chart-edge) rays per texel: ``EDGE_RAYS`` times as many at the edge unless
+    that leaves the interior less than ``INTERIOR_KEEP`` of ``samples`` (the edge then gets
+    what the average leaves), and ``samples`` per texel on average, to within rounding; at
+    least one each."""
     share = edge_texels / max(texels, 1)
     x = samples / (1.0 + (EDGE_RAYS - 1) * share)
-    interior = max(1, round(x))
-    return interior, max(interior, round(EDGE_RAYS * x))
+    inner = max(x, INTERIOR_KEEP * samples)
+    # From the unrounded interior count, so rounding it up does not take the edge's rays.
+    edge = min(EDGE_RAYS * x, (samples - inner * (1.0 - share)) / share) if share else inner
+    interior = max(1, round(inner))
+    return interior, max(interior, round(edge))
 
 
 def require() -> None:
