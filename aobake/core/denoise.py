@@ -45,7 +45,7 @@ EDGE_TEXELS = 2
 #: gutter filled with the noise-free truth still left edges at 1.9x the interior's error: what
 #: is left comes from the filter near a boundary, and shrinks with the edge's own noise. On
 #: spot (512², 16 rays, seeds 3-5; docs/accuracy.md, "More rays at chart edges") edges went from
-#: 2.08x to 1.43x the interior's error with 3x, 1.38x with 4x, at the same RMSE over the map.
+#: 2.08x to 1.43x the interior's error with 3x (1.41x with 4x), at the same RMSE over the map.
 EDGE_RAYS = 3
 
 #: ... but an interior texel keeps at least this share of ``samples``: where edge texels are
