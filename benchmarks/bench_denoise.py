@@ -5,6 +5,8 @@ error over the measured one, and seconds.
         --out benchmarks/results/denoise_512.json
     python benchmarks/bench_denoise.py --res 512 --samples 4,16,64 --reference-samples 2048 --no-plane \
         --meshes ../shared/meshes/bob/bob_tri.obj,../shared/meshes/blub/blub_triangulated.obj,../shared/meshes/damaged_helmet/DamagedHelmet.glb --out benchmarks/results/denoise_512_meshes.json
+    python benchmarks/bench_denoise.py --res 512 --samples 4,16,64 --reference-samples 4096 \
+        --ray-cap 0.1 --ray-share 0.025 --out /tmp/capped.json   # the validation held to 10%
 
 Spot (the repository's example) against a bake of ``--reference-samples`` rays with another
 seed (its own variance is subtracted from the squared error), and the plane under a sphere
@@ -25,6 +27,7 @@ import numpy as np
 import aobake
 from aobake.core.denoise import chart_edge
 from aobake.core.raster import rasterize
+from aobake.methods.rays import validation
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -122,8 +125,6 @@ def main() -> None:
                     help="validation.RAY_CAP to try instead of the shipped one (share of the bake's rays)")
     ap.add_argument("--ray-share", type=float, default=None, help="validation.RAY_SHARE to try (the first batch)")
     a = ap.parse_args()
-    from aobake.methods.rays import validation
-
     validation.RAY_CAP = validation.RAY_CAP if a.ray_cap is None else a.ray_cap
     validation.RAY_SHARE = validation.RAY_SHARE if a.ray_share is None else a.ray_share
     aobake.bake(str(ROOT / "examples" / "spot" / "spot.obj"), res=32, samples=4, maps=("ao",), denoise=True)  # compile

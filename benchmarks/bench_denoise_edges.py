@@ -1,5 +1,5 @@
 """Where the chart-edge error of a denoised map comes from, and what more rays there buy:
-spot at 512², 16 rays, against a high-ray bake, split by the distance (in texels,
+spot at 512² (``--mesh``, ``--res``), 16 rays, against a high-ray bake, split by the distance (in texels,
 chessboard) to the nearest texel outside the chart, with the seam fill and the rays at
 chart edges varied.
 
@@ -7,7 +7,7 @@ chart edges varied.
     python benchmarks/bench_denoise_edges.py --seeds 3,4,5 --only edge    # the edge-ray rows
 
 Variants, each with 16 rays per texel on average (seed 3 unless --seeds gives more); all
-but the last two give every texel the same rays (``EDGE_RAYS`` = 1):
+but the edge-ray ones give every texel the same rays (``EDGE_RAYS`` = 1):
 - ``raw``: no denoising;
 - ``denoised``: ``--denoise`` with the same rays at every texel;
 - ``16 rings`` / ``slack x2``: the seam fill reaching twice as far (``SEAM_RINGS``) or
