@@ -77,8 +77,8 @@ class BakeSettings:
     denoise : bool
         Filter the AO, bent-normal and indirect maps with Open Image Denoise's lightmap
         filter, seam-aware (the ``denoise`` extra; ``core/denoise.py``). Texels at chart edges,
-        where the filter removes less noise, get ``denoise.EDGE_RAYS`` times an interior
-        texel's rays, ``samples`` per texel staying the average. The map's error is then
+        where the filter removes less noise, get up to ``denoise.EDGE_RAYS`` times ``samples``
+        (at most ``denoise.EDGE_EXTRA`` more rays over the map). The map's error is then
         measured on a validation sample traced with an independent seed (its RMSE, bias and
         their intervals in the report), and the per-texel ``error`` map is not written: a
         denoised texel's error is not known texel by texel.

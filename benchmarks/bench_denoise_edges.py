@@ -19,8 +19,9 @@ but the edge-ray ones give every texel the same rays (``EDGE_RAYS`` = 1):
 - ``RT filter`` (``--only filters``): Open Image Denoise's filter for rendered frames in
   place of the lightmap filter, at its three qualities;
 - ``edge rays 3x`` (``--denoise`` as shipped) and ``edge rays 4x``: chart-edge texels
-  (``denoise.chart_edge``) get that many times an interior texel's rays, at the same rays
-  in all, the interior keeping ``INTERIOR_KEEP`` of them; and 3x without that floor.
+  (``denoise.chart_edge``) get that many times the interior's 16 rays (the extra rays capped
+  at ``EDGE_EXTRA`` of the map's); and, for the comparison at equal cost, every texel the
+  same rays, as many in all as the shipped variant.
 The reference's own noise is not subtracted (2,048 rays: about 0.002 here).
 """
 
@@ -140,15 +141,16 @@ def main() -> None:
                      for q, hdr in (("fast", True), ("fast", False), ("balanced", False), ("high", False))]
     variants += [("edge rays 3x (shipped)", patched("EDGE_RAYS", 3)), ("edge rays 4x", patched("EDGE_RAYS", 4))]
 
-    def no_floor():
-        old = dn.INTERIOR_KEEP
-        dn.INTERIOR_KEEP = 0.0
+    def same_rays_as_shipped():
+        # Every texel the same rays, as many in all as the shipped variant traced.
+        old = KW["samples"]
+        KW["samples"] = round(state["shipped_mean"])
         try:
-            return patched("EDGE_RAYS", 3)()
+            return bake(True)
         finally:
-            dn.INTERIOR_KEEP = old
+            KW["samples"] = old
 
-    variants += [("edge rays 3x, no interior floor", no_floor)]
+    variants += [("same rays everywhere, as many in all", same_rays_as_shipped)]
 
     e, r = np.tile(edge, len(seeds)), np.tile(ring, len(seeds))
     rms = lambda x: float(np.sqrt(np.mean(x * x)))  # noqa: E731
@@ -160,8 +162,11 @@ def main() -> None:
     for name, run in variants:
         rays.clear()
         d = run()
+        if name.startswith("edge rays 3x"):
+            state["shipped_mean"] = rays["mean"]
         plan = rays.get("plan")
-        split = f"{plan['interior']} / {plan['chart_edge']}" if plan else f"{KW['samples']} / {KW['samples']}"
+        split = (f"{plan['interior']} / {plan['chart_edge']}" if plan and plan["interior"] != plan["chart_edge"]
+                 else f"{round(rays['mean'])} / {round(rays['mean'])}")
         print(f"| {name} | {split} | {rays['mean']:.2f} | {rms(d):.4f} | {rms(d[~e]):.4f} | {rms(d[e]):.4f} | "
               f"{rms(d[e]) / rms(d[~e]):.2f} | {rms(d[r == 1]):.4f} | {rms(d[r == 2]):.4f} | {rms(d[r == 3]):.4f} | "
               f"{rms(d[r == 5]):.4f} |", flush=True)

@@ -153,46 +153,46 @@ def _edge_split(result):
     return d[edge], d[~edge]
 
 
-def test_chart_edge_texels_get_more_rays_at_the_same_rays_in_all(bakes):
-    """EDGE_RAYS times an interior texel's rays at every texel within EDGE_TEXELS of the
-    chart's edge, found from the finished map's coverage, and the same rays over the map as
-    a bake at ``samples`` per texel (to within the rounding of two whole numbers)."""
+def test_chart_edge_texels_get_more_rays(bakes):
+    """``samples`` rays at interior texels, EDGE_RAYS times as many at every texel within
+    EDGE_TEXELS of the chart's edge (found from the finished map's coverage), and every ray
+    accounted for."""
     r = bakes["seamed"]
     plan = r.report["denoise"]["rays_per_texel"]
     n_edge = int(dn.chart_edge(r.mask).sum())
     n = int(r.mask.sum())
     assert plan["chart_edge_texels"] == n_edge > 0
-    assert n_edge / n < 0.2  # a share at which the interior floor does not bind
-    assert abs(plan["chart_edge"] - dn.EDGE_RAYS * plan["interior"]) <= dn.EDGE_RAYS / 2
+    assert (dn.EDGE_RAYS - 1) * n_edge / n < dn.EDGE_EXTRA  # a share at which the cap does not bind
+    assert plan["interior"] == KW["samples"] and plan["chart_edge"] == dn.EDGE_RAYS * KW["samples"]
     rays = r.report["rays_traced"] + r.report["rays_known_without_tracing"]
     assert rays == plan["interior"] * (n - n_edge) + plan["chart_edge"] * n_edge
-    assert abs(rays / n - KW["samples"]) <= 0.5 * dn.EDGE_RAYS
     from aobake.core.report import summary
 
-    assert (f"16 samples on average ({plan['interior']} inside the charts, {plan['chart_edge']} at their edges)"
+    assert (f"16 samples ({plan['chart_edge']} at chart edges, {rays / n:.1f} on average)"
             in summary(r.report).splitlines()[0])
 
 
 @pytest.mark.parametrize("samples", [1, 2, 4, 16, 64, 1024])
 @pytest.mark.parametrize("share", [0.0, 0.02, 0.1, 0.35, 0.9, 1.0])
-def test_edge_rays_keep_the_average_and_the_interior_floor(samples, share):
-    """Whatever the share of edge texels: the average stays ``samples`` to within rounding,
-    the interior keeps INTERIOR_KEEP of it, and the edge gets at most EDGE_RAYS times the
-    interior's rays and never fewer than it."""
+def test_edge_rays_add_at_most_edge_extra(samples, share):
+    """Whatever the share of edge texels: the interior keeps ``samples``, the edge gets
+    between that and EDGE_RAYS times as many, and the map at most EDGE_EXTRA more rays (to
+    within rounding one edge count)."""
     texels = 10_000
     edge_texels = round(share * texels)
     inner, edge = dn.edge_rays(samples, edge_texels, texels)
     f = edge_texels / texels
-    assert 1 <= inner <= edge <= dn.EDGE_RAYS * (inner + 0.5) + 0.5  # each count rounded on its own
-    assert inner >= round(dn.INTERIOR_KEEP * samples) - 1 or inner == 1
-    assert abs(inner * (1 - f) + edge * f - samples) <= 0.5 + 0.5 * (samples == 1)
+    assert inner == samples <= edge <= dn.EDGE_RAYS * samples
+    assert inner * (1 - f) + edge * f <= samples * (1 + dn.EDGE_EXTRA) + 0.5 * f
+    if f and (dn.EDGE_RAYS - 1) * f <= dn.EDGE_EXTRA:
+        assert edge == dn.EDGE_RAYS * samples
 
 
 def test_more_rays_at_chart_edges_lower_their_error_after_denoising(monkeypatch):
     """The filter removes less noise next to a chart's edge than inside (it sees the gutter
-    there): at the same rays in all, giving the edge texels EDGE_RAYS times as many lowers
-    their error against the closed form, and brings it within the issue's 1.5x of the
-    interior's. Pooled over three fixed seeds of the seamed plane."""
+    there): EDGE_RAYS times the rays at the edge texels lowers their error against the
+    closed form, and brings it within the issue's 1.5x of the interior's. Pooled over three
+    fixed seeds of the seamed plane."""
     def pooled(edge_rays):
         monkeypatch.setattr(dn, "EDGE_RAYS", edge_rays)
         parts = [_edge_split(aobake.bake(seamed_plane(), denoise=True, **{**KW, "seed": s})) for s in (3, 4, 5)]

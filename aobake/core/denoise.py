@@ -40,20 +40,22 @@ INSTALL_HINT = "pip install 'aobake[denoise]'"
 #: the filter, which sees the gutter beside them, removes the least of their noise.
 EDGE_TEXELS = 2
 
-#: A denoised bake gives each chart-edge texel this many times an interior texel's rays, at
-#: the same rays in all. The filter cuts the interior's error 6x but the edge's only 3x, and a
+#: A denoised bake gives each chart-edge texel this many times ``samples`` (an interior texel
+#: keeps ``samples``). The filter cuts the interior's error 6x but the edge's only 3x, and a
 #: gutter filled with the noise-free truth still left edges at 1.9x the interior's error: what
 #: is left comes from the filter near a boundary, and shrinks with the edge's own noise. On
-#: spot (512², 16 rays, seeds 3-5; docs/accuracy.md, "More rays at chart edges") edges went from
-#: 2.08x to 1.43x the interior's error with 3x (1.41x with 4x), at the same RMSE over the map.
+#: spot (512², 16 rays, seeds 3-5; docs/accuracy.md, "More rays at chart edges") edges went
+#: from 2.08x to 1.48x the interior's error, and the map's RMSE from 0.0074 to 0.0067 with
+#: 20% more rays, where 19 rays at every texel give 0.0071 and 2.06x. Taking the edge's rays
+#: from the interior instead (13 inside, 40 at the edges) gave 1.43x but 0.0076: the interior
+#: lost more than the edges gained.
 EDGE_RAYS = 3
 
-#: ... but an interior texel keeps at least this share of ``samples``: where edge texels are
-#: a large share of the map (small images, many small charts), three times the rays there
-#: would starve the interior. On spot at 128² (35% of the texels at an edge, 16 rays, seeds
-#: 3-5) the map's RMSE was 0.0157 with the same rays everywhere, 0.0175 with 9 inside and 28
-#: at the edges, and 0.0164 with this floor (13 and 22), edges at 1.49x the interior.
-INTERIOR_KEEP = 0.8
+#: ... but the edges add at most this share to the map's rays: where edge texels are a large
+#: share (small images, many small charts) they get fewer than EDGE_RAYS times. Spot at 128²
+#: (35% edge texels): 16 inside and 28 at the edges, RMSE 0.0140 against 0.0151 for 20 rays
+#: everywhere.
+EDGE_EXTRA = 0.25
 
 
 def chart_edge(mask: np.ndarray) -> np.ndarray:
@@ -66,17 +68,11 @@ def chart_edge(mask: np.ndarray) -> np.ndarray:
 
 
 def edge_rays(samples: int, edge_texels: int, texels: int) -> tuple[int, int]:
-    """(interior, chart-edge) rays per texel: ``EDGE_RAYS`` times as many at the edge unless
-    that leaves the interior less than ``INTERIOR_KEEP`` of ``samples`` (the edge then gets
-    what the average leaves), and ``samples`` per texel on average, to within rounding; at
-    least one each."""
+    """(interior, chart-edge) rays per texel: ``samples`` inside, ``EDGE_RAYS`` times as many
+    at the edges, fewer where that would add more than ``EDGE_EXTRA`` to the map's rays."""
     share = edge_texels / max(texels, 1)
-    x = samples / (1.0 + (EDGE_RAYS - 1) * share)
-    inner = max(x, INTERIOR_KEEP * samples)
-    # From the unrounded interior count, so rounding it up does not take the edge's rays.
-    edge = min(EDGE_RAYS * x, (samples - inner * (1.0 - share)) / share) if share else inner
-    interior = max(1, round(inner))
-    return interior, max(interior, round(edge))
+    extra = EDGE_RAYS - 1.0 if share == 0 else min(EDGE_RAYS - 1.0, EDGE_EXTRA / share)
+    return samples, round(samples * (1.0 + extra))
 
 
 def require() -> None:

@@ -83,7 +83,8 @@ def summary(report: dict) -> str:
         if split and "tiles" in split:
             split = split["tiles"][0]  # UDIM: the first tile's split stands for the others
         if split:
-            spp += f" on average ({split['interior']} inside the charts, {split['chart_edge']} at their edges)"
+            mean = (report["rays_traced"] + report["rays_known_without_tracing"]) / max(report["texels_baked"], 1)
+            spp += f" ({split['chart_edge']} at chart edges, {mean:.1f} on average)"
     where = ("" if "per_vertex" in report else
              f"{report['texels_baked']:,} texels at {report['resolution'][0]}x{report['resolution'][1]}, ")
     if report.get("udim_tiles"):

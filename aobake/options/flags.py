@@ -171,7 +171,7 @@ def parse_padding(ctx, param, value: str) -> int | None:
               help="Independent point sets per texel with --estimator replicates.")
 @click.option("--denoise", is_flag=True,
               help="Filter the AO, bent and indirect maps with Open Image Denoise (pip install 'aobake[denoise]'), "
-                   "seam-aware, chart edges given up to 3x the rays (--samples stays the average); the error is then "
+                   "seam-aware, chart edges given up to 3x --samples (at most 25% more rays in all); the error is then "
                    "measured on a validation sample and the error map is not written.")
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
