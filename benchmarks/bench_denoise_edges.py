@@ -6,8 +6,8 @@ chart edges varied.
     python benchmarks/bench_denoise_edges.py [--reference-samples 2048] [--seeds 3] [--mesh M] [--res N]
     python benchmarks/bench_denoise_edges.py --seeds 3,4,5 --only edge    # the edge-ray rows
 
-Variants, each with 16 rays per texel on average (seed 3 unless --seeds gives more); all
-but the edge-ray ones give every texel the same rays (``EDGE_RAYS`` = 1):
+Variants, each with 16 rays per interior texel (seed 3 unless --seeds gives more); all but
+the edge-ray ones give every texel the same rays (``EDGE_RAYS`` = 1):
 - ``raw``: no denoising;
 - ``denoised``: ``--denoise`` with the same rays at every texel;
 - ``16 rings`` / ``slack x2``: the seam fill reaching twice as far (``SEAM_RINGS``) or
@@ -154,7 +154,7 @@ def main() -> None:
 
     e, r = np.tile(edge, len(seeds)), np.tile(ring, len(seeds))
     rms = lambda x: float(np.sqrt(np.mean(x * x)))  # noqa: E731
-    print(f"{mesh.stem} {a.res}², {KW['samples']} rays per texel on average, seeds {a.seeds}, against "
+    print(f"{mesh.stem} {a.res}², {KW['samples']} rays per interior texel, seeds {a.seeds}, against "
           f"{a.reference_samples} rays (seed 99); chart-edge texels {edge.mean():.1%}\n")
     print("| variant | rays inside / edge | mean rays | RMSE | interior | chart edge | edge/interior | ring 1 | "
           "ring 2 | ring 3 | ring 5 |")

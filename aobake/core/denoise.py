@@ -47,8 +47,8 @@ EDGE_TEXELS = 2
 #: spot (512², 16 rays, seeds 3-5; docs/accuracy.md, "More rays at chart edges") edges went
 #: from 2.08x to 1.48x the interior's error, and the map's RMSE from 0.0074 to 0.0067 with
 #: 20% more rays, where 19 rays at every texel give 0.0071 and 2.06x. Taking the edge's rays
-#: from the interior instead (13 inside, 40 at the edges) gave 1.43x but 0.0076: the interior
-#: lost more than the edges gained.
+#: from the interior instead (13 inside, 40 at the edges; at 421ea3e) gave 1.43x but 0.0076:
+#: the interior lost more than the edges gained.
 EDGE_RAYS = 3
 
 #: ... but the edges add at most this share to the map's rays: where edge texels are a large
