@@ -84,7 +84,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
                else [None] * len(inp.tiles))
     for i, tile in enumerate(inp.tiles):
         images = TileImages(settings.shape, settings, "indirect" in settings.maps, pickers[i])
-        # A denoised map spends more of its rays at chart edges (denoise.EDGE_RAYS); an adaptive
+        # A denoised map traces more rays at chart edges (denoise.EDGE_RAYS); an adaptive
         # bake places its rays by the measured variance instead.
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
