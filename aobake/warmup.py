@@ -23,7 +23,7 @@ from aobake import _jit, embree
 #: Extra seconds of a run that compiles what the README's first command calls (raster,
 #: tangents, rays with the packet tracer, padding), for the line "compiling kernels once,
 #: about N s". Measured with ``benchmarks/compile_cost.py`` (empty NUMBA_CACHE_DIR, then
-#: again), three runs: cold minus warm 11.0-11.5 s, of which compiling
+#: again), three runs: cold minus warm 10.9-11.5 s, of which compiling
 #: (``_jit.compile_seconds()``) 10.7-11.0 s, on 2 cores, numba 0.68.1, Python 3.11.7. Other
 #: paths compile other kernels: see ``WARM_UP_SECONDS``.
 FIRST_RUN_COMPILE_SECONDS = 11

@@ -221,8 +221,10 @@ class Bands:
         self.edges = edges
         #: (j,) int64 ascending: the chart-edge texels of the band last yielded (``edges``).
         self.band_edges = np.zeros(0, np.int64)
-        # The only band, with its chart-edge texels, kept by edge_share for the bake.
+        # The only band, with its chart-edge texels, kept by edge_share for the bake; and every
+        # band's chart-edge texels, so the bake's pass does not find them again.
         self._kept: tuple[TexelSet, np.ndarray] | None = None
+        self._edges: dict[tuple[int, int], np.ndarray] = {}
         self.transform = transform
         self.progress = progress
         self.passes = passes
@@ -247,8 +249,8 @@ class Bands:
             return self._kept
         t = time.perf_counter()
         texels = self._rasterise(r0, r1)
-        edge = self.band_edges[:0]
-        if self.edges:
+        edge = self._edges.get((r0, r1), self.band_edges[:0])
+        if self.edges and (r0, r1) not in self._edges:
             # The coverage of EDGE_TEXELS rows either side decides the band's own edge texels.
             h, w = self.shape
             a0, a1 = max(0, r0 - EDGE_TEXELS), min(h, r1 + EDGE_TEXELS)
@@ -258,13 +260,14 @@ class Bands:
                 if hi > lo:
                     covered[self._rasterise(lo, hi).index - a0 * w] = True
             edge = np.flatnonzero(chart_edge(covered.reshape(a1 - a0, w))[r0 - a0:r1 - a0]) + r0 * w
+            self._edges[(r0, r1)] = edge
         self.raster_s += time.perf_counter() - t
         return texels, edge
 
     def edge_share(self) -> tuple[int, int]:
         """(chart-edge texels, texels) of the whole tile, by rasterising it ahead of the bake
         (``edges``). A tile of one band keeps its raster for the bake, so only larger images
-        rasterise twice."""
+        rasterise twice; their bands' edge texels are kept (8 bytes each) and not found again."""
         edge = total = 0
         for r0, r1 in self.rows:
             texels, band_edges = self._band(r0, r1)

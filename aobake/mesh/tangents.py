@@ -467,7 +467,7 @@ def _by_triangle(group_start, group_tri):
 
     QuickSort(pTmpMembers) sorts a subgroup by triangle; a subgroup is a subset of its group,
     so walking the group in this order lists every subgroup already sorted. Sorting here in
-    numpy, not with ``np.argsort`` inside the kernel, saves 2.4 s of compiling numba's sort.
+    numpy, not with ``np.argsort`` inside the kernel, saved 1.5 s of compiling numba's sort.
     """
     group = np.repeat(np.arange(group_start.size - 1), np.diff(group_start))
     # A triangle is in a group once (its corner at the group's vertex), so the keys are distinct.
