@@ -8,6 +8,7 @@ directory (nothing can be created under a file, not even by root).
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import stat
@@ -112,13 +113,28 @@ def test_read_only_install_bakes_without_a_writable_home_or_cache(world, temp_wr
     out.chmod(0o777)
     # Only a temporary directory can hold the cache; or not even that.
     setup = "" if temp_writable else f"tempfile.tempdir = {str(_unwritable(world / 'tmp'))!r}"
-    r = _run(BAKE.format(setup=setup, spot=str(SPOT), out=str(out)),
-             _env(site, HOME=str(home), NUMBA_CACHE_DIR=str(numba_dir)), cwd=world)
-    assert r.returncode == 0, r.stderr
-    assert "Traceback" not in r.stderr
-    assert f"from: {site / 'aobake' / '__init__.py'}" in r.stderr
-    assert f"cache: {'temp' if temp_writable else 'none'}" in r.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["spot_ao.exr", "spot_bake.json"]
+    env = _env(site, HOME=str(home), NUMBA_CACHE_DIR=str(numba_dir))
+    compiled = []
+    for _ in range(2 if temp_writable else 1):
+        r = _run(BAKE.format(setup=setup, spot=str(SPOT), out=str(out)), env, cwd=world)
+        assert r.returncode == 0, r.stderr
+        assert "Traceback" not in r.stderr
+        assert f"from: {site / 'aobake' / '__init__.py'}" in r.stderr
+        assert f"cache: {'temp' if temp_writable else 'none'}" in r.stderr
+        assert sorted(p.name for p in out.iterdir()) == ["spot_ao.exr", "spot_bake.json"]
+        report = json.loads((out / "spot_bake.json").read_text())
+        assert report["compile"]["cache"]["source"] == ("temp" if temp_writable else "none")
+        seconds = report["compile"]["seconds"]
+        compiled.append(seconds)
+        # The notice comes exactly when this run compiled something, and once.
+        notices = [line for line in r.stderr.splitlines() if line.startswith("aobake: compiling kernels once")]
+        assert len(notices) == (1 if seconds > 0 else 0), r.stderr
+        if notices:
+            assert notices[0].endswith("(no writable cache: every run compiles; set NUMBA_CACHE_DIR)") != temp_writable
+    if temp_writable:
+        assert compiled[1] == 0  # the private temporary cache holds every kernel the first run compiled
+    else:
+        assert compiled[0] > 0  # nowhere to cache: this run compiled
     assert not [p for p in site.rglob("*") if p.suffix in (".nbi", ".nbc")]
 
 
