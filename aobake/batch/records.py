@@ -48,7 +48,7 @@ def input_hashes(mesh: Path, settings, path_fields=(), exclude=()) -> dict[str, 
     exclude = set(exclude)
     files: dict[str, Path] = {"mesh": Path(mesh)}
     for name in path_fields:
-        value = getattr(settings, name, None)
+        value = getattr(settings, name)  # path_fields() are BakeSettings fields
         if isinstance(value, (str, os.PathLike)) and os.path.isfile(value) and os.path.abspath(value) not in exclude:
             files[name] = Path(value)
     for role, path in list(files.items()):
