@@ -350,3 +350,17 @@ def _sphere(mesh):
     uv = np.stack([np.arctan2(v[:, 1], v[:, 0]) / (2 * np.pi) + 0.5,
                    np.arccos(np.clip(v[:, 2], -1, 1)) / np.pi], 1)
     return v, mesh.vertex_normals, uv, mesh.faces
+
+
+@pytest.mark.filterwarnings("error")
+def test_huge_and_infinite_normals_stay_in_their_own_corners_without_warnings():
+    """A normal of 1e30 (its square overflows float32) or with an infinite component: numpy
+    warned from inside the port, where the C code, without traps, just makes NaN. The other
+    corners get the tangents of the same triangle with sane normals."""
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+    uv = np.array([[0, 0], [1, 0], [0, 1.0]])
+    faces = np.array([[0, 1, 2]])
+    sane, _ = mikktspace(pos, np.tile([0, 0, 1.0], (3, 1)), uv, faces)
+    wild, _ = mikktspace(pos, np.array([[0, 0, 1e30], [0, 0, 1], [np.inf, 0, 1]]), uv, faces)
+    np.testing.assert_array_equal(wild[0, :2], sane[0, :2])
+    assert np.isnan(wild[0, 2]).all()

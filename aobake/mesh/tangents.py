@@ -119,7 +119,10 @@ def mikktspace(positions, normals, uvs, faces) -> tuple[np.ndarray, np.ndarray]:
     cp = positions.astype(_F32)[faces]
     cn = normals.astype(_F32)[faces]
     ct = uvs.astype(_F32)[faces]
-    tangent32, orient, assigned = _gen_tang_space(cp, cn, ct, _thres_cos(180.0))
+    # The C code runs without floating-point traps: a huge or non-finite normal (1e30 squared
+    # overflows float32) makes NaN or inf in its own corners, as there, and no warning.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        tangent32, orient, assigned = _gen_tang_space(cp, cn, ct, _thres_cos(180.0))
     tangent = tangent32.astype(np.float64)
     # Float64 polish of the tangents that EvalTspace normalised (see the module docstring).
     # The initial (1,0,0) and zero or unnormalised results are left as the C code gives them.
