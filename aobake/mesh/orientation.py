@@ -4,6 +4,9 @@ disagree about their winding.
 A closed shell whose faces wind inward (negative signed volume) starts every ray inside
 itself and bakes black; ``--flip-normals`` bakes it turned the right way out. Open shells
 (cards, scans with holes) have no inside, so only their winding's consistency is checked.
+Neither has a closed shell without volume: a two-sided card (a face and its reverse on the
+same three vertices) or a flat closed "pillow" is closed, but both of its sides face out,
+so it is neither inside out nor fixed by a flip (``FLAT_SHELL``).
 Vertices are welded by position first, so UV and normal seams do not split a shell.
 """
 
@@ -16,18 +19,37 @@ import numpy as np
 
 from aobake.geometry import MeshData
 
+#: A closed shell with |signed volume| <= FLAT_SHELL * area^(3/2) has no inside (a two-sided
+#: card, a flat closed pillow): it is not called inside out. The ratio is scale-free (a
+#: sphere's is 1 / (6 sqrt(pi)) = 0.094, the most any closed surface has). A slab of side L
+#: and thickness t has t / (2^1.5 L): the rule takes slabs thinner than 2.8e-6 of their side,
+#: thinner than the ray offset even for a shell as large as the whole model (``trace.
+#: offset_step``: 256 float32 ulps of local coordinates of at most 1, at least ~1e-5 of the
+#: model's half-diagonal), so their rays start beyond the far side and their bake does not
+#: depend on their winding; any solid a modeller builds (a sheet 1e-4 of its side thick is
+#: at 3.5e-5, a needle of radius r and length D at 0.2 sqrt(r / D)) is far above it. The
+#: volume is summed about the shell's own centroid from edge vectors, so its rounding is
+#: about 1e-16 R A (R the shell's radius): nine orders below the threshold at any scale and
+#: any distance from the origin.
+FLAT_SHELL = 1e-6
+
 
 @dataclass
 class Orientation:
     """shells : connected components (faces sharing an edge).  closed : shells whose every
     edge has exactly two faces.  inside_out, inconsistent : (shell count, face count) of the
     closed shells with negative volume, and of the shells whose neighbours wind against
-    each other."""
+    each other.  two_sided : (shell count, face count) of the consistent closed shells with
+    no volume (``FLAT_SHELL``): two-sided cards and flat pillows, neither inside out nor
+    wrong (no warning).  outward : consistent closed shells with positive volume, which
+    ``--flip-normals`` (it turns the whole mesh) would turn inside out."""
 
     shells: int
     closed: int
     inside_out: tuple[int, int]
     inconsistent: tuple[int, int]
+    two_sided: tuple[int, int] = (0, 0)
+    outward: int = 0
 
     def warnings(self) -> dict:
         out = {}
@@ -40,7 +62,11 @@ class Orientation:
     def advice(self) -> str | None:
         """One line for the summary, or None when nothing is wrong."""
         parts = []
-        if self.inside_out[0]:
+        if self.inside_out[0] and self.outward:
+            parts.append(f"{self.inside_out[0]} closed shell(s) of {self.inside_out[1]:,} faces wound inside out "
+                         "(they bake black): flip them in the source file (--flip-normals turns the whole mesh, "
+                         f"so the {self.outward} closed shell(s) facing out would bake black instead)")
+        elif self.inside_out[0]:
             parts.append(f"{self.inside_out[0]} closed shell(s) of {self.inside_out[1]:,} faces wound inside out "
                          "(they bake black): bake with --flip-normals, or flip them in the source file")
         if self.inconsistent[0]:
@@ -89,14 +115,34 @@ def orientation(positions: np.ndarray, faces: np.ndarray) -> Orientation:
     open_edge = count[edge] != 2
     is_open = np.bincount(label[owner[open_edge]], minlength=shells) > 0
     is_inconsistent = np.bincount(label[f0[against]], minlength=shells) > 0
-    p = positions[faces] - positions[faces].reshape(-1, 3).mean(axis=0)
-    volume = np.bincount(label, weights=np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])) / 6.0,
-                         minlength=shells)
+    volume, area = _volume_and_area(positions, faces, label, shells)
     size = np.bincount(label, minlength=shells)
-    inside_out = ~is_open & ~is_inconsistent & (volume < 0.0)
+    closed = ~is_open & ~is_inconsistent
+    flat = closed & (np.abs(volume) <= FLAT_SHELL * area**1.5)
+    inside_out = closed & ~flat & (volume < 0.0)
     return Orientation(int(shells), int(np.count_nonzero(~is_open)),
                        (int(inside_out.sum()), int(size[inside_out].sum())),
-                       (int(is_inconsistent.sum()), int(size[is_inconsistent].sum())))
+                       (int(is_inconsistent.sum()), int(size[is_inconsistent].sum())),
+                       (int(flat.sum()), int(size[flat].sum())), int(np.count_nonzero(closed & ~flat & (volume > 0.0))))
+
+
+def _volume_and_area(positions: np.ndarray, faces: np.ndarray, label: np.ndarray, shells: int):
+    """(shells,) signed volume and (shells,) area of each shell (``label`` (m,) of each face).
+
+    The volume is the sum of p0 . (e1 x e2) / 6 with the corners about the shell's own
+    centroid and e1, e2 the face's edges from p0: exact for a closed shell whatever the
+    centre, and its rounding is about 1e-16 of (shell radius x area), not of the distance
+    from the origin cubed as with corners about the origin.
+    """
+    corners = positions[faces]  # (m, 3, 3)
+    count = 3.0 * np.bincount(label, minlength=shells)
+    centroid = np.stack([np.bincount(label, weights=corners[:, :, k].sum(axis=1), minlength=shells)
+                         for k in range(3)], axis=1) / np.maximum(count, 1.0)[:, None]
+    p0 = corners[:, 0] - centroid[label]
+    twice_area = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    volume = np.bincount(label, weights=np.einsum("ij,ij->i", p0, twice_area) / 6.0, minlength=shells)
+    area = np.bincount(label, weights=0.5 * np.linalg.norm(twice_area, axis=1), minlength=shells)
+    return volume, area
 
 
 def consistent_flips(faces: np.ndarray) -> np.ndarray:
