@@ -24,7 +24,7 @@ from aobake.core.raster import (
     rasterize,
     rasterize_supersampled,
 )
-from aobake.core.result import BACKGROUND_AO, TileBake
+from aobake.core.result import BACKGROUND_AO, BACKGROUND_BENT, BACKGROUND_CONE, TileBake
 from aobake.core.shading import cone_aperture
 from aobake.geometry import MeshData
 from aobake.mesh.udim import Tile
@@ -134,7 +134,12 @@ class TileImages:
         if "ao" in settings.maps:
             self.images["ao"] = np.full((h, w), BACKGROUND_AO, np.float32)
         if "bent" in settings.maps:
-            self.images["bent"] = np.zeros((h, w, 4 if settings.bent_cone else 3), np.float32)
+            bent = self.images["bent"] = np.empty((h, w, 4 if settings.bent_cone else 3), np.float32)
+            # The flat normal, not zero: every texel of the map must be a direction
+            # (result.BACKGROUND_BENT says why, and what object space does instead).
+            bent[..., :3] = BACKGROUND_BENT
+            if settings.bent_cone:
+                bent[..., 3] = BACKGROUND_CONE
         if "error" in settings.maps:
             self.images["error"] = self.error  # shares the array; padding fills it too
         if indirect:
@@ -187,13 +192,21 @@ class TileImages:
 
     def finish(self, udim: int | None, adaptive: dict | None = None) -> tuple[TileBake, float]:
         """Pad the charts (texels whose projection missed first take their nearest baked
-        neighbour's values, however far); returns the tile and the seconds padding took."""
+        neighbour's values, however far); returns the tile and the seconds padding took.
+
+        An object-space bent map is padded over its whole background, whatever ``padding``
+        says: it has no flat normal to fall back on (``result.BACKGROUND_BENT``). Its first
+        ``padding`` rings are the same either way (the search fills ring by ring), and
+        ``filled`` stays the padding's, as for the other maps.
+        """
         t = time.perf_counter()
         chart = self.mask
         if self.missed.any():
             chart = self.mask | self.missed
             _fill_from_neighbours(self.images, self.mask, self.missed)
         filled = pad(self.images, chart, self.settings.padding)
+        if "bent" in self.images and self.settings.bent_space == "object" and not filled.all():
+            pad({"bent": self.images["bent"]}, chart, None)
         tile = TileBake(udim, self.images, self.mask, filled, self.error, self.texel_count, self.indirect_error,
                         adaptive)
         return tile, time.perf_counter() - t

@@ -32,8 +32,24 @@ from aobake.geometry import MeshData
 from aobake.names import output_name
 from aobake.settings import BakeSettings
 
-#: Value of background texels (neither baked nor padded): no occlusion, no direction.
+#: Value of background texels (neither baked nor padded): no occlusion.
 BACKGROUND_AO = 1.0
+
+#: Bent normal of background texels in tangent space: the flat normal, which encodes as
+#: (128, 128, 255) in 8 bits. Engines read every texel of a normal-like map as a direction,
+#: and mip levels and bilinear filtering blend the background into the charts: the zero
+#: vector (128, 128, 128) is no direction and shortens or tilts what it is blended with.
+#: Y is +0 in both green conventions, so OpenGL and DirectX maps store the same codes.
+#: An object-space bent map has no flat value (any fixed direction, such as object +Z, would
+#: cancel against charts facing the other way): its whole background takes the nearest
+#: baked texel's value instead (``bands.TileImages.finish``), and this vector only where a
+#: tile has no baked texel at all.
+BACKGROUND_BENT = (0.0, 0.0, 1.0)
+
+#: Bent-cone aperture (``--bent-cone`` alpha) of background texels in tangent space:
+#: ``shading.cone_aperture(BACKGROUND_AO)``, the open hemisphere (alpha = pi/2, stored 1.0),
+#: so the alpha agrees with the AO background it stands beside.
+BACKGROUND_CONE = 1.0
 
 
 #: Per-map offsets of the dither noise, so that maps of one bake get independent grain.
@@ -73,11 +89,14 @@ class BakeResult:
         ``"ao"`` (H, W) float32; ``"bent"`` (H, W, 3) float32 unit vectors, in MikkTSpace
         tangent space unless ``bent_space="object"``, (H, W, 4) with the cone aperture as
         alpha when ``bent_cone``; ``"error"`` (H, W) float32 standard error of the AO. Only
-        the maps asked for.
+        the maps asked for. Texels outside ``filled`` hold the background: ``BACKGROUND_AO``,
+        zero error and indirect, and ``BACKGROUND_BENT`` (object space: the nearest baked
+        texel's bent normal).
     mask : (H, W) bool
         Texels baked from the surface (before padding).
     filled : (H, W) bool
-        Texels holding data after padding.
+        Texels holding data after padding (of every map but an object-space bent map, which
+        is padded over its whole background).
     error : (H, W) float32
         Per-texel standard error of the AO on the baked texels (always computed: the report
         needs it); the same array as ``images["error"]`` when that map is asked for.
@@ -155,7 +174,7 @@ class BakeResult:
                 else:
                     values = png_values(name, img)
                     if s.dither:
-                        values = dithered(values, s.seed, _DITHER_SALT[name])
+                        values = self._dithered(values, name, tile)
                     if s.format == "tga":
                         write_tga(path, values)
                     elif s.format == "tiff16":
@@ -182,6 +201,19 @@ class BakeResult:
         return paths
 
 
+    def _dithered(self, values: np.ndarray, name: str, tile: "TileBake") -> np.ndarray:
+        """``encode.dithered`` values of map ``name`` (or a packed map), except on the texels
+        past the padding, whose codes stay exact: the flat normal's (128, 128, 255), which
+        tools and engines compare against, AO 255. An object-space bent map is dithered
+        everywhere: its background holds its charts' values. The dither only matters on
+        gradients, and each texel's noise is keyed by its own index, so the texels that do
+        get it get the same noise as when the whole image was dithered."""
+        noisy = dithered(values, self.settings.seed, _DITHER_SALT[name])
+        if name == "bent" and self.settings.bent_space == "object":
+            return noisy
+        keep = ~tile.filled
+        return np.where(keep[..., None] if values.ndim == 3 else keep, values, noisy)
+
     def _ao_for_export(self, images=None) -> np.ndarray:
         images = self.images if images is None else images
         if "ao" in images:
@@ -204,7 +236,7 @@ class BakeResult:
         packed = pack(self._ao_for_export(tile.images), s.pack, **extra)
         packed = np.clip(packed, 0.0, 1.0)
         if s.dither:
-            packed = dithered(packed, s.seed, _DITHER_SALT["pack"])
+            packed = self._dithered(packed, "pack", tile)
         if s.format == "tga":
             path = out_dir / output_name(s.name, tile.udim, stem=stem, map=s.pack, ext="tga")
             write_tga(path, packed)
