@@ -213,10 +213,10 @@ def test_match_names_keeps_each_low_part_on_its_own_high_part():
     assert p.hit.all()
     hit_part = hp[p.face]
     # Each pair only sees its partner; the unpaired plate sees the unpaired high parts (the
-    # outermost of which, orphan_high at 0.4, covers it).
+    # nearer of which, floor at 0.05, covers it, under orphan_high at 0.4).
     np.testing.assert_array_equal(hit_part[part == 0], 0)
     np.testing.assert_array_equal(hit_part[part == 1], 1)
-    np.testing.assert_array_equal(hit_part[part == 2], 3)
+    np.testing.assert_array_equal(hit_part[part == 2], 2)
     np.testing.assert_allclose(p.distance[part == 0], 0.2, atol=1e-6)
     np.testing.assert_allclose(p.distance[part == 1], 0.1, atol=1e-6)
     groups = {g["name"]: g for g in p.counts["groups"]}
@@ -225,15 +225,16 @@ def test_match_names_keeps_each_low_part_on_its_own_high_part():
     assert groups[""]["high_parts"] == ["floor", "orphan_high"]
     assert [groups[s]["texels"] for s in ("a", "b", "")] == [int(np.sum(part == i)) for i in range(3)]
 
-    # Without matching (and without orphan_high above everything), the b texels under a_high
-    # land on it: it is the first surface met.
+    # Without matching, the a texels over b_high (x > -0.5) land on it: it is the nearer
+    # surface (0.1 against a_high's 0.2).
     x = np.einsum("kc,kc->k", tb, lv[lf[tf], 0])
-    under_a = (part == 1) & (x < 0.5)
-    assert under_a.sum() > 500
+    over_b = (part == 0) & (x > -0.5)
+    assert over_b.sum() > 300
     few = hp < 3
     unmatched = project(lv, ln, lf, tf, tb, hv, hf[few], match_names=False, **{**kw, "high_part": hp[few]})
-    np.testing.assert_array_equal(hp[few][unmatched.face[under_a]], 0)
-    np.testing.assert_array_equal(hp[few][unmatched.face[(part == 1) & ~under_a]], 1)
+    np.testing.assert_array_equal(hp[few][unmatched.face[over_b]], 1)
+    np.testing.assert_array_equal(hp[few][unmatched.face[(part == 0) & ~over_b]], 0)
+    np.testing.assert_array_equal(hp[few][unmatched.face[part == 1]], 1)
 
     # With no unpaired high part left, the plate's texels miss, and are counted.
     keep = hp < 2
@@ -280,3 +281,35 @@ def test_tiny_and_far_from_the_origin_gives_the_unit_scale_hits():
     np.testing.assert_allclose(tiny_pts, unit_pts, atol=2e-5)
     np.testing.assert_allclose(tiny_d, unit_d, atol=2e-5)
     np.testing.assert_allclose(unit_pts[:, :2], truth[:, :2], atol=2e-5)
+
+
+@pytest.mark.parametrize("below, ambiguous", [(-0.15, True), (-0.25, False), (None, False)])
+def test_nearest_surface_wins_and_a_near_second_one_is_ambiguous(below, ambiguous):
+    """High planes at z = 0.1 and z = below: every texel bakes the nearer (0.1 in front), and
+    is ambiguous exactly when the other lies within twice that distance (issue 25)."""
+    low = low_plane()
+    parts = [grid(-1.1, 1.1, -1.1, 1.1, 4, lambda x, y: np.full_like(x, 0.1))]
+    if below is not None:
+        parts.append(grid(-1.1, 1.1, -1.1, 1.1, 4, lambda x, y: np.full_like(x, below)))
+    hv = np.concatenate([v for v, _ in parts])
+    hf = np.concatenate([parts[0][1]] + [f + len(parts[0][0]) for _, f in parts[1:]])
+    p = run(low, (hv, hf))
+    assert p.hit.all()
+    np.testing.assert_allclose(p.points(hv, hf)[:, 2], 0.1, atol=1e-6)
+    np.testing.assert_allclose(p.distance, 0.1, atol=1e-6)
+    assert p.ambiguous.all() if ambiguous else not p.ambiguous.any()
+    assert p.counts["ambiguous"] == (len(p.hit) if ambiguous else 0)
+
+
+def test_a_surface_beyond_the_nearest_on_the_same_side_is_ambiguous():
+    """Planes at z = -0.1 and z = -0.15, both behind: the nearer wins, and the one beyond it
+    within twice its distance makes the choice ambiguous; at z = -0.3 it does not."""
+    low = low_plane()
+    for far, expect in ((-0.15, True), (-0.3, False)):
+        a = grid(-1.1, 1.1, -1.1, 1.1, 4, lambda x, y: np.full_like(x, -0.1))
+        b = grid(-1.1, 1.1, -1.1, 1.1, 4, lambda x, y, z=far: np.full_like(x, z))
+        hv = np.concatenate([a[0], b[0]])
+        hf = np.concatenate([a[1], b[1] + len(a[0])])
+        p = run(low, (hv, hf))
+        np.testing.assert_allclose(p.distance, -0.1, atol=1e-6)
+        assert p.ambiguous.all() if expect else not p.ambiguous.any()

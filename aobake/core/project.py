@@ -1,32 +1,44 @@
 """High-to-low projection: which point of the high-poly surface each low-poly texel bakes.
 
-For every low-poly texel (a low face and barycentrics, from ``raster``) one ray is cast
-through the low surface point P and the high mesh is searched along it:
+For every low-poly texel (a low face and barycentrics, from ``raster``) the high mesh is
+searched along one line through the low surface point P, in both directions:
 
-* without a cage (``--cage-distance FRONT[,REAR]``): the ray starts at P + FRONT N (N the
-  interpolated, normalised low normal), points along -N and is FRONT + REAR long, so it
-  finds high surface from FRONT in front of the low surface to REAR behind it;
-* with a cage (``--cage CAGE_MESH``, the low mesh with its vertices moved): the ray starts
-  at the cage point C at the same barycentrics, points at P and is |C - P| + REAR long, so
-  it finds high surface from the cage down to REAR behind the low surface. Where the cage
-  touches the low surface (C == P) there is no direction to take, and the cage-less ray is
-  used instead.
+* without a cage (``--cage-distance FRONT[,REAR]``): along the interpolated, normalised low
+  normal N, from FRONT in front of the low surface to REAR behind it;
+* with a cage (``--cage CAGE_MESH``, the low mesh with its vertices moved): along the
+  direction from P to the cage point C at the same barycentrics, from C (|C - P| in front)
+  to REAR behind. Where the cage touches the low surface (C == P) there is no direction to
+  take, and the cage-less line is used instead.
 
-Both kinds of ray start, and end, ``_STANDOFF`` (2^-16 local units, about 128 float32 ulps
-at the local frame's unit scale) beyond their nominal limits. A high surface exactly at a
-limit, above all one that coincides with the low surface when FRONT is 0, is then hit at a
-small positive t instead of being lost to the float32 rounding of the origin; Embree
-reports hits at t >= 0 and a hit at t ~ 0 is a valid hit.
+**Nearest hit.** Two rays leave P, one outwards up to the front limit and one inwards up
+to the rear limit, and the texel bakes the nearer of the two hits (a tie goes to the
+front): the high surface that corresponds to the low one is the one closest to it.
+Taking the first surface met from the cage instead (the
+outermost, as a bare ray from the cage does) picks a far surface whenever the cage reaches
+past a fold of the high mesh: on a subdivided, displaced spot at the default cage, a wedge of
+the head baked the underside of the ear in front of it (issue 25). Each ray starts ``_STANDOFF``
+(2^-16 local units, about 128 float32 ulps at the local frame's unit scale) on the other
+side of P and reaches ``_STANDOFF`` past its limit, so a high surface exactly at P (the
+low mesh baked onto itself) or exactly at a limit is hit at a small positive t instead of
+being lost to the float32 rounding of the origin.
 
-**First hit.** The ray takes the first high surface it meets from its origin, i.e. the
-outermost one within the limits, as xNormal's and Substance's cages do: the cage (or FRONT)
-says "the high surface starts here", and detail floating above a deeper surface wins over
-it. The alternative, the hit nearest to the low surface on either side, prefers the
-deeper surface where a thin high-poly shell lies over another and tolerates a FRONT that
-is too large; it would need every hit along the ray rather than one ``Tracer.intersect``
-and is not implemented. Either side of a high triangle counts as a hit, unless
-``high_front`` is given (``--ignore-backfaces``): then a ray that meets a high face from
-behind goes on through it, so the inside of a high shell is never baked.
+**Buried surfaces.** Where the high mesh passes through itself (a part sunk into another,
+a displaced copy whose offsets cross), the nearest surface can lie inside the high solid and
+bakes dark, as it is. On a copy of spot subdivided twice and moved 0.01 along its normals,
+the ear's underside, displaced towards the head, sinks into the head's displaced surface
+near the ear's root (docs/benchmarks.md counts those texels).
+
+Either side of a high triangle counts as a hit, unless ``high_front`` is given
+(``--ignore-backfaces``): then a high face counts only where its outward side faces the
+way the low surface does, whichever of the two rays meets it (``_facing_out``), so the
+inside of a high shell is never baked.
+
+**Ambiguous texels.** The choice is called ambiguous when another high surface, distinct
+from the chosen one (more than 2 ``_STANDOFF`` from it), lies no farther than twice the
+chosen hit's distance from P: on the other side (the other ray's hit), or beyond the
+chosen hit on the same side (a third, short ray from just past it). Such texels are
+counted (``Projection.ambiguous``; the report's ``projection_ambiguous`` warning), as a
+hint that the cage is too large or the high mesh folds close to the low surface.
 
 **Matching names** (``match_names``): a part pairs by its *stem*. A part name is lowercased
 and trimmed; then, until it ends in a tag, a mesh-file extension (``.obj``, ``.fbx``...) or
@@ -45,6 +57,7 @@ REAR are in local units (world distance times ``LocalFrame.scale``).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import re
@@ -70,6 +83,17 @@ _STANDOFF = 2.0 ** -16
 # float32 resolution of the origin (about 6e-8 at unit coordinates) with margin.
 _MIN_CAGE_GAP = 1e-7
 
+# A low point on (or within this barycentric share of) an edge of its face whose rays both
+# miss is tried once more, moved this share of the way to the face's centroid. A texel at a
+# chart's border is clamped onto the edge of its face (``raster``), and that edge is shared
+# with the face across the seam; in a high mesh with the same edge (the low mesh itself, a
+# displaced copy) the rays then run exactly along the edge of two triangles, where Embree's
+# fast triangle test (no robust flag) can miss both: 50 of spot's 132,343 texels at 512 on a
+# displaced copy of itself did. Moved ~1e-3 of the face's size inside, a few hundred float32
+# ulps clear of the edge, they hit; the point moves by a small fraction of a texel, and only
+# where there was no answer.
+_INSET = 2.0 ** -10
+
 # Extensions a part named after its file may carry (trimesh names single-mesh PLY/STL/OBJ
 # parts after the file).
 _MESH_EXTENSIONS = (".obj", ".fbx", ".gltf", ".glb", ".ply", ".stl", ".off", ".dae", ".abc", ".blend", ".usd",
@@ -94,16 +118,20 @@ class Projection:
         Signed offset of the hit from the low surface along the ray, local units: positive
         in front of (outside) the low surface, negative behind it; 0 on a miss (``hit`` is
         the truth, no NaN is ever returned).
+    ambiguous : (k,) bool
+        Whether another high surface, distinct from the hit, lies within twice the hit's
+        |distance| of the low point (module docstring); False on a miss.
     counts : dict
-        JSON-ready summary for the report: ``texels``, ``hits``, ``misses`` and ``groups``, a
-        list of {``name`` (the stem; "" for the default group), ``low_parts``,
-        ``high_parts``, ``texels``, ``misses``}.
+        JSON-ready summary for the report: ``texels``, ``hits``, ``misses``, ``ambiguous``
+        and ``groups``, a list of {``name`` (the stem; "" for the default group),
+        ``low_parts``, ``high_parts``, ``texels``, ``misses``}.
     """
 
     face: np.ndarray
     bary: np.ndarray
     hit: np.ndarray
     distance: np.ndarray
+    ambiguous: np.ndarray
     counts: dict
 
     @property
@@ -166,8 +194,8 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
     tracers : a dict kept by the caller across calls with the same meshes (bands of one
         bake): the Embree scene of each group is built once and kept in it, by group name.
     high_front : (mh, 3) float64 outward unit normals of the high faces, or None. When given,
-        a ray that meets a high face from behind (from inside its shell) goes on through it
-        (``Tracer.first_hit``): the ``--ignore-backfaces`` rule applied to projection.
+        only high faces facing the way the low surface does are hit: the
+        ``--ignore-backfaces`` rule applied to projection (module docstring).
 
     Returns a ``Projection`` aligned with the texels.
     """
@@ -196,27 +224,64 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
     face = np.full(k, -1, np.int64)
     bary = np.zeros((k, 3), np.float64)
     distance = np.zeros(k, np.float64)
+    ambiguous = np.zeros(k, bool)
+    facing = high_front is not None
 
-    def run(tracer, high_index, texels):
-        o, d, length, start = _rays(low_local, low_normals, low_faces, low_fn, cage_corners,
-                                    texel_face[texels], texel_bary[texels], front, rear)
-        ok = np.isfinite(length) & (length > 0.0)
+    def search(inward, outward, p, u, reach_front, reach_rear, cull):
+        """The nearest hit on either side of each P: (found, signed distance d1, primitive,
+        Embree u, v, ambiguous), one entry per ray; ``cull`` counts only facing high faces."""
+        # One ray out of the low surface and one into it, each starting _STANDOFF on the other
+        # side of P so that high surface at P itself is found by both.
+        d_out, hits_out = _cast(outward, p - _STANDOFF * u, u, reach_front + 2.0 * _STANDOFF, cull)
+        d_in, hits_in = _cast(inward, p + _STANDOFF * u, -u, reach_rear + 2.0 * _STANDOFF, cull)
+        d_out -= _STANDOFF
+        d_in = _STANDOFF - d_in  # negative behind the low surface
+        take_out = np.abs(d_out) <= np.abs(d_in)  # the nearer; a tie goes to the front
+        d1 = np.where(take_out, d_out, d_in)
+        d_other = np.where(take_out, d_in, d_out)
+        found = np.isfinite(d1)
+        # Ambiguous: another distinct surface (more than 2 _STANDOFF away from the chosen
+        # one) no farther from P than twice the chosen one, on the other side ...
+        amb = found & np.isfinite(d_other) & (np.abs(d_other) <= 2.0 * np.abs(d1)) & \
+            (np.abs(d_other - d1) > 2.0 * _STANDOFF)
+        # ... or on the same side, beyond it: a short third ray from 2 _STANDOFF past the chosen
+        # hit (at ``a`` along the chosen ray's direction) to twice its distance from P.
+        sign = np.where(take_out, 1.0, -1.0)
+        a = sign * d1
+        reach = np.where(take_out, reach_front, reach_rear) + _STANDOFF
+        span = np.minimum(2.0 * np.abs(d1), reach) - (a + 2.0 * _STANDOFF)
+        third = found & ~amb & (span > 0.0)
+        for tracer, mine in ((outward, third & take_out), (inward, third & ~take_out)):
+            if mine.any():
+                along = sign[mine, None] * u[mine]
+                t, _ = _cast(tracer, p[mine] + (a[mine] + 2.0 * _STANDOFF)[:, None] * along, along, span[mine], cull)
+                amb[mine] |= np.isfinite(t)
+        prim = np.where(take_out, hits_out.prim, hits_in.prim)
+        hu = np.where(take_out, hits_out.u, hits_in.u).astype(np.float64)
+        hv = np.where(take_out, hits_out.v, hits_in.v).astype(np.float64)
+        return found, d1, prim, hu, hv, amb
+
+    def run(inward, outward, high_index, texels, inset=False):
+        tb = texel_bary[texels]
+        if inset:
+            tb = (1.0 - _INSET) * tb + _INSET / 3.0
+        p, u, reach_front, reach_rear, ok = _rays(low_local, low_normals, low_faces, low_fn, cage_corners,
+                                                  texel_face[texels], tb, front, rear)
         if not ok.any():
             return
-        sel = texels[ok]
-        hits = tracer.first_hit(np.ascontiguousarray(o[ok], np.float32), np.ascontiguousarray(d[ok], np.float32),
-                                length[ok], cull_backfaces=high_front is not None)
-        good = (hits.prim >= 0) & np.isfinite(hits.t)
-        sel, prim = sel[good], hits.prim[good]
-        u = hits.u[good].astype(np.float64)
-        v = hits.v[good].astype(np.float64)
+        sel, p, u, reach_front, reach_rear = texels[ok], p[ok], u[ok], reach_front[ok], reach_rear[ok]
+        found, d1, prim, hu, hv, amb = search(inward, outward, p, u, reach_front, reach_rear, facing)
         # Embree's (u, v) weigh vertices 1 and 2; float32 rounding can leave 1 - u - v a hair
         # below 0, so clamp and renormalise to keep the weights a true convex combination.
-        b = np.clip(np.stack([1.0 - u - v, u, v], 1), 0.0, 1.0)
+        b = np.clip(np.stack([1.0 - hu - hv, hu, hv], 1)[found], 0.0, 1.0)
         b /= np.maximum(b.sum(1, keepdims=True), 1e-300)
-        face[sel] = high_index[prim]
-        bary[sel] = b
-        distance[sel] = start[ok][good] - hits.t[good]
+        face[sel[found]] = high_index[prim[found]]
+        bary[sel[found]] = b
+        distance[sel[found]] = d1[found]
+        ambiguous[sel] = amb
+        on_edge = ~found & (texel_bary[sel].min(axis=1) < _INSET)
+        if not inset and on_edge.any():
+            run(inward, outward, high_index, sel[on_edge], inset=True)
 
     from aobake.trace import Tracer
 
@@ -231,8 +296,9 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
             tracer = Tracer(high_local, high_faces[idx], None if high_front is None else high_front[idx])
             if tracers is not None:
                 tracers[group["name"]] = tracer
+        outward = _facing_out(tracer) if facing else tracer
         for lo in range(0, len(texels), RAYS_PER_CHUNK):
-            jobs.append((tracer, group["high_index"], texels[lo: lo + RAYS_PER_CHUNK]))
+            jobs.append((tracer, outward, group["high_index"], texels[lo: lo + RAYS_PER_CHUNK]))
     # Each chunk writes only its own texels' slots, so the result does not depend on the
     # order the chunks finish in.
     for _ in run_chunks(run, jobs, threads):
@@ -244,15 +310,35 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
         in_group = texel_group == g
         summary.append({"name": group["name"], "low_parts": group["low_parts"], "high_parts": group["high_parts"],
                         "texels": int(in_group.sum()), "misses": int((in_group & ~hit).sum())})
-    counts = {"texels": k, "hits": int(hit.sum()), "misses": int(k - hit.sum()), "groups": summary}
-    return Projection(face=face, bary=bary, hit=hit, distance=distance, counts=counts)
+    counts = {"texels": k, "hits": int(hit.sum()), "misses": int(k - hit.sum()), "ambiguous": int(ambiguous.sum()),
+              "groups": summary}
+    return Projection(face=face, bary=bary, hit=hit, distance=distance, ambiguous=ambiguous, counts=counts)
+
+
+def _cast(tracer, origins, directions, length, cull):
+    """(distances (c,) float64, inf on a miss, and the ``Hits``) of rays from ``origins`` along
+    unit ``directions`` (c, 3) float64 up to ``length`` (c,)."""
+    hits = tracer.first_hit(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32),
+                            length, cull_backfaces=cull)
+    t = np.where((hits.prim >= 0) & np.isfinite(hits.t), hits.t, np.inf)
+    return t, hits
+
+
+def _facing_out(tracer):
+    """The tracer's scene with its faces' outward normals reversed, for rays leaving the low
+    surface: ``--ignore-backfaces`` keeps the high faces that face the way the low surface
+    does, which an outgoing ray meets from behind."""
+    flipped = copy.copy(tracer)  # shares the Embree scene, which is only read
+    flipped.front_normals = -tracer.front_normals
+    return flipped
 
 
 def _rays(low_local, low_normals, low_faces, low_fn, cage_corners, tf, tb, front, rear):
-    """Rays of texels (faces ``tf`` (c,), barycentrics ``tb`` (c, 3)).
+    """The projection line of texels (faces ``tf`` (c,), barycentrics ``tb`` (c, 3)).
 
-    Returns origins (c, 3) float64, unit directions (c, 3) float64, lengths (c,) float64
-    (0 where no ray can be cast) and the ray parameter of the low point P (c,) float64.
+    Returns the low points P (c, 3) float64, the unit outward directions (c, 3) float64 (the
+    low normal, or towards the cage point), how far to look in front of and behind P along
+    them, (c,) float64 each, and (c,) bool: whether a ray can be cast at all.
     """
     corners = low_faces[tf]
     p = np.einsum("kc,kcd->kd", tb, low_local[corners])
@@ -261,26 +347,20 @@ def _rays(low_local, low_normals, low_faces, low_fn, cage_corners, tf, tb, front
     n[flat] = low_fn[tf[flat]]  # still zero for a degenerate face with zero normals: no ray
     no_dir = ~np.any(n != 0.0, axis=1)
 
-    origin = p + (front + _STANDOFF) * n
-    direction = -n
-    start = np.full(len(tf), front + _STANDOFF)
-    length = np.full(len(tf), front + rear + 2.0 * _STANDOFF)
+    reach_front = np.full(len(tf), float(front))
+    reach_rear = np.full(len(tf), float(rear))
     if cage_corners is not None:
         c = np.einsum("kc,kcd->kd", tb, cage_corners[tf])
-        gap_vec = p - c
+        gap_vec = c - p
         gap = np.linalg.norm(gap_vec, axis=1)
         use = np.isfinite(gap) & (gap > _MIN_CAGE_GAP)
-        d = gap_vec[use] / gap[use, None]
-        direction[use] = d
-        origin[use] = c[use] - _STANDOFF * d
-        start[use] = gap[use] + _STANDOFF
-        length[use] = gap[use] + rear + 2.0 * _STANDOFF
+        n[use] = gap_vec[use] / gap[use, None]
+        reach_front[use] = gap[use]
         no_dir &= ~use  # the cage gives a direction where the normal has none
-    bad = no_dir | ~np.all(np.isfinite(origin), axis=1) | ~np.all(np.isfinite(direction), axis=1)
-    length[bad] = 0.0
-    origin[bad] = 0.0
-    direction[bad] = (0.0, 0.0, 1.0)
-    return origin, direction, length, start
+    bad = no_dir | ~np.all(np.isfinite(p), axis=1) | ~np.all(np.isfinite(n), axis=1)
+    p[bad] = 0.0
+    n[bad] = (0.0, 0.0, 1.0)
+    return p, n, reach_front, reach_rear, ~bad
 
 
 def _cage_corners(low_local, low_faces, cage_local, cage_faces, cage_name) -> np.ndarray:
@@ -388,6 +468,7 @@ class Projector:
         self.settings = settings
         self.seconds = 0.0
         self.counts: dict = {}
+        self.ambiguous_texels = 0  # texels with an ambiguous point (``Projection.ambiguous``)
         self.tracers: dict = {}  # Embree scenes of the projection groups, built once per bake
         self.high_front = None
         if s.ignore_backfaces:
@@ -411,6 +492,7 @@ class Projector:
                        high_front=self.high_front)
         self._add_counts(proj.counts)
         if texels.positions is None:
+            self.ambiguous_texels += int(proj.ambiguous.sum())
             hit = proj.hit
             out = dc.replace(texels, index=texels.index[hit], face=proj.face[hit], bary=proj.bary[hit],
                              frame_face=texels.face[hit], frame_bary=texels.bary[hit])
@@ -418,6 +500,7 @@ class Projector:
             # A texel keeps the points that hit; it misses when none does.
             start = texels.positions.start
             owner = np.repeat(np.arange(texels.count), np.diff(start))
+            self.ambiguous_texels += int(np.count_nonzero(np.bincount(owner[proj.ambiguous], minlength=texels.count)))
             keep = proj.hit
             counts = np.bincount(owner[keep], minlength=texels.count)
             hit = counts > 0
@@ -429,7 +512,7 @@ class Projector:
         return out, texels.index[~hit]
 
     def _add_counts(self, counts: dict) -> None:
-        for key in ("texels", "hits", "misses"):
+        for key in ("texels", "hits", "misses", "ambiguous"):
             self.counts[key] = self.counts.get(key, 0) + int(counts.get(key, 0))
         groups = self.counts.setdefault("groups", {})
         for g in counts.get("groups", []):
@@ -445,6 +528,8 @@ class Projector:
             # Points (several per texel when supersampling) and texels with no point on the high mesh.
             "points": self.counts.get("texels", 0), "points_missed": self.counts.get("misses", 0),
             "texels_missed": missed_texels,
+            # Points, and texels with any such point, where another high surface was nearly as near.
+            "points_ambiguous": self.counts.get("ambiguous", 0), "texels_ambiguous": self.ambiguous_texels,
             "groups": list(self.counts.get("groups", {}).values()),
         }
 

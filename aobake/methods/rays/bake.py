@@ -129,7 +129,8 @@ def bake_rays(inp: BakeInput) -> BakeResult:
 
     missed = sum(int(b.missed_count) for b in runs)
     warnings = layout_warnings(data, inp.tile_warnings, inp.tiles, sum(r.overlapped for r in runs),
-                               ("degenerate_faces", degenerate_faces), ("projection_misses", missed))
+                               ("degenerate_faces", degenerate_faces), ("projection_misses", missed),
+                               ("projection_ambiguous", projector.ambiguous_texels if projector is not None else 0))
     rays_traced = sum(r.rays_traced for r in runs)
     thread_seconds: dict[str, float] = {}
     for r in runs:
