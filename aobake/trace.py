@@ -177,10 +177,21 @@ class Tracer:
 
 
 # Wächter & Binder 2019, "A Fast and Robust Method for Avoiding Self-Intersection" (Ray
-# Tracing Gems, ch. 6): move a ray's origin along the geometric normal by a fixed number of
-# float32 ulps, or by a fixed absolute step near the origin where ulps vanish. The constants
-# are theirs, in the local frame of ``LocalFrame`` where coordinates are at most ~1; the
-# ray kernels (``methods/rays/accumulate``, ``lighting/light``) read them from here too.
+# Tracing Gems, ch. 6) size the step off the surface: a fixed number of float32 ulps of a
+# coordinate, or a fixed absolute step near the origin where ulps vanish. The constants are
+# theirs, in the local frame of ``LocalFrame`` where coordinates are at most ~1; the ray
+# kernels (``methods/rays/accumulate``, ``lighting/light``) read them from here too.
+#
+# Unlike their method, the origin moves exactly along the geometric normal, by the largest
+# of the three per-axis steps. Their per-axis move (each coordinate by its own ulps) turns
+# the step away from the normal wherever the coordinates differ in magnitude (by 37 degrees
+# at the first speck issue 25 found on spot), and at a texel a few micrometres from a
+# concave crease that tilted step crossed the neighbouring face's plane: the origin sat
+# inside the mesh and every ray was blocked (the black specks). Along the normal, the origin
+# clears its own plane by at least their step (the largest step >= their sum of
+# step_a * g_a^2) and a concave neighbour's plane by d sin(beta) + step cos(beta) > 0 (d the
+# distance to the shared edge, beta < 90 degrees the angle between the normals); rounding
+# the origin to float32 moves it by at most step / 512 per axis.
 #: Below this |coordinate| the offset is a fixed step rather than ulps.
 OFFSET_ORIGIN = 1.0 / 32.0
 #: The fixed step near the origin, times the normal.
@@ -195,17 +206,21 @@ MAX_BACK_FACES = 16
 _MISS = 1e36
 
 
+def offset_step(points: np.ndarray) -> np.ndarray:
+    """(k,) float64: how far a ray origin moves off the surface at each of ``points`` (k, 3)
+    float64, local units: the largest over the axes of OFFSET_INT_SCALE float32 ulps of the
+    coordinate, or OFFSET_FLOAT_SCALE where |coordinate| < OFFSET_ORIGIN."""
+    mag = np.abs(points).astype(np.float32)
+    up = (mag.view(np.int32) + np.int32(OFFSET_INT_SCALE)).view(np.float32)
+    steps = np.where(np.abs(points) < OFFSET_ORIGIN, OFFSET_FLOAT_SCALE,
+                     up.astype(np.float64) - mag.astype(np.float64))
+    return steps.max(axis=1)
+
+
 def offset_origins(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Wächter & Binder 2019 origin offset, vectorised: points (k, 3) float64 moved off their
-    surface along unit normals (k, 3) by a fixed number of float32 ulps (a fixed step near the
-    origin). Returns (k, 3) float32."""
-    p32 = points.astype(np.float32)
-    bits = p32.view(np.int32).copy()
-    of = (OFFSET_INT_SCALE * normals).astype(np.int32)
-    bits += np.where(p32 < 0, -of, of)
-    moved = bits.view(np.float32)
-    near = np.abs(points) < OFFSET_ORIGIN
-    return np.where(near, points + OFFSET_FLOAT_SCALE * normals, moved).astype(np.float32)
+    """Ray origins off the surface: points (k, 3) float64 moved along their unit normals
+    (k, 3) by ``offset_step`` (see the comment above). Returns (k, 3) float32."""
+    return (points + offset_step(points)[:, None] * normals).astype(np.float32)
 
 
 @dataclass

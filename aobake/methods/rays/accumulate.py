@@ -449,18 +449,19 @@ def height_above_plane(box, px, py, pz, gx, gy, gz):
 
 @njit_inline
 def offset_origin(ibits, bits, px, py, pz, gx, gy, gz):
-    """The ray origin: p in float32, pushed off the surface along g by _INT_SCALE ulps (a
-    fixed _FLOAT_SCALE step where |coordinate| < _ORIGIN). ``bits`` is a (3,) float32
-    scratch array and ``ibits`` its int32 view."""
-    bits[0], bits[1], bits[2] = px, py, pz
-    g = (gx, gy, gz)
+    """The ray origin: p moved along g by ``trace.offset_step`` (the largest per-axis step,
+    _INT_SCALE float32 ulps of a coordinate or _FLOAT_SCALE where |coordinate| < _ORIGIN).
+    ``bits`` is a (3,) float32 scratch array and ``ibits`` its int32 view."""
+    bits[0], bits[1], bits[2] = abs(px), abs(py), abs(pz)
+    step = 0.0
     for a in range(3):
-        of = np.int32(_INT_SCALE * g[a])
-        ibits[a] += -of if bits[a] < 0 else of
-    ox = px + _FLOAT_SCALE * gx if abs(px) < _ORIGIN else bits[0]
-    oy = py + _FLOAT_SCALE * gy if abs(py) < _ORIGIN else bits[1]
-    oz = pz + _FLOAT_SCALE * gz if abs(pz) < _ORIGIN else bits[2]
-    return ox, oy, oz
+        c = np.float64(bits[a])
+        ibits[a] += np.int32(_INT_SCALE)
+        s = np.float64(bits[a]) - c
+        step = max(step, s)
+    if abs(px) < _ORIGIN or abs(py) < _ORIGIN or abs(pz) < _ORIGIN:
+        step = max(step, _FLOAT_SCALE)
+    return px + step * gx, py + step * gy, pz + step * gz
 
 
 # Per-point quantities _generate keeps while it draws a texel's rays (columns of ``point``).

@@ -1,0 +1,108 @@
+"""Issue 25's black specks: texels whose every ray counted as blocked, against a float64 oracle.
+
+On spot at 512^2, texel (row 155, col 293) baked AO 0 among neighbours near 0.58 (and
+(698, 579) at 1024^2): its point lies a few micrometres from a concave crease, and the
+Wächter-Binder origin offset, applied per axis, tilted the step off the normal and put the
+origin behind the neighbouring face. The oracle here traces the texel's own surface point in
+float64 against every triangle (no offset is needed: the texel's own face is left out, and
+float64 resolves the neighbour at any distance that matters), with the bake's rules: rays
+cosine-distributed about the interpolated shading normal, those below the geometric plane
+blocked.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import SPOT
+
+import aobake
+from aobake.core.defects import isolated_texels
+from aobake.core.raster import rasterize
+from aobake.formats.meshes import load_mesh
+from aobake.trace import OFFSET_FLOAT_SCALE, OFFSET_INT_SCALE, OFFSET_ORIGIN, offset_origins
+
+ORACLE_RAYS = 8192
+
+
+def _ray_hits(origin, dirs, tri):
+    """(r,) bool: whether each ray from ``origin`` (3,) along ``dirs`` (r, 3) meets one of the
+    triangles ``tri`` (m, 3, 3) at t > 0, float64 Möller-Trumbore."""
+    e1 = tri[:, 1] - tri[:, 0]
+    e2 = tri[:, 2] - tri[:, 0]
+    s = origin - tri[:, 0]
+    q = np.cross(s, e1)
+    out = np.zeros(len(dirs), bool)
+    for lo in range(0, len(dirs), 256):
+        d = dirs[lo:lo + 256, None, :]
+        pv = np.cross(d, e2)
+        det = np.einsum("rmk,mk->rm", pv, e1)
+        inv = 1.0 / np.where(det == 0.0, np.inf, det)
+        u = np.einsum("rmk,mk->rm", pv, s) * inv
+        v = np.einsum("rmk,rmk->rm", d, np.broadcast_to(q, pv.shape)) * inv
+        t = np.einsum("mk,mk->m", e2, q) * inv
+        out[lo:lo + 256] = ((u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)).any(axis=1)
+    return out
+
+
+def oracle_ao(mesh, face, bary, rays=ORACLE_RAYS, seed=0):
+    """(AO, standard error) at a surface point by plain Monte Carlo in float64."""
+    corners = mesh.positions[mesh.faces[face]]
+    p = bary @ corners
+    n = bary @ mesh.normals[mesh.faces[face]]
+    n /= np.linalg.norm(n)
+    g = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+    g /= np.linalg.norm(g)
+    g = g if g @ n > 0 else -g
+    rng = np.random.default_rng(seed)
+    r1, r2 = rng.random(rays), rng.random(rays)
+    t = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t /= np.linalg.norm(t)
+    b = np.cross(n, t)
+    rad, phi = np.sqrt(r1), 2 * np.pi * r2
+    dirs = (rad * np.cos(phi))[:, None] * t + (rad * np.sin(phi))[:, None] * b + np.sqrt(1 - r1)[:, None] * n
+    others = np.delete(np.arange(len(mesh.faces)), face)
+    open_ = (dirs @ g > 0) & ~_ray_hits(p, dirs, mesh.positions[mesh.faces[others]])
+    a = open_.mean()
+    return a, np.sqrt(a * (1 - a) / rays)
+
+
+@pytest.mark.parametrize("res, row, col", [(512, 155, 293), (1024, 698, 579)])
+def test_speck_texels_agree_with_a_float64_oracle(res, row, col):
+    mesh = load_mesh(SPOT)
+    texels = rasterize(mesh.uv, mesh.faces, (res, res))
+    j = np.searchsorted(texels.index, row * res + col)
+    assert texels.index[j] == row * res + col
+    truth, truth_se = oracle_ao(mesh, texels.face[j], texels.bary[j])
+    bake = aobake.bake(str(SPOT), res=res, samples=256, maps=("ao", "error"), padding=0, seed=1)
+    ao, se = float(bake.images["ao"][row, col]), float(bake.error[row, col])
+    z = (ao - truth) / np.hypot(se, truth_se)
+    assert abs(z) < 4.0, f"texel ({row}, {col}): AO {ao:.3f} +- {se:.3f}, oracle {truth:.3f} +- {truth_se:.3f}"
+
+
+def test_spot_has_no_isolated_texel_at_512():
+    bake = aobake.bake(str(SPOT), res=512, samples=64, maps=("ao",), padding=0, seed=0)
+    assert len(isolated_texels(bake.images["ao"], bake.mask)) == 0
+
+
+def test_offset_moves_along_the_normal_by_at_least_the_per_axis_step():
+    """The origin moves along the normal only, and clears the surface's own plane by at least
+    the Wächter-Binder per-axis offset's component along the normal (sum of step_a g_a^2),
+    at coordinates of mixed magnitude (where that offset tilts most) and near the origin."""
+    rng = np.random.default_rng(3)
+    k = 20000
+    p = rng.uniform(-1, 1, (k, 3)) * (10.0 ** rng.uniform(-4, 0, (k, 3)))
+    g = rng.normal(size=(k, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    o = offset_origins(p, g).astype(np.float64)
+    move = o - p
+    along = np.einsum("ij,ij->i", move, g)
+    p32 = np.abs(p).astype(np.float32)
+    ulp_step = ((p32.view(np.int32) + np.int32(OFFSET_INT_SCALE)).view(np.float32).astype(np.float64)
+                - p32.astype(np.float64))
+    step = np.where(np.abs(p) < OFFSET_ORIGIN, OFFSET_FLOAT_SCALE, ulp_step)
+    # float32 rounding of the origin: half an ulp of each coordinate, 1/512 of the step.
+    rounding = np.linalg.norm(np.spacing(np.abs(o).astype(np.float32)).astype(np.float64), axis=1)
+    assert np.all(along >= np.einsum("ij,ij->i", step, g * g) - rounding)
+    sideways = np.linalg.norm(move - along[:, None] * g, axis=1)
+    assert np.all(sideways <= rounding)
