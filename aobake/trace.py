@@ -191,7 +191,13 @@ class Tracer:
 # clears its own plane by at least their step (the largest step >= their sum of
 # step_a * g_a^2) and a concave neighbour's plane by d sin(beta) + step cos(beta) > 0 (d the
 # distance to the shared edge, beta < 90 degrees the angle between the normals); rounding
-# the origin to float32 moves it by at most step / 512 per axis.
+# the origin to float32 moves it by at most step / 512 per axis. A fold sharper than that
+# (normals more than 90 degrees apart, the other face overhanging) is not covered: on spot's
+# copy displaced 0.25% of its diagonal, texel (332, 276) at 512^2 lies 3e-6 in front of such
+# a face's plane and bakes dark (tests/test_specks.py, xfail). Moving each ray along itself
+# instead would clear it, but a texel on a concave crease (a chart border often lies on one:
+# the rim of tests/scenes.cup) would then start its rays behind the other face and see
+# through it; the crease is far more common, so the move stays along the normal.
 #: Below this |coordinate| the offset is a fixed step rather than ulps.
 OFFSET_ORIGIN = 1.0 / 32.0
 #: The fixed step near the origin, times the normal.

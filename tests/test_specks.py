@@ -67,14 +67,33 @@ def oracle_ao(mesh, face, bary, rays=ORACLE_RAYS, seed=0):
     return a, np.sqrt(a * (1 - a) / rays)
 
 
-@pytest.mark.parametrize("res, row, col", [(512, 155, 293), (1024, 698, 579)])
-def test_speck_texels_agree_with_a_float64_oracle(res, row, col):
-    mesh = load_mesh(SPOT)
+def displaced_spot(path, share):
+    """Spot with every vertex moved ``share`` of its diagonal along its normal (same faces,
+    UVs and normals), written as OBJ to ``path``."""
+    m = load_mesh(SPOT)
+    v = m.positions + share * float(np.linalg.norm(np.ptp(m.positions, axis=0))) * m.normals
+    lines = ["v %.17g %.17g %.17g" % tuple(x) for x in v]
+    lines += ["vt %.17g %.17g" % tuple(t) for t in m.uv]
+    lines += ["vn %.17g %.17g %.17g" % tuple(n) for n in m.normals]
+    lines += ["f " + " ".join(f"{i + 1}/{i + 1}/{i + 1}" for i in face) for face in m.faces]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+FOLD = pytest.param(0.0025, 512, 332, 276, marks=pytest.mark.xfail(
+    strict=True, reason="known: 3e-6 in front of a fold's overhanging face, the offset along the "
+    "normal crosses its plane (trace.py explains why the move is not along the ray)"))
+
+
+@pytest.mark.parametrize("share, res, row, col", [(0.0, 512, 155, 293), (0.0, 1024, 698, 579), FOLD])
+def test_speck_texels_agree_with_a_float64_oracle(tmp_path, share, res, row, col):
+    path = SPOT if share == 0.0 else displaced_spot(tmp_path / "spot_copy.obj", share)
+    mesh = load_mesh(path)
     texels = rasterize(mesh.uv, mesh.faces, (res, res))
     j = np.searchsorted(texels.index, row * res + col)
     assert texels.index[j] == row * res + col
     truth, truth_se = oracle_ao(mesh, texels.face[j], texels.bary[j])
-    bake = aobake.bake(str(SPOT), res=res, samples=256, maps=("ao", "error"), padding=0, seed=1)
+    bake = aobake.bake(str(path), res=res, samples=256, maps=("ao", "error"), padding=0, seed=1)
     ao, se = float(bake.images["ao"][row, col]), float(bake.error[row, col])
     z = (ao - truth) / np.hypot(se, truth_se)
     assert abs(z) < 4.0, f"texel ({row}, {col}): AO {ao:.3f} +- {se:.3f}, oracle {truth:.3f} +- {truth_se:.3f}"
