@@ -100,3 +100,161 @@ def test_bands_partition_the_image():
     assert np.array_equal(np.concatenate([p.face for p in parts]), whole.face)
     assert np.allclose(np.concatenate([p.bary for p in parts]), whole.bary)
     assert sum(p.overlapped for p in parts) == whole.overlapped
+
+
+# --- Overlap counts against brute force (issue 25) ------------------------------------------
+# The oracles below decide "texel centre inside triangle" themselves, in UV space (float64 for
+# generic layouts, exact rationals for ones whose edges run through texel centres), never with
+# the rasteriser's edge functions.
+
+
+def _orient(a, b, p):
+    """Twice the signed area of (a, b, p), broadcast over p (..., 2)."""
+    return (b[0] - a[0]) * (p[..., 1] - a[1]) - (b[1] - a[1]) * (p[..., 0] - a[0])
+
+
+def _strictly_inside(tri, p):
+    """(…) bool: p strictly inside the UV triangle ``tri`` (3, 2), either winding, and the
+    smallest |edge function| (to check that no point lies near an edge)."""
+    e = np.stack([_orient(tri[0], tri[1], p), _orient(tri[1], tri[2], p), _orient(tri[2], tri[0], p)])
+    return (e > 0).all(axis=0) | (e < 0).all(axis=0), np.abs(e).min()
+
+
+def _faces_containing(uv, faces, p, wraps=2):
+    """(…) int: how many faces hold p strictly inside, a face counting once however many of
+    its repeats (UV shifted by whole tiles, up to ``wraps`` either way) hold it."""
+    count = np.zeros(p.shape[:-1], int)
+    margin = np.inf
+    for f in faces:
+        tri = uv[f]
+        hit = np.zeros(p.shape[:-1], bool)
+        for i in range(-wraps, wraps + 1):
+            for j in range(-wraps, wraps + 1):
+                inside, m = _strictly_inside(tri - [i, j], p)
+                hit |= inside
+                margin = min(margin, m)
+        count += hit
+    return count, margin
+
+
+def _centres(h, w, factor=1):
+    """(h·factor, w·factor, 2) UV positions of the centres of a raster ``factor`` times finer."""
+    r, c = np.mgrid[0:factor * h, 0:factor * w]
+    return np.stack([(c + 0.5) / (factor * w), 1.0 - (r + 0.5) / (factor * h)], axis=-1)
+
+
+def _random_layout(seed, n, lo, hi):
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform(lo, hi, size=(3 * n, 2))
+    return uv, np.arange(3 * n).reshape(n, 3)
+
+
+def test_overlapping_texels_are_counted_once_each_against_brute_force():
+    """Forty random triangles stacked up to many deep, some wrapping past [0, 1], on a
+    non-square map: the count is the texels whose centre two or more faces hold (each texel
+    once, a wrapped face once), never more than the texels there are, and the same band by
+    band. (The old count added one per extra face: 1,246,448 on beast's 65,536-texel map.)"""
+    h, w = 24, 40
+    uv, faces = _random_layout(7, 40, -0.3, 1.3)
+    count, margin = _faces_containing(uv, faces, _centres(h, w))
+    assert margin > 1e-9  # no centre near an edge: the float64 oracle is exact here
+    expected = int((count >= 2).sum())
+    assert (count >= 3).sum() > 100  # deep stacks, where counting events overcounts
+    ts = rasterize(uv, faces, (h, w))
+    assert ts.overlapped == expected
+    assert ts.overlapped <= ts.count <= h * w
+    bands = [rasterize(uv, faces, (h, w), rows=(r0, min(h, r0 + 7))) for r0 in range(0, h, 7)]
+    assert sum(b.overlapped for b in bands) == expected
+
+
+def test_supersampled_overlap_counts_output_texels_against_brute_force():
+    """With 3 x 3 points a texel, a texel overlaps where any of its points lies inside two
+    faces: counted once per output texel, not as overlapping points / 9 (which undercounts
+    texels only partly overlapped)."""
+    from aobake.core.raster import rasterize_supersampled
+
+    h, w, factor = 20, 16, 3
+    uv, faces = _random_layout(11, 6, 0.05, 0.95)
+    count, margin = _faces_containing(uv, faces, _centres(h, w, factor), wraps=0)
+    assert margin > 1e-9
+    fine = (count >= 2).reshape(h, factor, w, factor)
+    expected = int(fine.any(axis=(1, 3)).sum())
+    assert expected > 0 and fine.sum() < 0.9 * factor**2 * expected  # many texels only partly overlapped
+    ts = rasterize_supersampled(uv, faces, (h, w), factor, (0, h))
+    assert ts.overlapped == expected
+    bands = [rasterize_supersampled(uv, faces, (h, w), factor, (r0, min(h, r0 + 6))) for r0 in range(0, h, 6)]
+    assert sum(b.overlapped for b in bands) == expected
+
+
+def _lattice_uv(points, h, w):
+    """UVs of points given in texel-centre coordinates (x = column, y = row)."""
+    p = np.asarray(points, float)
+    return np.stack([(p[:, 0] + 0.5) / w, 1.0 - (p[:, 1] + 0.5) / h], axis=1)
+
+
+def _exact_overlaps(uv, faces, h, w):
+    """Texels whose centre lies inside two different faces (closed), strictly inside at least
+    one, decided in exact rational arithmetic on the float UVs."""
+    from fractions import Fraction
+
+    out = np.zeros((h, w), bool)
+    tris = [[(Fraction(uv[v, 0]), Fraction(uv[v, 1])) for v in f] for f in faces]
+    for r in range(h):
+        for c in range(w):
+            p = (Fraction(2 * c + 1, 2 * w), 1 - Fraction(2 * r + 1, 2 * h))
+            closed = strict = 0
+            for a, b, q in tris:
+                e = [(y[0] - x[0]) * (p[1] - x[1]) - (y[1] - x[1]) * (p[0] - x[0]) for x, y in ((a, b), (b, q), (q, a))]
+                if all(v >= 0 for v in e) or all(v <= 0 for v in e):
+                    closed += 1
+                    strict += all(v > 0 for v in e) or all(v < 0 for v in e)
+            out[r, c] = closed >= 2 and strict >= 1
+    return out
+
+
+def test_centres_on_edges_count_only_where_another_face_holds_them_inside():
+    """Edges running exactly through texel centres: a quad's diagonal and a fan of five faces
+    round a vertex on a centre share their edges and overlap nowhere (0 texels); a face whose
+    edge runs along a row of centres inside a larger face overlaps it there too, not only
+    where both hold a centre strictly inside. Ground truth: exact rationals."""
+    h = w = 16
+    pts = [(1, 1), (6, 1), (6, 6), (1, 6),  # quad split along the diagonal 0-2
+           (10, 4), (13, 4), (12, 7), (9, 7), (7, 4), (10, 1),  # fan round vertex 4
+           (8, 9), (15, 9), (8, 15), (9, 10), (13, 10), (11, 12)]  # big face, and one on row 10
+    uv = _lattice_uv(pts, h, w)
+    shared = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [4, 7, 8], [4, 8, 9], [4, 9, 5]])
+    assert rasterize(uv, shared, (h, w)).overlapped == 0
+    assert not _exact_overlaps(uv, shared, h, w).any()
+    # Clockwise and counter-clockwise faces alike; the small face's upper edge is row 10.
+    faces = np.concatenate([shared, [[10, 11, 12], [13, 15, 14]]])
+    expected = _exact_overlaps(uv, faces, h, w)
+    assert expected[10, 9:14].all()  # on the small face's edge, strictly inside the big one
+    ts = rasterize(uv, faces, (h, w))
+    assert ts.overlapped == expected.sum()
+
+
+def test_shared_edges_through_centres_with_inexact_corners_overlap_nowhere():
+    """930 quads, each split along a diagonal that passes through a texel centre but whose
+    ends (and so UVs, on a 271 x 281 map) float cannot hold exactly: rounding must never give
+    that centre to both faces as one's interior. A rule that evaluates each face's edge from
+    its own corner with no tolerance reports 4 to 6 such texels on these layouts; the edge
+    function is evaluated the same way from either face, so there are none."""
+    rng = np.random.default_rng(0)
+    cells, size = (30, 31), 9
+    h, w = cells[0] * size + 1, cells[1] * size + 2
+    pts, faces = [], []
+    for i in range(cells[0]):
+        for j in range(cells[1]):
+            centre = np.array([j * size + size // 2, i * size + size // 2])
+            d = rng.integers(-2, 3, size=2)
+            d = d if d.any() else np.array([1, 1])
+            t0, t1 = rng.uniform(0.3, 1.2, 2)
+            a, b = centre - t0 * d, centre + t1 * d  # the diagonal, through the centre
+            side = np.array([-d[1], d[0]]) / np.hypot(*d)
+            k = len(pts)
+            pts += [a, b, (a + b) / 2 + side * rng.uniform(0.5, 2), (a + b) / 2 - side * rng.uniform(0.5, 2)]
+            faces += [[k, k + 1, k + 2], [k + 1, k, k + 3]]
+    uv = _lattice_uv(pts, h, w)
+    ts = rasterize(uv, np.array(faces), (h, w))
+    assert ts.count > 4 * len(faces)
+    assert ts.overlapped == 0

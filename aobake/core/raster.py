@@ -11,7 +11,8 @@ x = u W - 0.5, y = (1 - v) H - 0.5 the centre of texel (r, c) is (x, y) = (c, r)
 Two passes:
 
 1. every texel whose centre lies inside a UV triangle takes that triangle (the lowest face
-   index wins where UVs overlap; such texels are counted) and the barycentrics of its centre;
+   index wins where UVs overlap; such texels are counted, each once) and the barycentrics
+   of its centre;
 2. every texel still empty whose square a triangle partly covers (chart borders) takes the
    nearest such triangle and the barycentrics of the nearest point of it, so bilinear
    filtering never reads an unbaked texel.
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aobake._jit import njit
+from aobake._jit import njit, njit_inline
 
 # Twice the signed area, in texel units, below which a UV triangle counts as degenerate.
 _MIN_AREA2 = 1e-12
@@ -72,7 +73,9 @@ class TexelSet:
         Barycentric coordinates of the baked point in that triangle (sum 1, each >= 0).
     shape : (H, W)
     overlapped : int
-        Texels whose centre lies inside more than one UV triangle.
+        Distinct texels whose centre (supersampled: any of whose sample points) lies inside
+        two different UV triangles, strictly inside at least one of them; a centre on an
+        edge or vertex that adjacent triangles share is not counted.
     degenerate_uv_faces : int
         Faces skipped because their UV triangle has no area.
     outside_unit_faces : int
@@ -163,13 +166,20 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], rows: t
         proportional to the band, so a bake can go band by band at any resolution.
     prepared : the result of ``prepare`` for these arguments, to skip recomputing it.
     """
+    return _rasterize(uv, faces, shape, rows, prepared)[0]
+
+
+def _rasterize(uv, faces, shape, rows, prepared) -> tuple[TexelSet, np.ndarray]:
+    """``rasterize``, and the band's (n,) bool overlap flags (``_inside_pass``) for the
+    supersampled path, which counts them per output texel."""
     h, w = shape
     r0, r1 = rows if rows is not None else (0, h)
     prepared = prepared if prepared is not None else prepare(uv, faces, shape)
     tri, usable = prepared.tri, prepared.usable
     n = (r1 - r0) * w
     owner = np.full(n, -1, dtype=np.int64)
-    overlapped = _inside_pass(tri, usable, h, w, r0, r1, owner)
+    overlap = np.zeros(n, dtype=np.bool_)
+    overlapped = _inside_pass(tri, usable, h, w, r0, r1, owner, overlap)
     inside = owner >= 0
     dist = np.full(n, np.inf, dtype=np.float64)
     _border_pass(tri, usable, h, w, r0, r1, owner, dist)
@@ -178,7 +188,7 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], rows: t
     index = local + r0 * w
     bary = _barycentrics(tri, index, face, inside[local], (h, w))
     return TexelSet(index, face, bary, (h, w), int(overlapped), prepared.degenerate_uv_faces,
-                    prepared.outside_unit_faces)
+                    prepared.outside_unit_faces), overlap
 
 
 def rasterize_supersampled(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, int], factor: int,
@@ -196,7 +206,7 @@ def rasterize_supersampled(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, 
     h, w = shape
     r0, r1 = rows
     fh, fw = factor * h, factor * w
-    fine = rasterize(uv, faces, (fh, fw), rows=(factor * r0, factor * r1), prepared=prepared_fine)
+    fine, fine_overlap = _rasterize(uv, faces, (fh, fw), (factor * r0, factor * r1), prepared_fine)
     fr, fc = np.divmod(fine.index, fw)
     parent = (fr // factor) * w + fc // factor
     sr, sc = fr % factor, fc % factor
@@ -207,10 +217,13 @@ def rasterize_supersampled(uv: np.ndarray, faces: np.ndarray, shape: tuple[int, 
     face, bary = fine.face[order], fine.bary[order]
     index, first = np.unique(parent, return_index=True)
     start = np.append(first, len(parent)).astype(np.int64)
-    return TexelSet(index.astype(np.int64), face[first], bary[first], shape,
-                    # Overlaps are counted on fine texels: report them in texels.
-                    int(round(fine.overlapped / factor**2)), fine.degenerate_uv_faces,
-                    fine.outside_unit_faces, positions=SurfacePoints(start, face, bary))
+    # An output texel overlaps where any of its sample points lies inside two faces: counted
+    # once per output texel, not per sample (dividing the fine count by factor² undercounts a
+    # texel whose samples overlap only in part).
+    ofr, ofc = np.divmod(np.flatnonzero(fine_overlap) + factor * r0 * fw, fw)
+    overlapped = len(np.unique((ofr // factor) * w + ofc // factor))
+    return TexelSet(index.astype(np.int64), face[first], bary[first], shape, overlapped,
+                    fine.degenerate_uv_faces, fine.outside_unit_faces, positions=SurfacePoints(start, face, bary))
 
 
 @njit
@@ -219,11 +232,28 @@ def _wrap(i, n):
     return i + n if i < 0 else i
 
 
+@njit_inline
+def _edge(ax, ay, bx, by, px, py):
+    """The edge function of a -> b at p, twice the signed area of (a, b, p), computed from
+    the lexicographically lower end: a shared edge seen from its two faces gives exactly
+    opposite values (with the same rounding), so no texel centre is inside both faces or
+    neither by rounding alone (a watertight rule, as in GPU rasterisers)."""
+    if ax < bx or (ax == bx and ay < by):
+        return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+    return -((ax - bx) * (py - by) - (ay - by) * (px - bx))
+
+
 @njit
-def _inside_pass(tri, usable, h, w, r0, r1, owner):
-    """Claim every texel of rows [r0, r1) whose centre is inside a triangle; first face wins."""
+def _inside_pass(tri, usable, h, w, r0, r1, owner, overlap):
+    """Claim every texel of rows [r0, r1) whose centre is inside a triangle; first face wins.
+
+    ``overlap[t]`` is set where two different faces claim texel t's centre and at least one
+    of them holds it strictly inside: the faces' interiors then overlap there. A centre on
+    the edge (or vertex) that adjacent faces share is on the boundary of each and is not an
+    overlap. Returns the number of texels set (each texel once, however many faces).
+    """
+    strict_owner = np.full(owner.shape[0], -1, dtype=np.int64)  # first face strictly inside
     overlapped = 0
-    strict = np.zeros(owner.shape[0], dtype=np.bool_)
     for f in range(tri.shape[0]):
         if not usable[f]:
             continue
@@ -239,23 +269,29 @@ def _inside_pass(tri, usable, h, w, r0, r1, owner):
         # A triangle larger than the texture covers every texel at most once per wrap.
         c_hi = min(c_hi, c_lo + 4 * w)
         r_hi = min(r_hi, r_lo + 4 * h)
-        tol = 1e-12 * abs(area2)
         for copy in range(r_lo // h, r_hi // h + 1):
             for r in range(max(r_lo, copy * h + r0), min(r_hi, copy * h + r1 - 1) + 1):
                 row = (r - copy * h - r0) * w
+                fr = np.float64(r)
                 for c in range(c_lo, c_hi + 1):
-                    e0 = s * ((x2 - x1) * (r - y1) - (y2 - y1) * (c - x1))
-                    e1 = s * ((x0 - x2) * (r - y2) - (y0 - y2) * (c - x2))
-                    e2 = s * ((x1 - x0) * (r - y0) - (y1 - y0) * (c - x0))
-                    if e0 < -tol or e1 < -tol or e2 < -tol:
+                    fc = np.float64(c)
+                    e0 = s * _edge(x1, y1, x2, y2, fc, fr)
+                    e1 = s * _edge(x2, y2, x0, y0, fc, fr)
+                    e2 = s * _edge(x0, y0, x1, y1, fc, fr)
+                    if e0 < 0.0 or e1 < 0.0 or e2 < 0.0:
                         continue
                     t = row + _wrap(c, w)
-                    is_strict = e0 > tol and e1 > tol and e2 > tol
+                    is_strict = e0 > 0.0 and e1 > 0.0 and e2 > 0.0
+                    # Faces come in order, so every earlier claim of t is by another face
+                    # once owner[t] != f (a wrapped face may claim t twice itself).
                     if owner[t] < 0:
                         owner[t] = f
-                        strict[t] = is_strict
-                    elif owner[t] != f and is_strict and strict[t]:
+                    elif not overlap[t] and ((is_strict and owner[t] != f)
+                                             or (strict_owner[t] >= 0 and strict_owner[t] != f)):
+                        overlap[t] = True
                         overlapped += 1
+                    if is_strict and strict_owner[t] < 0:
+                        strict_owner[t] = f
     return overlapped
 
 
