@@ -1,6 +1,9 @@
 """Meshes without UVs are unwrapped into one res x res atlas, and the mesh is written."""
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 import trimesh
 
 import aobake
@@ -327,3 +330,211 @@ def test_winding_defects_and_duplicated_faces_do_not_shred_the_layout(spot_path)
             assert texels.overlapped == 0
     n = len(data.faces)
     np.testing.assert_array_equal(out.uv[out.faces[n:]], out.uv[out.faces[:n]][:, [1, 2, 0]])
+
+
+# --- Charts that fold over themselves (issue 25) ---------------------------------------------
+# The oracle is the area of two triangles' intersection (Sutherland-Hodgman clipping, written
+# here), never the separating-axis test under test.
+
+
+def _clip_area(a, b):
+    """Area of the intersection of the 2-D triangles a and b (3, 2), either winding."""
+
+    def ccw(t):
+        t = np.asarray(t, float)
+        turn = (t[1, 0] - t[0, 0]) * (t[2, 1] - t[0, 1]) - (t[2, 0] - t[0, 0]) * (t[1, 1] - t[0, 1])
+        return t if turn > 0 else t[::-1]
+
+    def side(p, q, x):
+        return (q[0] - p[0]) * (x[1] - p[1]) - (q[1] - p[1]) * (x[0] - p[0])
+
+    poly, clip = list(ccw(a)), ccw(b)
+    for k in range(3):
+        p, q = clip[k], clip[(k + 1) % 3]
+        points, poly = poly, []
+        for i, cur in enumerate(points):
+            prev = points[i - 1]
+            sc, sp = side(p, q, cur), side(p, q, prev)
+            if (sc >= 0) != (sp >= 0):
+                poly.append(prev + (cur - prev) * (sp / (sp - sc)))
+            if sc >= 0:
+                poly.append(cur)
+        if len(poly) < 3:
+            return 0.0
+    x, y = np.array(poly).T
+    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _oracle_pairs(t, group, tiny):
+    """Pairs i < j of one group whose triangles' intersection has area; every pair's area is
+    either below ``tiny`` (touching) or well above it, so the answer is not a rounding call."""
+    out = []
+    for i in range(len(t)):
+        for j in range(i + 1, len(t)):
+            if group[i] != group[j]:
+                continue
+            area = _clip_area(t[i], t[j])
+            assert area < tiny or area > 1e3 * tiny, (i, j, area)
+            if area >= tiny:
+                out.append((i, j))
+    return np.array(out, np.int64).reshape(-1, 2)
+
+
+def test_overlapping_pairs_match_the_intersection_areas_of_all_pairs():
+    """A Delaunay triangulation (faces sharing edges and vertices, no overlap), the same
+    triangles again in another group, triangles folded over it from one of its vertices,
+    random triangles and one large one: exactly the pairs of one group whose intersection
+    has area, each once, in order."""
+    from scipy.spatial import Delaunay
+
+    from aobake.mesh.uv import overlapping_pairs
+
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(0, 100, size=(60, 2))
+    mesh = pts[Delaunay(pts).simplices]  # (k, 3, 2)
+    k = len(mesh)
+    # Fans folded back over the mesh: a vertex of a face kept, the others turned about it.
+    folds = []
+    for f in rng.choice(k, 8, replace=False):
+        tri = mesh[f].copy()
+        angle = rng.uniform(0.3, 2.5)
+        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        tri[1:] = (tri[1:] - tri[0]) @ rot.T + tri[0]
+        folds.append(tri)
+    loose = rng.uniform(0, 100, size=(10, 3, 2))
+    big = np.array([[[10.0, 10.0], [90.0, 20.0], [40.0, 95.0]]])
+    t = np.concatenate([mesh, mesh, np.array(folds), loose, big])
+    group = np.concatenate([np.zeros(k), np.ones(k), np.zeros(len(folds) + len(loose) + 1)]).astype(np.int64)
+    expected = _oracle_pairs(t, group, tiny=1e-9)
+    assert len(expected) > 50
+    # No pair inside the triangulation itself, though its faces share edges and vertices.
+    assert not ((expected[:, 0] < k) & (expected[:, 1] < k)).any()
+    got = overlapping_pairs(t, group)
+    np.testing.assert_array_equal(got, expected)
+    # Shuffled, the same pairs under the new numbering.
+    perm = rng.permutation(len(t))
+    got = overlapping_pairs(t[perm], group[perm])
+    back = np.sort(perm[got], axis=1)
+    np.testing.assert_array_equal(back[np.lexsort((back[:, 1], back[:, 0]))], expected)
+
+
+def _charts(faces, n):
+    """(m,) chart label of each face: faces joined through shared vertices (union-find)."""
+    parent = list(range(n))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b, c in faces:
+        for v in (b, c):
+            parent[find(v)] = find(a)
+    return np.array([find(f[0]) for f in faces])
+
+
+def test_a_chart_that_winds_past_a_full_turn_gives_up_its_folded_face():
+    """A fan of seven faces round one vertex turning 450°, every face wound the same way (as
+    xatlas leaves beetle's and beast's charts): the last face covers the first two. Moving
+    that one face to a chart of its own is the smallest change that leaves no overlap; it
+    keeps its shape and mesh corners and lands clear of every other face. A separate chart
+    lying over the fan is left where it is: charts apart are the packer's to place."""
+    import itertools
+
+    from aobake.mesh.uv import split_overlapping_charts
+
+    angles = np.radians([0, 60, 120, 180, 240, 300, 360, 450])
+    rim = 50.0 + 20.0 * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    other = np.array([[45.0, 45.0], [75.0, 48.0], [55.0, 75.0]])
+    uv = np.concatenate([[[50.0, 50.0]], rim, other])
+    faces = np.array([[0, i, i + 1] for i in range(1, 8)] + [[9, 10, 11]], np.int64)
+    vmap = np.array([0, 1, 2, 3, 4, 5, 6, 1, 2, 7, 8, 9], np.int64)  # rim ends on the mesh's first corners
+    t = uv[faces]
+    chart = _charts(faces, len(uv))
+    before = _oracle_pairs(t, chart, tiny=1e-9)
+    assert before.tolist() == [[0, 6], [1, 6]]
+    # The fewest faces whose removal leaves no overlapping pair of one chart: one, face 6.
+    smallest = next(set(c) for r in range(1, 8) for c in itertools.combinations(range(7), r)
+                    if all(i in c or j in c for i, j in before))
+    assert smallest == {6}
+
+    vmap2, faces2, uv2, cut = split_overlapping_charts(vmap, faces, uv)
+    assert cut == 1
+    keep = [0, 1, 2, 3, 4, 5, 7]
+    np.testing.assert_array_equal(faces2[keep], faces[keep])
+    np.testing.assert_array_equal(uv2[:len(uv)], uv)
+    new = faces2[6]
+    assert not set(new) & set(faces2[keep].ravel())  # vertices of its own
+    np.testing.assert_array_equal(vmap2[new], vmap[faces[6]])  # the same mesh corners
+    moved = uv2[new]
+    shift = moved - t[6]
+    np.testing.assert_allclose(shift, np.repeat(shift[:1], 3, axis=0), atol=1e-12)  # only moved
+    t2 = uv2[faces2]
+    assert not len(_oracle_pairs(t2, _charts(faces2, len(uv2)), tiny=1e-9))
+    assert all(_clip_area(moved, t2[f]) == 0.0 for f in keep)
+    # Nothing changes where nothing overlaps.
+    v3, f3, uv3, none = split_overlapping_charts(vmap2, faces2, uv2)
+    assert none == 0 and f3 is faces2 and uv3 is uv2
+
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+
+
+@pytest.mark.skipif(not (SHARED / "beetle.obj").is_file(), reason="needs ../shared/meshes beside the repository")
+def test_beetle_unwraps_with_no_overlapping_texel():
+    """beetle (not copied here: its licence is not stated), whose xatlas chart of 173 faces
+    folds over itself, baked at 1024² with its own unwrap: no two of its UV triangles overlap
+    (clip areas of every pair whose boxes meet) and the report counts no overlapping texel.
+    Before the repair one face overlapped four others there (3 texels)."""
+    res = aobake.bake(SHARED / "beetle.obj", res=1024, samples=1, maps=("ao",))
+    assert res.unwrapped
+    t = res.mesh.uv[res.mesh.faces] * 1024
+    lo, hi = t.min(axis=1), t.max(axis=1)
+    order = np.argsort(lo[:, 0])
+    overlaps = []
+    for a, i in enumerate(order):
+        for j in order[a + 1:]:
+            if lo[j, 0] >= hi[i, 0]:
+                break
+            if lo[j, 1] < hi[i, 1] and lo[i, 1] < hi[j, 1] and _clip_area(t[i], t[j]) > 1e-9:
+                overlaps.append((int(i), int(j)))
+    assert overlaps == []
+    warnings = res.report["warnings"]
+    assert "overlapping_uv_texels" not in warnings
+    assert warnings["unwrap_faces_cut_from_overlapping_charts"] == 1
+
+
+def test_faces_of_no_area_left_outside_the_texture_are_parked_on_its_corner():
+    """A face of no area in 3-D that the packer left far outside the texture (as xatlas
+    left ogre's four collinear faces at u = 2.2e12 texels at 512²) goes to (0, 0), where it
+    still has no UV area; a vertex another face uses, and a face with an area, stay where
+    they are for the unwrap to refuse."""
+    from aobake.mesh.uv import park_flat_faces
+
+    uv = np.array([[0.1, 0.1], [0.4, 0.1], [0.1, 0.4],  # face 0: a face inside
+                   [2.2e9, 1.0], [2.2e9, 1.0], [2.2e9, 0.5],  # face 1: flat, outside, vertices of its own
+                   [3.0, 3.0], [3.0, 3.5],  # face 2: flat, outside, but shares vertex 8 with face 3
+                   [5.0, 5.0], [5.0, 6.0], [6.0, 5.0]])  # face 3: with an area, outside
+    faces = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8], [8, 9, 10]])
+    line = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [3.0, 3.0, 3.0]])  # collinear corners
+    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    corners = np.stack([tri, line, line, tri])
+    out = park_flat_faces(uv, faces, corners)
+    np.testing.assert_array_equal(out[3:6], 0.0)
+    np.testing.assert_array_equal(np.delete(out, [3, 4, 5], axis=0), np.delete(uv, [3, 4, 5], axis=0))
+    assert uv[3, 0] == 2.2e9  # the input is not modified
+    inside = uv[:3]
+    assert park_flat_faces(inside, faces[:1], corners[:1]) is inside
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (SHARED / "ogre.obj").is_file(), reason="needs ../shared/meshes beside the repository")
+def test_ogre_unwraps_at_512():
+    """ogre at 512² (about 12 s): its four faces of no area no longer stop the unwrap, and no
+    texel overlaps."""
+    from aobake.mesh.uv import unwrap
+
+    out = unwrap(load_mesh(SHARED / "ogre.obj"), 512, 8)
+    assert out.uv.min() >= 0.0 and out.uv.max() <= 1.0
+    assert rasterize(out.uv, out.faces, (512, 512)).overlapped == 0

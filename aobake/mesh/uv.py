@@ -76,7 +76,8 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     meshes (``piece_groups``); a mesh of hundreds of pieces that meet at their edges (UV
     seams of the file, or a vertex per face corner) is welded by position for the charting,
     so xatlas is not forced to cut a chart at every old seam. Faces xatlas leaves uncharted
-    get charts of their own (``chart_missed_faces``). Charts are ``gap`` = res/256 texels
+    get charts of their own (``chart_missed_faces``), and so do faces of a chart that
+    overlaps itself (``split_overlapping_charts``). Charts are ``gap`` = res/256 texels
     apart (2 to ``padding``; less when the texture is too small for that: the gap used is in
     ``warnings["unwrap_padding"]`` then). xatlas sees the mesh centred and about 1 across,
     so the layout is the same at any scale and position. Face order is preserved; each
@@ -201,12 +202,17 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
         vmap1, faces1, uv_texels, uncharted = chart_missed_faces(positions, np.asarray(vmap1, np.int64),
                                                                  np.asarray(faces1, np.int64), uv_texels)
+        # xatlas's charts are not always one-to-one: a chart whose boundary winds back over
+        # itself covers some texels twice (beetle, beast), at every resolution and padding,
+        # since the packer only moves whole charts. Cut such faces out before the pack.
+        vmap1, faces1, uv_texels, cut = split_overlapping_charts(vmap1, faces1, uv_texels)
         area1 = _areas(uv_texels[faces1])
         if not area1.sum() > 0.0:
             # Nothing to pack: every face degenerate, or slivers thinner than float32 resolves.
             raise UVError(f"{mesh.source or mesh.name}: no face has an area to unwrap (all are degenerate "
                           "or too thin); repair the mesh, or give it UVs")
-        if direct and not uncharted and charts.atlas_count == 1 and max(charts.width, charts.height) <= side:
+        if (direct and not uncharted and not cut and charts.atlas_count == 1
+                and max(charts.width, charts.height) <= side):
             layout = (charts.width, charts.height, faces1, uv1)
         else:
             atlas = None
@@ -241,10 +247,10 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     # layout vertex. Sorted, so deterministic.
     corners = chart_input.corners(indices).reshape(-1)
     pairs, new_faces = np.unique(np.stack([corners, mesh.faces.reshape(-1)], axis=1), axis=0, return_inverse=True)
-    uv = uv[pairs[:, 0]]
+    uv = park_flat_faces(uv[pairs[:, 0]], new_faces.reshape(-1, 3), mesh.positions[mesh.faces])
     if not (np.all(np.isfinite(uv)) and uv.min() >= 0.0 and uv.max() <= 1.0):
         # Never bake a layout that leaves the texture (xatlas can leave a stray face at 4e12
-        # texels; chart_missed_faces repairs the ones known).
+        # texels; chart_missed_faces and park_flat_faces repair the ones known).
         raise UVError(f"{mesh.source or mesh.name}: xatlas gave UVs outside the texture; "
                       "unwrap in a DCC tool and bake with those UVs")
     warnings = dict(mesh.warnings)
@@ -252,6 +258,8 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         warnings["unwrap_padding"] = gap
     if uncharted:
         warnings["unwrap_faces_charted_alone"] = uncharted
+    if cut:
+        warnings["unwrap_faces_cut_from_overlapping_charts"] = cut
     return dataclasses.replace(
         mesh,
         warnings=warnings,
@@ -261,6 +269,37 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         faces=new_faces.reshape(-1, 3).astype(np.int64),
         uv=uv,
     )
+
+
+def park_flat_faces(uv: np.ndarray, faces: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """``uv`` with the faces of no area in 3-D that lie wholly outside the texture collapsed
+    onto its corner (0, 0).
+
+    xatlas's re-pack leaves a face of no area where it lay: ogre's four collinear faces stay
+    at u = 2.2e12 texels in a 512² unwrap (at 1024² the first pack is kept and they are
+    inside). Nothing of such a face bakes, and at one point it still has no UV area. Only
+    vertices used by such faces alone move; any other UV outside the texture is left for
+    the caller to refuse.
+
+    uv : (k, 2) float64.  faces : (m, 3) int64 into uv.  corners : (m, 3, 3) float64 the
+    faces' positions. Returns a copy where anything moved.
+    """
+    outside = ~(np.isfinite(uv).all(axis=1) & (uv >= 0.0).all(axis=1) & (uv <= 1.0).all(axis=1))
+    if not outside.any():
+        return uv
+    flat = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1) == 0.0
+    parked = flat & outside[faces].all(axis=1)
+    # A face moves only whole, and only where no other face uses its vertices.
+    used_otherwise = np.zeros(len(uv), bool)
+    used_otherwise[faces[~parked].reshape(-1)] = True
+    parked &= ~used_otherwise[faces].any(axis=1)
+    if not parked.any():
+        return uv
+    move = np.zeros(len(uv), bool)
+    move[faces[parked].reshape(-1)] = True
+    uv = uv.copy()
+    uv[move] = 0.0
+    return uv
 
 
 def chart_missed_faces(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarray,
@@ -297,19 +336,136 @@ def chart_missed_faces(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarra
     flat[:, 2, 0] = np.einsum("ij,ij->i", a, b) / la_safe
     flat[:, 2, 1] = 2.0 * area3[missed] / la_safe
     flat *= density
-    # Side by side to the right of the charted layout, a texel apart, so none overlaps
-    # another. The missed faces' own UVs do not count: xatlas may leave them anywhere (at
-    # u = 4e12 texels in a 1024² pack of the bunny, where float32 would flatten them again).
+    # The missed faces' own UVs do not count: xatlas may leave them anywhere (at u = 4e12
+    # texels in a 1024² pack of the bunny, where float32 would flatten them again).
+    vmap, faces, uv = _charts_of_their_own(vmap, faces, uv, missed, flat, uv[faces[charted]][:, :, 0].max())
+    return vmap, faces, uv, len(missed)
+
+
+def _charts_of_their_own(vmap: np.ndarray, faces: np.ndarray, uv: np.ndarray, which: np.ndarray,
+                         triangles: np.ndarray, right: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Faces ``which`` moved onto three vertices each, with UV triangles ``triangles``
+    ((k, 3, 2) texels, any position), side by side right of u = ``right`` a texel apart, so
+    none touches another or the layout: the re-pack (``add_uv_mesh``) welds UVs by position
+    into its charts, so a face left on its chart's UVs would stay in that chart."""
+    flat = triangles.copy()
     width = flat[:, :, 0].max(axis=1) - flat[:, :, 0].min(axis=1)
-    right = uv[faces[charted]][:, :, 0].max()
     offset = right + 2.0 + np.concatenate([[0.0], np.cumsum(width[:-1] + 1.0)]) - flat[:, :, 0].min(axis=1)
     flat[:, :, 0] += offset[:, None]
-    new = len(uv) + np.arange(3 * len(missed)).reshape(-1, 3)
+    new = len(uv) + np.arange(3 * len(which)).reshape(-1, 3)
     faces = faces.copy()
-    old = faces[missed]
-    faces[missed] = new
-    return (np.concatenate([vmap, vmap[old].reshape(-1)]), faces,
-            np.concatenate([uv, flat.reshape(-1, 2)]), len(missed))
+    old = faces[which]
+    faces[which] = new
+    return np.concatenate([vmap, vmap[old].reshape(-1)]), faces, np.concatenate([uv, flat.reshape(-1, 2)])
+
+
+def split_overlapping_charts(vmap: np.ndarray, faces: np.ndarray,
+                             uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Give a chart of their own to faces whose UV triangle overlaps another of its chart.
+
+    xatlas's parametrisation of a chart is not always one-to-one: beetle's chart of 173 faces
+    folds one face's interior over another's, with every face wound the same way (no flipped
+    triangle, so xatlas keeps the chart), and beast's does the same. Such a chart covers
+    texels twice in every pack. Here the interiors are tested exactly (``overlapping_pairs``)
+    and the fewest faces that leave no overlap (greedily: the face in most overlapping pairs,
+    the smaller on a tie) are moved to the right of the layout with their UV shape, to be
+    packed as charts of one face. Charts are the faces sharing layout vertices (xatlas gives
+    each chart vertices of its own); overlaps between charts are the packer's business.
+
+    vmap : (k,) int64 layout vertex -> mesh vertex.  faces : (m, 3) int64 into the layout's
+    vertices.  uv : (k, 2) float64 layout UVs in texels. Returns (vmap, faces, uv, faces
+    moved); inputs are not modified.
+    """
+    t = uv[faces]
+    area = _areas(t)
+    usable = np.flatnonzero(area > 0.0)
+    if len(usable) < 2:
+        return vmap, faces, uv, 0
+    chart = _pieces(faces, len(uv))
+    pairs = usable[overlapping_pairs(t[usable], chart[usable])]
+    if not len(pairs):
+        return vmap, faces, uv, 0
+    moved = []
+    while len(pairs):
+        count = np.bincount(pairs.reshape(-1), minlength=len(faces))
+        most = np.flatnonzero(count == count.max())
+        worst = most[np.argmin(area[most])]
+        moved.append(worst)
+        pairs = pairs[(pairs != worst).all(axis=1)]
+    moved = np.sort(np.asarray(moved, np.int64))
+    vmap, faces, uv = _charts_of_their_own(vmap, faces, uv, moved, t[moved], t[usable][:, :, 0].max())
+    return vmap, faces, uv, len(moved)
+
+
+def overlapping_pairs(t: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """(p, 2) int64 pairs i < j of 2-D triangles of the same ``group`` whose interiors overlap.
+
+    t : (m, 3, 2) float64, of nonzero area.  group : (m,) int64.
+    Candidates share a cell of a grid about one triangle across; each is decided exactly by
+    the separating-axis test over the six edge normals. Each edge's projections are taken
+    from its first corner, so the two corners of an edge project to exactly 0 and triangles
+    that share an edge or a vertex (a chart's neighbours) never count as overlapping through
+    rounding.
+    """
+    m = len(t)
+    lo, hi = t.min(axis=1), t.max(axis=1)
+    # Cells two triangles across: fewer entries, and few more candidates (ogre's 124k faces:
+    # 0.34M entries, 0.56M candidates whose boxes meet).
+    cell = 2.0 * float(np.median((hi - lo).max(axis=1)))
+    if not (cell > 0.0 and np.isfinite(cell)):
+        return np.zeros((0, 2), np.int64)
+    while True:
+        c_lo = np.floor(lo / cell).astype(np.int64)
+        span = np.floor(hi / cell).astype(np.int64) - c_lo + 1
+        cells = span.prod(axis=1)
+        # Long slivers cross many cells: coarser cells keep the grid near m entries.
+        if cells.sum() <= 16 * m + 1024:
+            break
+        cell *= 2.0
+    owner = np.repeat(np.arange(m), cells)
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(cells) - cells, cells)
+    cx = c_lo[owner, 0] + k % span[owner, 0]
+    cy = c_lo[owner, 1] + k // span[owner, 0]
+    order = np.lexsort((owner, cy, cx, group[owner]))
+    owner, cx, cy, g = owner[order], cx[order], cy[order], group[owner][order]
+    new_cell = np.ones(len(owner), bool)
+    new_cell[1:] = (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1]) | (g[1:] != g[:-1])
+    start = np.flatnonzero(new_cell)
+    length = np.diff(np.append(start, len(owner)))
+    # Every entry paired with the later entries of its cell.
+    later = np.repeat(length, length) - (np.arange(len(owner)) - np.repeat(start, length)) - 1
+    a = np.repeat(np.arange(len(owner)), later)
+    b = a + 1 + (np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later))
+    i, j = owner[a], owner[b]
+    # Each pair once: in the cell of the low corner of the two boxes' overlap (floor is
+    # monotonic, so that cell is the larger of the two boxes' first cells).
+    c_x, c_y = np.ascontiguousarray(c_lo[:, 0]), np.ascontiguousarray(c_lo[:, 1])
+    home = (np.maximum(c_x[i], c_x[j]) == cx[a]) & (np.maximum(c_y[i], c_y[j]) == cy[a])
+    i, j = i[home], j[home]
+    meet = np.ones(len(i), bool)
+    for axis in range(2):  # one coordinate at a time: row gathers of (m, 2) arrays are slow
+        low, high = np.ascontiguousarray(lo[:, axis]), np.ascontiguousarray(hi[:, axis])
+        meet &= np.maximum(low[i], low[j]) < np.minimum(high[i], high[j])
+    i, j = np.minimum(i[meet], j[meet]), np.maximum(i[meet], j[meet])
+    for side in range(2):
+        for e in range(3):
+            # Pairs this edge's normal separates are dropped before the next axis: most
+            # candidates are neighbours, which the first axes already part.
+            tri = t[i] if side == 0 else t[j]
+            p0, p1 = tri[:, e], tri[:, (e + 1) % 3]
+            d = p1 - p0
+            n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+            # Two products and a sum, no einsum: the products of an edge's own corners then
+            # cancel exactly (an einsum may fuse or reorder them).
+            qa, qb = t[i] - p0[:, None], t[j] - p0[:, None]
+            pa = qa[..., 0] * n[:, None, 0] + qa[..., 1] * n[:, None, 1]
+            pb = qb[..., 0] * n[:, None, 0] + qb[..., 1] * n[:, None, 1]
+            overlap = np.minimum(pa.max(axis=1), pb.max(axis=1)) - np.maximum(pa.min(axis=1), pb.min(axis=1))
+            # Overlaps under 1e-12 of an edge length are rounding, not area.
+            apart = overlap <= 1e-12 * (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+            i, j = i[~apart], j[~apart]
+    pairs = np.stack([i, j], axis=1).astype(np.int64)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
 #: At most this many xatlas meshes: pieces are grouped, largest first, so that a triangle
