@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from aobake.core.raster import rasterize
+from aobake.core.raster import BORDER_INSET, rasterize
 
 
 def _quad(u0, v0, u1, v1):
@@ -34,8 +34,12 @@ def test_barycentrics_reproduce_texel_centres():
     rows, cols = ts.index // w, ts.index % w
     centre = np.stack([(cols + 0.5) / w, 1 - (rows + 0.5) / h], -1)
     d = np.linalg.norm(p - centre, axis=1) * w
-    # Inside texels bake their centre; border texels the nearest triangle point (< half a diagonal).
-    assert np.all(d < np.sqrt(0.5) + 1e-9)
+    # Inside texels bake their centre; border texels the nearest triangle point (< half a
+    # diagonal), moved BORDER_INSET of the way to the centroid, strictly inside the face.
+    reach = np.linalg.norm(uv - uv.mean(0), axis=1).max() * w
+    assert np.all(d < np.sqrt(0.5) + BORDER_INSET * reach + 1e-9)
+    border = d > 1e-9
+    assert np.all(ts.bary[border] >= BORDER_INSET / 3 * (1 - 1e-9))
     e1, e2 = uv[1] - uv[0], uv[2] - uv[0]
     area = 0.5 * abs(e1[0] * e2[1] - e1[1] * e2[0]) * h * w
     inside = np.sum(d < 1e-9)

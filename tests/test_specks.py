@@ -125,3 +125,39 @@ def test_offset_moves_along_the_normal_by_at_least_the_per_axis_step():
     assert np.all(along >= np.einsum("ij,ij->i", step, g * g) - rounding)
     sideways = np.linalg.norm(move - along[:, None] * g, axis=1)
     assert np.all(sideways <= rounding)
+
+
+def test_border_texels_on_a_crease_see_past_the_face_across_it():
+    """A floor chart whose border edge is a crease with a solid block leaning 1 degree over it
+    (fandisk's unwrap has such 90.0x degree steps). The border texels' points used to be the
+    nearest points of their faces, on the crease itself: the origin, moved along the floor's
+    normal, went behind the block's face, inside the block, and every ray was blocked (AO 0
+    where the float64 oracle gives about 0.5). The oracle is taken 1e-3 of the way from the
+    baked point to its face's centroid, off the crease whatever the rasteriser does."""
+    from scenes import _mesh, grid_plane
+
+    res = 32
+    # The crease edge (x = -1) a quarter texel right of a texel centre: that column of texels
+    # lies outside the chart, partly covered, and bakes border points.
+    floor = grid_plane(1.0, n=4, uv_box=(5.75 / res, 0.1, 26.25 / res, 0.9))
+    lean = np.radians(1.0)
+    h = 2.0 * np.cos(lean)
+    x_top = -1.0 + 2.0 * np.sin(lean)
+    # A closed block x in [-2, -1] whose face towards the floor leans over it; zero-area UVs:
+    # it only occludes.
+    block_v = np.array([[-1, -1, 0], [-1, 1, 0], [x_top, 1, h], [x_top, -1, h],
+                        [-2, -1, 0], [-2, 1, 0], [-2, 1, h], [-2, -1, h]], float)
+    quads = [[0, 1, 2, 3], [5, 4, 7, 6], [4, 0, 3, 7], [1, 5, 6, 2], [3, 2, 6, 7], [4, 5, 1, 0]]
+    block_f = np.array([[q[0], q[1], q[2]] for q in quads] + [[q[0], q[2], q[3]] for q in quads])
+    mesh = _mesh([floor, (block_v, block_f, np.zeros((8, 2)), None)], "crease")
+    texels = rasterize(mesh.uv, mesh.faces, (res, res))
+    p = np.einsum("kj,kjd->kd", texels.bary, mesh.positions[mesh.faces[texels.face]])
+    on_crease = np.flatnonzero(p[:, 0] < -1.0 + 0.01)
+    assert len(on_crease) >= 10  # the column of border texels left of the floor chart
+    bake = aobake.bake(mesh, res=res, samples=256, maps=("ao", "error"), padding=0, seed=1)
+    for j in on_crease[::3]:
+        row, col = divmod(int(texels.index[j]), res)
+        truth, truth_se = oracle_ao(mesh, texels.face[j], 0.999 * texels.bary[j] + 0.001 / 3, rays=4096)
+        ao, se = float(bake.images["ao"][row, col]), float(bake.error[row, col])
+        assert abs(ao - truth) / np.hypot(se, truth_se) < 4.0, (row, col, ao, truth)
+        assert 0.3 < truth < 0.7  # the block takes about half the hemisphere

@@ -14,8 +14,8 @@ Two passes:
    index wins where UVs overlap; such texels are counted, each once) and the barycentrics
    of its centre;
 2. every texel still empty whose square a triangle partly covers (chart borders) takes the
-   nearest such triangle and the barycentrics of the nearest point of it, so bilinear
-   filtering never reads an unbaked texel.
+   nearest such triangle and the barycentrics of the nearest point of it, moved just inside
+   (``BORDER_INSET``), so bilinear filtering never reads an unbaked texel.
 
 UVs outside [0, 1] wrap around (repeat addressing, as a renderer samples them by default).
 UV triangles of zero area are skipped and counted.
@@ -32,6 +32,17 @@ from aobake._jit import njit, njit_inline
 
 # Twice the signed area, in texel units, below which a UV triangle counts as degenerate.
 _MIN_AREA2 = 1e-12
+
+#: A border texel's point (pass 2) is moved this share of the way from the nearest point of
+#: its triangle towards the triangle's centroid. The nearest point lies on an edge, and a
+#: chart's border edge is often a crease (xatlas cuts charts there): on the edge, the ray
+#: origin, moved along the face's normal, lands on the plane of the face across the crease,
+#: or behind it where that face leans over even a little (fandisk's 90.0x degree steps), and
+#: every ray is blocked (issue 25: 31 to 101 black border texels on fandisk's unwrap, black
+#: ones on beetle, beast, Suzanne). Inset by ~1e-3 of the face's size, the point is that far
+#: from the other face, beyond any offset step, and still a small fraction of a texel from
+#: the nearest point.
+BORDER_INSET = 2.0 ** -10
 
 
 @dataclass
@@ -403,3 +414,5 @@ def _barycentrics_kernel(tri, index, face, inside, w, h, out):
                     out[i, 2] = 0.0
                     out[i, a] = 1.0 - t
                     out[i, b] = t
+            for k in range(3):
+                out[i, k] = (1.0 - BORDER_INSET) * out[i, k] + BORDER_INSET / 3.0
