@@ -192,12 +192,19 @@ class Tracer:
 # step_a * g_a^2) and a concave neighbour's plane by d sin(beta) + step cos(beta) > 0 (d the
 # distance to the shared edge, beta < 90 degrees the angle between the normals); rounding
 # the origin to float32 moves it by at most step / 512 per axis. A fold sharper than that
-# (normals more than 90 degrees apart, the other face overhanging) is not covered: on spot's
-# copy displaced 0.25% of its diagonal, texel (332, 276) at 512^2 lies 3e-6 in front of such
-# a face's plane and bakes dark (tests/test_specks.py, xfail). Moving each ray along itself
-# instead would clear it, but a texel on a concave crease (a chart border often lies on one:
-# the rim of tests/scenes.cup) would then start its rays behind the other face and see
-# through it; the crease is far more common, so the move stays along the normal.
+# (normals more than 90 degrees apart, the other face overhanging the texel) is not covered:
+# on beetle's unwrap a texel lies 2.6e-6 in front of a face turned 144 degrees from its own,
+# and the full step of 7.6e-6 put the origin behind it (AO 0 where a float64 oracle gives
+# 0.31; spot's copy displaced 0.25% of its diagonal has one at (332, 276) at 512^2). So the
+# move is shortened where it would cross a surface (``origin_steps``): a probe ray from
+# PROBE_START of the step above p along the normal, as far as the full step; a hit at t
+# makes the step PROBE_START step + t / 2, halfway to the surface met, still clear of the
+# texel's own plane by PROBE_START of the step (32 float32 ulps). Moving each ray along
+# itself instead would clear the fold too, but lets rays from a point near a concave crease
+# of an open mesh pass through the face across it (tried: tests/scenes.cup's rim did).
+#: Where along the step the probe ray starts (a share of the step).
+PROBE_START = 1.0 / 8.0
+
 #: Below this |coordinate| the offset is a fixed step rather than ulps.
 OFFSET_ORIGIN = 1.0 / 32.0
 #: The fixed step near the origin, times the normal.
@@ -221,6 +228,24 @@ def offset_step(points: np.ndarray) -> np.ndarray:
     steps = np.where(np.abs(points) < OFFSET_ORIGIN, OFFSET_FLOAT_SCALE,
                      up.astype(np.float64) - mag.astype(np.float64))
     return steps.max(axis=1)
+
+
+def origin_steps(tracer: "Tracer", points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """(k,) float64 how far to move the ray origins of surface points (k, 3) float64 along
+    their unit geometric normals (k, 3) float64, local units: ``offset_step``, shortened
+    where a probe ray finds a surface within it (see the comment above)."""
+    steps = offset_step(points)
+    if not len(steps):
+        return steps
+    origins = np.ascontiguousarray(points + (PROBE_START * steps)[:, None] * normals, dtype=np.float32)
+    dirs = np.ascontiguousarray(normals, dtype=np.float32)
+    reach = (1.0 - PROBE_START) * steps
+    crossed = np.flatnonzero(tracer.occluded(origins, dirs, reach))
+    if len(crossed):
+        t = tracer.intersect(np.ascontiguousarray(origins[crossed]), np.ascontiguousarray(dirs[crossed]),
+                             reach[crossed]).t
+        steps[crossed] = PROBE_START * steps[crossed] + 0.5 * np.minimum(t, reach[crossed])
+    return steps
 
 
 def offset_origins(points: np.ndarray, normals: np.ndarray) -> np.ndarray:

@@ -8,6 +8,12 @@ float64 against every triangle (no offset is needed: the texel's own face is lef
 float64 resolves the neighbour at any distance that matters), with the bake's rules: rays
 cosine-distributed about the interpolated shading normal, those below the geometric plane
 blocked.
+
+A move along the normal alone left a second kind: at a fold whose far face overhangs the
+texel (spot's copy moved 0.25% of its diagonal along its normals, texel (332, 276) at 512^2,
+3e-6 in front of faces turned 109 degrees from its own), the full step crossed that face's
+plane; it is now shortened where a probe ray meets a surface within it. And a third: chart
+border texels baked points on their face's edge, on a crease (fandisk's unwrap).
 """
 
 from __future__ import annotations
@@ -80,12 +86,8 @@ def displaced_spot(path, share):
     return path
 
 
-FOLD = pytest.param(0.0025, 512, 332, 276, marks=pytest.mark.xfail(
-    strict=True, reason="known: 3e-6 in front of a fold's overhanging face, the offset along the "
-    "normal crosses its plane (trace.py explains why the move is not along the ray)"))
-
-
-@pytest.mark.parametrize("share, res, row, col", [(0.0, 512, 155, 293), (0.0, 1024, 698, 579), FOLD])
+@pytest.mark.parametrize("share, res, row, col", [(0.0, 512, 155, 293), (0.0, 1024, 698, 579),
+                                                  (0.0025, 512, 332, 276)])
 def test_speck_texels_agree_with_a_float64_oracle(tmp_path, share, res, row, col):
     path = SPOT if share == 0.0 else displaced_spot(tmp_path / "spot_copy.obj", share)
     mesh = load_mesh(path)
@@ -161,3 +163,31 @@ def test_border_texels_on_a_crease_see_past_the_face_across_it():
         ao, se = float(bake.images["ao"][row, col]), float(bake.error[row, col])
         assert abs(ao - truth) / np.hypot(se, truth_se) < 4.0, (row, col, ao, truth)
         assert 0.3 < truth < 0.7  # the block takes about half the hemisphere
+
+
+@pytest.mark.parametrize("packets", [True, False])
+def test_origin_step_stops_short_of_a_surface_within_it(packets):
+    """``origin_steps`` against the geometry: under a sheet that hangs closer above a point
+    than the Wächter-Binder step (as a fold's far face does), the origin lands between the
+    point's plane and the sheet, at least an eighth of the step up; elsewhere the step is
+    the full one (256 float32 ulps of 0.5, computed here from its definition)."""
+    from aobake import embree
+    from aobake.trace import Tracer, origin_steps
+
+    if packets and not embree.availability().packets:
+        pytest.skip("no packet tracer here")
+    points = np.array([[0.25, 0.25, 0.5], [0.75, 0.1, 0.5], [0.25, 0.6, 0.5]])
+    normals = np.tile([0.0, 0.0, 1.0], (3, 1))
+    full = float(np.spacing(np.float32(0.5))) * 256  # every |coordinate| >= 1/32
+    gaps = np.array([0.3, 0.6]) * full
+    floor = [[0, 0, 0.5], [1, 0, 0.5], [0, 1, 0.5]]
+    # Small sheets, facing down, over the first and the third point only.
+    sheets = []
+    for (x, y, _), gap in zip(points[[0, 2]], gaps):
+        sheets += [[x - 0.05, y - 0.05, 0.5 + gap], [x, y + 0.05, 0.5 + gap], [x + 0.05, y - 0.05, 0.5 + gap]]
+    tracer = Tracer(np.array(floor + sheets, float), np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]]),
+                    backend=embree.PACKETS if packets else embree.EMBREEX)
+    steps = origin_steps(tracer, points, normals)
+    assert steps[1] == full
+    for i, gap in ((0, gaps[0]), (2, gaps[1])):
+        assert full / 8 <= steps[i] < gap, (i, steps[i], gap)

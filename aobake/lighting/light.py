@@ -56,7 +56,7 @@ from aobake.methods.rays.accumulate import (
     OPEN_TOLERANCE,
     falloff_weight,
     height_above_plane,
-    offset_origin,
+    point_steps,
     surface_point,
 )
 from aobake.methods.rays.occluders import Occluders
@@ -293,8 +293,9 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
         state = np.empty(n, np.int8)
         t_ground = np.empty(n, np.float64)
         shading_in = np.zeros((0, 3)) if shading_all is None else np.ascontiguousarray(shading_all[lo:hi])
-        _generate(index[lo:hi], face[lo:hi], bary[lo:hi], local, mesh.faces, mesh.normals, fn, box, shading_in,
-                  samples, replicates, seed_hash, ground, tmax, origins, dirs, state, t_ground)
+        steps = point_steps(tracer, face[lo:hi], bary[lo:hi], local, mesh.faces, mesh.normals, fn)
+        _generate(index[lo:hi], face[lo:hi], bary[lo:hi], steps, local, mesh.faces, mesh.normals, fn, box,
+                  shading_in, samples, replicates, seed_hash, ground, tmax, origins, dirs, state, t_ground)
         blocked = np.zeros(n)
         blocked[state == 1] = 1.0
         trace = np.flatnonzero(state == 0)
@@ -337,7 +338,7 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
 
 
 @njit
-def _generate(texel_index, face, bary, positions, faces, normals, face_normals, box, shading_in, samples,
+def _generate(texel_index, face, bary, steps, positions, faces, normals, face_normals, box, shading_in, samples,
               replicates, seed32, ground, tmax, origins, dirs, state, t_ground):
     """Every ray of every texel: origin, direction, and what is known without tracing.
 
@@ -345,8 +346,6 @@ def _generate(texel_index, face, bary, positions, faces, normals, face_normals, 
     ground); 2 = no mesh can block it (the scene's box lies below the texel's plane).
     t_ground: distance to the ground plane along the ray within tmax, else inf.
     """
-    bits = np.empty(3, np.float32)
-    ibits = bits.view(np.int32)
     has_ground = ground.shape[0] > 0
     w = 0
     for k in range(texel_index.shape[0]):
@@ -355,7 +354,8 @@ def _generate(texel_index, face, bary, positions, faces, normals, face_normals, 
         if shading_in.shape[0] > 0:
             sx, sy, sz = shading_in[k, 0], shading_in[k, 1], shading_in[k, 2]
         is_open = height_above_plane(box, px, py, pz, gx, gy, gz) <= OPEN_TOLERANCE
-        ox, oy, oz = offset_origin(ibits, bits, px, py, pz, gx, gy, gz)
+        # Moved off the surface by ``point_steps`` (trace.origin_steps), as in the bake.
+        ox, oy, oz = px + steps[k] * gx, py + steps[k] * gy, pz + steps[k] * gz
         tx, ty, tz, bx, by, bz = orthonormal_basis(sx, sy, sz)
         height = 0.0
         if has_ground:

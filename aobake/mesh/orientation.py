@@ -22,11 +22,14 @@ from aobake.geometry import MeshData
 #: A closed shell with |signed volume| <= FLAT_SHELL * area^(3/2) has no inside (a two-sided
 #: card, a flat closed pillow): it is not called inside out. The ratio is scale-free (a
 #: sphere's is 1 / (6 sqrt(pi)) = 0.094, the most any closed surface has). A slab of side L
-#: and thickness t has t / (2^1.5 L): the rule takes slabs thinner than 2.8e-6 of their side,
-#: thinner than the ray offset even for a shell as large as the whole model (``trace.
-#: offset_step``: 256 float32 ulps of local coordinates of at most 1, at least ~1e-5 of the
-#: model's half-diagonal), so their rays start beyond the far side and their bake does not
-#: depend on their winding; any solid a modeller builds (a sheet 1e-4 of its side thick is
+#: and thickness t has t / (2^1.5 L): the rule takes slabs thinner than 2.8e-6 of their side.
+#: Such a slab is thinner than the ray offset for the most part (``trace.offset_step``: 256
+#: float32 ulps of local coordinates of at most 1, 1.5e-5 of the model's half-diagonal near
+#: its centre), so its rays start beyond the far side and its bake does not depend on its
+#: winding; where the slab is thicker than an eighth of the step, the probe of ``trace.
+#: origin_steps`` stops the origin inside it, and a slab wound inside out bakes dark there
+#: as any inside-out shell does (a two-sided card of coincident faces never); any solid a
+#: modeller builds (a sheet 1e-4 of its side thick is
 #: at 3.5e-5, a needle of radius r and length D at 0.2 sqrt(r / D)) is far above it. The
 #: volume is summed about the shell's own centroid from edge vectors, so its rounding is
 #: about 1e-16 R A (R the shell's radius): nine orders below the threshold at any scale and

@@ -54,10 +54,12 @@ def _gap_scene(relative_gap, cover_faces_down=True):
     return _mesh([bottom, top])
 
 
-@pytest.mark.parametrize("gap", [1e-4, 3e-5])
+@pytest.mark.parametrize("gap", [1e-4, 3e-5, 1e-5, 3e-6])
 @pytest.mark.parametrize("down", [True, False])
 def test_thin_gap_stays_dark(gap, down):
-    """Two parallel planes 1e-4 of the scene's size apart: between them it is dark.
+    """Two parallel planes 1e-4 (down to 3e-6) of the scene's size apart: between them it is
+    dark. Below about 3e-5 the gap is thinner than the ray offset, which stops short of the
+    cover where its probe meets it (``trace.origin_steps``); before, those leaked.
 
     Away from the edges the opening subtends a solid angle of order the gap, so the AO is
     far below one sample's worth (1/64); a ray offset that jumped the gap would give 1.

@@ -39,7 +39,7 @@ from aobake.sample import (
     scrambled_sobol2_seeded,
     seed32,
 )
-from aobake.trace import OFFSET_FLOAT_SCALE, OFFSET_INT_SCALE, OFFSET_ORIGIN
+from aobake.trace import origin_steps
 
 # Rays per chunk: large enough to amortise a Python round trip and an Embree call, small
 # enough (about 7 MB of rays) that memory stays flat at any resolution.
@@ -48,11 +48,6 @@ RAYS_PER_CHUNK = 1 << 18
 # Rays the fused kernel (``_bake_fused``) generates at a time before tracing them in packets:
 # about 100 kB per thread, which stays in the core's cache between generation and trace.
 FUSED_RAYS = 4096
-
-# The ray-origin offset (Wächter & Binder 2019, ``trace.offset_origins``).
-_ORIGIN = OFFSET_ORIGIN
-_FLOAT_SCALE = OFFSET_FLOAT_SCALE
-_INT_SCALE = OFFSET_INT_SCALE
 
 _FALLOFF_CODES = {"none": 0, "linear": 1, "smooth": 2}
 
@@ -223,9 +218,12 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         shading_in, finish = chunk_hook(lo, hi) if chunk_hook is not None else (None, None)
         shading_in = np.zeros((0, 3)) if shading_in is None else np.ascontiguousarray(shading_in, dtype=np.float64)
         p_lo, p_hi = pos_start[lo], pos_start[hi]
+        pos_step = point_steps(tracer, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi], scene.positions, scene.faces,
+                               scene.normals, scene.face_normals)
         if fused:
             n = _bake_fused(handle, width, *embree.new_packet(width), texel_index[lo:hi],
-                            pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi], scene.positions,
+                            pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi], pos_step,
+                            scene.positions,
                             scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi], sets, parts, stream,
                             seed_hash, random_points, want_bent, shading_in, scene.spread, ground, scene.tmax, n_rep,
                             open_rep, open_dir, occ_dir, shading_out)
@@ -238,7 +236,7 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
             # Generation, trace and accumulation are one kernel: its time is all "fused".
             return c, n, cap - n, 0.0, 0.0, time.perf_counter() - t1, t1 - t0
         n = _generate(texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi],
-                      scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
+                      pos_step, scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
                       sets, parts, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
                       weigh_ground, falloff, scene.tmax, origins, dirs, ray_tex, ray_rep, ray_limit, n_rep,
                       open_rep, open_dir, occ_dir, shading_out)
@@ -447,21 +445,25 @@ def height_above_plane(box, px, py, pz, gx, gy, gz):
     return top
 
 
-@njit_inline
-def offset_origin(ibits, bits, px, py, pz, gx, gy, gz):
-    """The ray origin: p moved along g by ``trace.offset_step`` (the largest per-axis step,
-    _INT_SCALE float32 ulps of a coordinate or _FLOAT_SCALE where |coordinate| < _ORIGIN).
-    ``bits`` is a (3,) float32 scratch array and ``ibits`` its int32 view."""
-    bits[0], bits[1], bits[2] = abs(px), abs(py), abs(pz)
-    step = 0.0
-    for a in range(3):
-        c = np.float64(bits[a])
-        ibits[a] += np.int32(_INT_SCALE)
-        s = np.float64(bits[a]) - c
-        step = max(step, s)
-    if abs(px) < _ORIGIN or abs(py) < _ORIGIN or abs(pz) < _ORIGIN:
-        step = max(step, _FLOAT_SCALE)
-    return px + step * gx, py + step * gy, pz + step * gz
+@njit
+def _points_and_normals(pos_face, pos_bary, positions, faces, normals, face_normals, points, geometric):
+    """Every surface point (``surface_point``) and its geometric normal, the side the vertex
+    normals face: rows of ``points`` and ``geometric`` (p, 3) float64, for ``origin_steps``."""
+    for q in range(pos_face.shape[0]):
+        px, py, pz, gx, gy, gz, _, _, _ = surface_point(positions, faces, normals, face_normals, pos_face[q],
+                                                        pos_bary[q, 0], pos_bary[q, 1], pos_bary[q, 2])
+        points[q, 0], points[q, 1], points[q, 2] = px, py, pz
+        geometric[q, 0], geometric[q, 1], geometric[q, 2] = gx, gy, gz
+
+
+def point_steps(tracer, pos_face, pos_bary, positions, faces, normals, face_normals) -> np.ndarray:
+    """(p,) float64: how far each surface point's ray origin moves along its geometric
+    normal (``trace.origin_steps``: the Wächter-Binder step, shortened where it would cross
+    a surface)."""
+    points = np.empty((len(pos_face), 3), np.float64)
+    geometric = np.empty((len(pos_face), 3), np.float64)
+    _points_and_normals(pos_face, pos_bary, positions, faces, normals, face_normals, points, geometric)
+    return origin_steps(tracer, points, geometric)
 
 
 # Per-point quantities _generate keeps while it draws a texel's rays (columns of ``point``).
@@ -469,8 +471,8 @@ _PX, _PY, _PZ, _GX, _GY, _GZ, _SX, _SY, _SZ, _OX, _OY, _OZ, _TX, _TY, _TZ, _BX, 
 
 
 @njit
-def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, normals, face_normals, box,
-              samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
+def _generate(texel_index, pos_start, pos_face, pos_bary, pos_step, positions, faces, normals, face_normals,
+              box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
               weigh_ground, falloff, tmax, origins, dirs, ray_tex, ray_rep, ray_limit, n_rep, open_rep,
               open_dir, occ_dir, shading):
     """Write the rays that must be traced; count the ones whose answer is known.
@@ -478,11 +480,10 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
     Texel k's rays leave the surface points pos_start[k]..pos_start[k+1]-1. They come from
     ``sets`` independently scrambled sequences (an equal share each), each cut into ``parts``
     consecutive runs; run p of set r is column r * parts + p of ``n_rep``/``open_rep`` and the
-    ``ray_rep`` code of its traced rays. Returns the number of rays written to
+    ``ray_rep`` code of its traced rays. The rays of point q leave it moved ``pos_step[q]``
+    along its geometric normal (``point_steps``). Returns the number of rays written to
     ``origins``/``dirs``.
     """
-    bits = np.empty(3, np.float32)
-    ibits = bits.view(np.int32)
     max_points = 1
     for k in range(texel_index.shape[0]):
         max_points = max(max_points, pos_start[k + 1] - pos_start[k])
@@ -505,7 +506,8 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
 
             # Nothing above the geometric plane => every ray that leaves the surface is open.
             top = height_above_plane(box, px, py, pz, gx, gy, gz)
-            ox, oy, oz = offset_origin(ibits, bits, px, py, pz, gx, gy, gz)
+            step = pos_step[q]
+            ox, oy, oz = px + step * gx, py + step * gy, pz + step * gz
             tx, ty, tz, bx, by, bz = orthonormal_basis(sx, sy, sz)
             point[j, _PX], point[j, _PY], point[j, _PZ] = px, py, pz
             point[j, _GX], point[j, _GY], point[j, _GZ] = gx, gy, gz
@@ -513,8 +515,9 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
             point[j, _OX], point[j, _OY], point[j, _OZ] = ox, oy, oz
             point[j, _TX], point[j, _TY], point[j, _TZ] = tx, ty, tz
             point[j, _BX], point[j, _BY], point[j, _BZ] = bx, by, bz
-            # Within OPEN_TOLERANCE counts as on the plane: the origin offset (>= ~1e-5) puts
-            # every ray's start above anything that close, so such geometry is unreachable.
+            # Within OPEN_TOLERANCE counts as on the plane: the origin offset (>= ~1e-6, an
+            # eighth of the step where shortened) puts every ray's start above anything that
+            # close, so such geometry is unreachable.
             point[j, _OPEN] = 1.0 if top <= OPEN_TOLERANCE else 0.0
             if has_ground:
                 point[j, _HEIGHT] = px * ground[0] + py * ground[1] + pz * ground[2] - ground[3]
@@ -607,8 +610,8 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, positions, faces, norm
 
 @embree.packet_kernel
 @njit
-def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_face, pos_bary, positions, faces,
-                normals, face_normals, box, samples, sets, parts, stream, seed32, random_points, want_bent,
+def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_face, pos_bary, pos_step, positions,
+                faces, normals, face_normals, box, samples, sets, parts, stream, seed32, random_points, want_bent,
                 shading_in, spread, ground, tmax, n_rep, open_rep, open_dir, occ_dir, shading):
     """``_generate``, the occlusion trace and ``_accumulate`` in one kernel, for plain
     occlusion (no falloff, no back-face rule, no bounce): texels are taken a run at a time,
@@ -639,8 +642,8 @@ def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_
         shading_k = no_shading
         if has_shading:
             shading_k = shading_in[k0:k1]
-        n = _generate(texel_index[k0:k1], pos_start[k0:k1 + 1] - p0, pos_face[p0:p1], pos_bary[p0:p1], positions,
-                      faces, normals, face_normals, box, samples[k0:k1], sets, parts, stream, seed32, random_points,
+        n = _generate(texel_index[k0:k1], pos_start[k0:k1 + 1] - p0, pos_face[p0:p1], pos_bary[p0:p1],
+                      pos_step[p0:p1], positions, faces, normals, face_normals, box, samples[k0:k1], sets, parts, stream, seed32, random_points,
                       want_bent, shading_k, spread, ground, False, 0, tmax,
                       origins, dirs, ray_tex, ray_rep, no_limit, n_rep[k0:k1], open_rep[k0:k1], open_dir[k0:k1],
                       occ_dir[k0:k1], shading[k0:k1])
