@@ -199,11 +199,12 @@ class Tracer:
 # move is shortened where it would cross a surface (``origin_steps``): a probe ray from
 # PROBE_START of the step above p along the normal, as far as the full step; a hit at t
 # makes the step PROBE_START step + t / 2, halfway to the surface met, still clear of the
-# texel's own plane by PROBE_START of the step (32 float32 ulps). Moving each ray along
+# texel's own plane by PROBE_START of the step (16 float32 ulps; 1/8 left beetle's two
+# thinnest folds, 6e-7 and 1.5e-6 deep, behind the probe's start). Moving each ray along
 # itself instead would clear the fold too, but lets rays from a point near a concave crease
 # of an open mesh pass through the face across it (tried: tests/scenes.cup's rim did).
 #: Where along the step the probe ray starts (a share of the step).
-PROBE_START = 1.0 / 8.0
+PROBE_START = 1.0 / 16.0
 
 #: Below this |coordinate| the offset is a fixed step rather than ulps.
 OFFSET_ORIGIN = 1.0 / 32.0

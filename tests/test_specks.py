@@ -169,7 +169,7 @@ def test_border_texels_on_a_crease_see_past_the_face_across_it():
 def test_origin_step_stops_short_of_a_surface_within_it(packets):
     """``origin_steps`` against the geometry: under a sheet that hangs closer above a point
     than the Wächter-Binder step (as a fold's far face does), the origin lands between the
-    point's plane and the sheet, at least an eighth of the step up; elsewhere the step is
+    point's plane and the sheet, at least a sixteenth of the step up; elsewhere the step is
     the full one (256 float32 ulps of 0.5, computed here from its definition)."""
     from aobake import embree
     from aobake.trace import Tracer, origin_steps
@@ -190,4 +190,4 @@ def test_origin_step_stops_short_of_a_surface_within_it(packets):
     steps = origin_steps(tracer, points, normals)
     assert steps[1] == full
     for i, gap in ((0, gaps[0]), (2, gaps[1])):
-        assert full / 8 <= steps[i] < gap, (i, steps[i], gap)
+        assert full / 16 <= steps[i] < gap, (i, steps[i], gap)

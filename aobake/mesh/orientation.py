@@ -26,7 +26,7 @@ from aobake.geometry import MeshData
 #: Such a slab is thinner than the ray offset for the most part (``trace.offset_step``: 256
 #: float32 ulps of local coordinates of at most 1, 1.5e-5 of the model's half-diagonal near
 #: its centre), so its rays start beyond the far side and its bake does not depend on its
-#: winding; where the slab is thicker than an eighth of the step, the probe of ``trace.
+#: winding; where the slab is thicker than a sixteenth of the step, the probe of ``trace.
 #: origin_steps`` stops the origin inside it, and a slab wound inside out bakes dark there
 #: as any inside-out shell does (a two-sided card of coincident faces never); any solid a
 #: modeller builds (a sheet 1e-4 of its side thick is

@@ -516,7 +516,7 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, pos_step, positions, f
             point[j, _TX], point[j, _TY], point[j, _TZ] = tx, ty, tz
             point[j, _BX], point[j, _BY], point[j, _BZ] = bx, by, bz
             # Within OPEN_TOLERANCE counts as on the plane: the origin offset (>= ~1e-6, an
-            # eighth of the step where shortened) puts every ray's start above anything that
+            # sixteenth of the step where shortened) puts every ray's start above anything that
             # close, so such geometry is unreachable.
             point[j, _OPEN] = 1.0 if top <= OPEN_TOLERANCE else 0.0
             if has_ground:
