@@ -13,7 +13,12 @@ Two kinds of high mesh, both made from a low mesh (spot by default):
   subdivided twice (linear, so on the same surface) and moved along its own vertex normals.
   Its right answer is not known exactly; it is compared with the low-only bake, which a
   displacement of 0.01 barely changes, except where the displaced surfaces cross (spot's ear
-  sinks into its head), and the texels over the threshold are listed by region.
+  sinks into its head). The texels over the threshold are sorted by what they baked
+  (``classify``): the corresponding surface buried inside the high solid (dark in any bake
+  of it), the corresponding surface in the open, or another surface.
+
+For both, the texels over the threshold that the report did not count as ambiguous are
+counted too (the per-texel flags are read from the projection; the report only sums them).
 
 One JSON object per high mesh is printed and written to ``--out`` (a JSON list).
 
@@ -92,7 +97,7 @@ def bake_recording_ambiguous(*args, **kw):
     def recording_apply(self, texels):
         out = apply(self, texels)
         if texels.positions is None:  # one point per texel (no supersampling)
-            found.append(texels.index[last[-1].ambiguous])
+            found.append((texels.index, last[-1]))
         return out
 
     mod.project, mod.Projector.apply = recording_project, recording_apply
@@ -100,7 +105,49 @@ def bake_recording_ambiguous(*args, **kw):
         result = aobake.bake(*args, **kw)
     finally:
         mod.project, mod.Projector.apply = project, apply
-    return result, (np.concatenate(found) if found else np.zeros(0, np.int64))
+    return result, found
+
+
+def ambiguous_texels(found) -> np.ndarray:
+    """Linear indices of the texels counted as ambiguous, from ``bake_recording_ambiguous``."""
+    return np.concatenate([index[p.ambiguous] for index, p in found] or [np.zeros(0, np.int64)])
+
+
+def classify(found, wrong: np.ndarray, high: Path, shape: tuple[int, int]) -> dict:
+    """Which surface the texels ``wrong`` ((w, 2) rows, cols) baked, for a subdivided high mesh.
+
+    Its surface for a low point is the same point moved ``displace`` along the normal, so a
+    hit whose |distance| is within 30% of the median over all hits (nearly all texels land
+    there) is on the corresponding surface, and any other hit is on another one. A hit is
+    buried when a point just outside it (1e-4 of the diagonal along its face normal) lies
+    inside the high mesh (trimesh's ``contains``): that surface is inside the high solid, and
+    dark in any bake of it.
+    """
+    import trimesh
+
+    index = np.concatenate([i for i, _ in found])
+    face = np.concatenate([p.face for _, p in found])
+    bary = np.concatenate([p.bary for _, p in found])
+    dist = np.abs(np.concatenate([p.distance for _, p in found]))
+    hit = np.concatenate([p.hit for _, p in found])
+    typical = float(np.median(dist[hit]))
+    tm = trimesh.load(high, force="mesh", process=False)
+    v, f = np.asarray(tm.vertices, float), np.asarray(tm.faces)
+    lin = wrong[:, 0] * shape[1] + wrong[:, 1]
+    at = np.searchsorted(index, lin)
+    assert np.array_equal(index[at], lin)
+    corr = hit[at] & (np.abs(dist[at] - typical) <= 0.3 * typical)
+    corners = v[f[face[at]]]
+    q = np.einsum("kj,kjd->kd", bary[at], corners)
+    n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    diagonal = float(np.linalg.norm(v.max(0) - v.min(0)))
+    buried = tm.contains(q + 1e-4 * diagonal * n) if tm.is_watertight else np.zeros(len(q), bool)
+    return {"high_watertight": bool(tm.is_watertight),
+            "over_threshold_corresponding_buried": int((corr & buried).sum()),
+            "over_threshold_corresponding_open": int((corr & ~buried).sum()),
+            "over_threshold_other_surface": int((~corr).sum()),
+            "over_threshold_other_surface_not_ambiguous": int((~corr & ~np.isin(lin, ambiguous_texels(found))).sum())}
 
 
 def compare(h2l, truth, threshold: float, ambiguous=None) -> dict:
@@ -142,7 +189,7 @@ def main() -> None:
         high = displaced_copy(a.mesh, share)
         h2l, ambiguous = bake_recording_ambiguous(str(a.mesh), high=str(high), **kw)
         row = {"high": "copy", "share_of_diagonal": share,
-               **compare(h2l, aobake.bake(str(high), **kw), a.threshold, ambiguous)}
+               **compare(h2l, aobake.bake(str(high), **kw), a.threshold, ambiguous_texels(ambiguous))}
         print(json.dumps(row), flush=True)
         results.append(row)
     if a.subdivided:
@@ -150,7 +197,10 @@ def main() -> None:
         for d in [float(s) for s in a.subdivided.split(",")]:
             high = subdivided_high(a.mesh, d)
             h2l, ambiguous = bake_recording_ambiguous(str(a.mesh), high=str(high), **kw)
-            row = {"high": "subdivided x2", "displace": d, **compare(h2l, low, a.threshold, ambiguous)}
+            row = {"high": "subdivided x2", "displace": d,
+                   **compare(h2l, low, a.threshold, ambiguous_texels(ambiguous))}
+            wrong = np.argwhere((np.abs(h2l.images["ao"] - low.images["ao"]) > a.threshold) & h2l.mask & low.mask)
+            row.update(classify(ambiguous, wrong, high, low.mask.shape))
             print(json.dumps(row), flush=True)
             results.append(row)
     if a.out is not None:
