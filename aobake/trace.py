@@ -180,7 +180,8 @@ class Tracer:
 # Tracing Gems, ch. 6) size the step off the surface: a fixed number of float32 ulps of a
 # coordinate, or a fixed absolute step near the origin where ulps vanish. The constants are
 # theirs, in the local frame of ``LocalFrame`` where coordinates are at most ~1; the ray
-# kernels (``methods/rays/accumulate``, ``lighting/light``) read them from here too.
+# kernels (``methods/rays/accumulate``, ``lighting/light``) take each point's step from
+# ``origin_steps``.
 #
 # Unlike their method, the origin moves exactly along the geometric normal, by the largest
 # of the three per-axis steps. Their per-axis move (each coordinate by its own ulps) turns

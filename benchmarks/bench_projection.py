@@ -162,7 +162,8 @@ def compare(h2l, truth, threshold: float, ambiguous=None) -> dict:
         "texels": int(both.sum()),
         "texels_over_threshold": len(wrong),
         # Of those, the ones the report did not count as ambiguous.
-        "over_threshold_not_ambiguous": int((~flagged[wrong[:, 0], wrong[:, 1]]).sum()) if ambiguous is not None else None,
+        "over_threshold_not_ambiguous": (int((~flagged[wrong[:, 0], wrong[:, 1]]).sum())
+                                         if ambiguous is not None else None),
         "mean_abs_diff": round(float(diff[both].mean()), 5),
         "isolated_texels": len(isolated_texels(h2l.images["ao"], h2l.mask)),
         "texels_missed": proj["texels_missed"],

@@ -223,10 +223,9 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         if fused:
             n = _bake_fused(handle, width, *embree.new_packet(width), texel_index[lo:hi],
                             pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi], pos_step,
-                            scene.positions,
-                            scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi], sets, parts, stream,
-                            seed_hash, random_points, want_bent, shading_in, scene.spread, ground, scene.tmax, n_rep,
-                            open_rep, open_dir, occ_dir, shading_out)
+                            scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
+                            sets, parts, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
+                            scene.tmax, n_rep, open_rep, open_dir, occ_dir, shading_out)
             t1 = time.perf_counter()
             _finalize(n_rep, open_rep, open_dir, occ_dir, shading_out, want_bent, mean_cos, ao[lo:hi],
                       bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
@@ -515,7 +514,7 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, pos_step, positions, f
             point[j, _OX], point[j, _OY], point[j, _OZ] = ox, oy, oz
             point[j, _TX], point[j, _TY], point[j, _TZ] = tx, ty, tz
             point[j, _BX], point[j, _BY], point[j, _BZ] = bx, by, bz
-            # Within OPEN_TOLERANCE counts as on the plane: the origin offset (>= ~1e-6, an
+            # Within OPEN_TOLERANCE counts as on the plane: the origin offset (>= ~1e-6, a
             # sixteenth of the step where shortened) puts every ray's start above anything that
             # close, so such geometry is unreachable.
             point[j, _OPEN] = 1.0 if top <= OPEN_TOLERANCE else 0.0
@@ -643,8 +642,8 @@ def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_
         if has_shading:
             shading_k = shading_in[k0:k1]
         n = _generate(texel_index[k0:k1], pos_start[k0:k1 + 1] - p0, pos_face[p0:p1], pos_bary[p0:p1],
-                      pos_step[p0:p1], positions, faces, normals, face_normals, box, samples[k0:k1], sets, parts, stream, seed32, random_points,
-                      want_bent, shading_k, spread, ground, False, 0, tmax,
+                      pos_step[p0:p1], positions, faces, normals, face_normals, box, samples[k0:k1], sets, parts,
+                      stream, seed32, random_points, want_bent, shading_k, spread, ground, False, 0, tmax,
                       origins, dirs, ray_tex, ray_rep, no_limit, n_rep[k0:k1], open_rep[k0:k1], open_dir[k0:k1],
                       occ_dir[k0:k1], shading[k0:k1])
         for start in range(0, n, width):
