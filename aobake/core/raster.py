@@ -39,9 +39,10 @@ _MIN_AREA2 = 1e-12
 #: origin, moved along the face's normal, lands on the plane of the face across the crease,
 #: or behind it where that face leans over even a little (fandisk's 90.0x degree steps), and
 #: every ray is blocked (issue 25: 31 to 101 black border texels on fandisk's unwrap, black
-#: ones on beetle, beast, Suzanne). Inset by ~1e-3 of the face's size, the point is that far
-#: from the other face, beyond any offset step, and still a small fraction of a texel from
-#: the nearest point.
+#: ones on beetle, beast, Suzanne). Inset by ~1e-3 of the face's size, the point is off the
+#: crease and still a small fraction of a texel from the nearest point; where the face across
+#: it still lies within the offset step, the origin probe (``trace.origin_steps``) stops
+#: short of it.
 BORDER_INSET = 2.0 ** -10
 
 
