@@ -1,10 +1,13 @@
-"""The mesh as the bake sees it, and the normal computations on it (numpy only)."""
+"""The mesh as the bake sees it, and the normal computations on it."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from aobake._jit import njit
 
 
 @dataclass
@@ -75,42 +78,94 @@ def smooth_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     Vertices duplicated along UV seams get the same normal, so no seam shows in the bake.
     Vertices whose faces are all degenerate get the normal (0, 0, 1) and are counted by the
     caller through ``unit_or_zero``. Returns (n, 3) float64.
+
+    One compiled pass (``_smooth_normals``): a sculpt of 6 M triangles spent 8.2 s here in
+    numpy (a sort to weld, ``np.add.at``), 15 times trimesh's read of its binary PLY.
     """
-    weld = _weld_by_position(positions)
-    tri = positions[faces]
-    fn = unit_or_zero(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
-    weights = np.empty((len(faces), 3))
-    for k in range(3):
-        a = tri[:, (k + 1) % 3] - tri[:, k]
-        b = tri[:, (k + 2) % 3] - tri[:, k]
-        na = np.linalg.norm(a, axis=1)
-        nb = np.linalg.norm(b, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            c = np.einsum("ij,ij->i", a, b) / (na * nb)
-        weights[:, k] = np.arccos(np.clip(np.nan_to_num(c, nan=1.0), -1.0, 1.0))
-    acc = np.zeros((weld.max() + 1 if len(weld) else 0, 3))
-    for k in range(3):
-        np.add.at(acc, weld[faces[:, k]], fn * weights[:, k : k + 1])
-    n = unit_or_zero(acc)[weld]
-    n[~np.any(n != 0.0, axis=1)] = (0.0, 0.0, 1.0)
-    return n
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    out = np.empty_like(positions)
+    _smooth_normals(positions, positions.view(np.uint64), faces, out)
+    return out
 
 
-def _weld_by_position(positions: np.ndarray) -> np.ndarray:
-    """(n,) int64 label of each vertex's exact position, 0, 1, ... in lexicographic (x, y, z)
-    order: UV seams duplicate vertices but not their positions. The labels of
-    ``np.unique(positions, axis=0, return_inverse=True)``, from a lexsort of the columns: 4x
-    faster on 750k vertices (0.24 s against 0.93 s), since ``unique`` sorts rows as records."""
-    if not len(positions):
-        return np.zeros(0, np.int64)
-    order = np.lexsort((positions[:, 2], positions[:, 1], positions[:, 0]))
-    ordered = positions[order]
-    first = np.empty(len(positions), bool)
-    first[0] = True
-    np.any(ordered[1:] != ordered[:-1], axis=1, out=first[1:])
-    weld = np.empty(len(positions), np.int64)
-    weld[order] = np.cumsum(first) - 1
-    return weld
+@njit
+def _mix(h):
+    """splitmix64's finaliser: every bit of ``h`` (uint64) reaches every bit of the result."""
+    h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return h ^ (h >> np.uint64(31))
+
+
+@njit
+def _smooth_normals(positions, bits, faces, out):
+    """``smooth_normals`` into ``out``; ``bits`` is ``positions`` viewed as uint64. Welds by
+    exact position in a hash table of the coordinates' bits (-0.0 hashed as 0.0, so the two
+    are one position, as they compare equal); each face adds its unit normal times its
+    corner's angle to the corner's position, corner 0 of every face first, then 1, then 2,
+    the order of the numpy version this replaced."""
+    n = positions.shape[0]
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    mask = np.uint64(size - 1)
+    table = np.full(size, -1, np.int64)
+    label = np.empty(n, np.int64)
+    groups = 0
+    for i in range(n):
+        x, y, z = positions[i, 0], positions[i, 1], positions[i, 2]
+        h = np.uint64(0)
+        for a in range(3):
+            b = bits[i, a] if positions[i, a] != 0.0 else np.uint64(0)
+            h = _mix(h ^ b)
+        h = np.int64(h & mask)
+        while True:
+            j = table[h]
+            if j < 0:
+                table[h] = i
+                label[i] = groups
+                groups += 1
+                break
+            if positions[j, 0] == x and positions[j, 1] == y and positions[j, 2] == z:
+                label[i] = label[j]
+                break
+            h = (h + 1) & (size - 1)
+    acc = np.zeros((groups, 3))
+    m = faces.shape[0]
+    fn = np.empty((m, 3))
+    for f in range(m):
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = positions[i1, 0] - positions[i0, 0], positions[i1, 1] - positions[i0, 1], positions[i1, 2] - positions[i0, 2]
+        bx, by, bz = positions[i2, 0] - positions[i0, 0], positions[i2, 1] - positions[i0, 1], positions[i2, 2] - positions[i0, 2]
+        cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        length = math.sqrt(cx * cx + cy * cy + cz * cz)
+        if math.isfinite(length) and length > 1e-300:
+            fn[f, 0], fn[f, 1], fn[f, 2] = cx / length, cy / length, cz / length
+        else:
+            fn[f, 0] = fn[f, 1] = fn[f, 2] = 0.0
+    for k in range(3):
+        for f in range(m):
+            p, q, r = faces[f, k], faces[f, (k + 1) % 3], faces[f, (k + 2) % 3]
+            ax, ay, az = positions[q, 0] - positions[p, 0], positions[q, 1] - positions[p, 1], positions[q, 2] - positions[p, 2]
+            bx, by, bz = positions[r, 0] - positions[p, 0], positions[r, 1] - positions[p, 1], positions[r, 2] - positions[p, 2]
+            na = math.sqrt(ax * ax + ay * ay + az * az)
+            nb = math.sqrt(bx * bx + by * by + bz * bz)
+            c = (ax * bx + ay * by + az * bz) / (na * nb) if na * nb != 0.0 else 1.0
+            if not math.isfinite(c):
+                c = 1.0
+            angle = math.acos(min(1.0, max(-1.0, c)))
+            g = label[p]
+            acc[g, 0] += fn[f, 0] * angle
+            acc[g, 1] += fn[f, 1] * angle
+            acc[g, 2] += fn[f, 2] * angle
+    for i in range(n):
+        g = label[i]
+        x, y, z = acc[g, 0], acc[g, 1], acc[g, 2]
+        length = math.sqrt(x * x + y * y + z * z)
+        if math.isfinite(length) and length > 1e-300:
+            out[i, 0], out[i, 1], out[i, 2] = x / length, y / length, z / length
+        else:
+            out[i, 0], out[i, 1], out[i, 2] = 0.0, 0.0, 1.0
 
 
 def unit_or_zero(v: np.ndarray) -> np.ndarray:
