@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from aobake._jit import njit
+from aobake._jit import njit, njit_inline
 
 
 @dataclass
@@ -89,6 +89,13 @@ def smooth_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit_inline
+def _edge(positions, i, j):
+    """positions[j] - positions[i], as three floats."""
+    return (positions[j, 0] - positions[i, 0], positions[j, 1] - positions[i, 1],
+            positions[j, 2] - positions[i, 2])
+
+
 @njit
 def _mix(h):
     """splitmix64's finaliser: every bit of ``h`` (uint64) reaches every bit of the result."""
@@ -135,8 +142,8 @@ def _smooth_normals(positions, bits, faces, out):
     fn = np.empty((m, 3))
     for f in range(m):
         i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay, az = positions[i1, 0] - positions[i0, 0], positions[i1, 1] - positions[i0, 1], positions[i1, 2] - positions[i0, 2]
-        bx, by, bz = positions[i2, 0] - positions[i0, 0], positions[i2, 1] - positions[i0, 1], positions[i2, 2] - positions[i0, 2]
+        ax, ay, az = _edge(positions, i0, i1)
+        bx, by, bz = _edge(positions, i0, i2)
         cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
         length = math.sqrt(cx * cx + cy * cy + cz * cz)
         if math.isfinite(length) and length > 1e-300:
@@ -146,8 +153,8 @@ def _smooth_normals(positions, bits, faces, out):
     for k in range(3):
         for f in range(m):
             p, q, r = faces[f, k], faces[f, (k + 1) % 3], faces[f, (k + 2) % 3]
-            ax, ay, az = positions[q, 0] - positions[p, 0], positions[q, 1] - positions[p, 1], positions[q, 2] - positions[p, 2]
-            bx, by, bz = positions[r, 0] - positions[p, 0], positions[r, 1] - positions[p, 1], positions[r, 2] - positions[p, 2]
+            ax, ay, az = _edge(positions, p, q)
+            bx, by, bz = _edge(positions, p, r)
             na = math.sqrt(ax * ax + ay * ay + az * az)
             nb = math.sqrt(bx * bx + by * by + bz * bz)
             c = (ax * bx + ay * by + az * bz) / (na * nb) if na * nb != 0.0 else 1.0
