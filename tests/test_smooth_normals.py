@@ -1,4 +1,4 @@
-"""Smooth vertex normals (``geometry.smooth_normals``) against a per-vertex brute force."""
+"""Vertex normals and used vertices (``geometry``) against brute force and numpy."""
 
 from __future__ import annotations
 
@@ -50,3 +50,12 @@ def test_matches_brute_force_across_seams_signed_zeros_and_degenerate_faces():
         same = got[label.reshape(-1) == lab]
         assert np.all(same == same[0])
     assert np.array_equal(got[-1], [0.0, 0.0, 1.0])
+
+
+def test_used_vertices_are_numpys_unique_of_the_faces():
+    from aobake.geometry import used_vertices
+
+    rng = np.random.default_rng(3)
+    faces = rng.integers(0, 500, (300, 3))  # about a sixth of the 1000 vertices unused
+    assert np.array_equal(used_vertices(faces, 1000), np.unique(faces))
+    assert used_vertices(np.zeros((0, 3), np.int64), 4).shape == (0,)

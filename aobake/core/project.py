@@ -68,7 +68,7 @@ import numpy as np
 
 from aobake.core.raster import SurfacePoints, TexelSet
 from aobake.errors import InputError, SettingsError
-from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero
+from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero, used_vertices
 from aobake.parallel import run_chunks
 from aobake.settings import BakeSettings
 
@@ -457,7 +457,7 @@ class Projector:
                  settings: BakeSettings):
         """low_local, high_local : (n, 3) float64 positions in the shared ``frame``."""
         s = settings
-        used = low.positions[np.unique(low.faces)]
+        used = low.positions[used_vertices(low.faces, len(low.positions))]
         diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
         self.front = s.cage_front if s.cage_front is not None else DEFAULT_CAGE_FRACTION * diagonal
         self.rear = s.cage_rear if s.cage_rear is not None else self.front

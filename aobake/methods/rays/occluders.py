@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from aobake import embree
-from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero
+from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero, used_vertices
 from aobake.methods.rays.accumulate import RayScene
 from aobake.settings import BakeSettings
 from aobake.trace import LocalFrame, Tracer
@@ -33,7 +33,7 @@ class Occluders:
         self.ground_height = None
         if s.ground_plane:
             axis = 1 if s.up == "y" else 2
-            used = data.positions[np.unique(data.faces)]
+            used = data.positions[used_vertices(data.faces, len(data.positions))]
             height = float(used[:, axis].min()) if s.ground_height is None else s.ground_height
             self.ground_height = height
             up = np.zeros(3)
@@ -45,7 +45,7 @@ class Occluders:
         for p in np.unique(self.part_of_face):
             faces_p = np.flatnonzero(self.part_of_face == p)
             tracer = Tracer(local, data.faces[faces_p], front[faces_p] if s.ignore_backfaces else None)
-            used = local[np.unique(data.faces[faces_p])]
+            used = local[used_vertices(data.faces[faces_p], len(local))]
             scene = RayScene(local, data.faces, data.normals, fn, used.min(axis=0), used.max(axis=0),
                              s.max_distance * frame.scale, falloff=s.falloff, cull_backfaces=s.ignore_backfaces,
                              ground=self.ground, spread=spread)
@@ -54,7 +54,7 @@ class Occluders:
     @classmethod
     def of_mesh(cls, mesh: MeshData, settings: BakeSettings) -> "Occluders":
         """The occluders of a mesh baked on its own, in a frame fitted to it."""
-        frame = LocalFrame.fit(mesh.positions[np.unique(mesh.faces)])
+        frame = LocalFrame.fit(mesh.positions[used_vertices(mesh.faces, len(mesh.positions))])
         local = frame.to_local(mesh.positions)
         return cls(mesh, local, unit_or_zero(face_normals(local, mesh.faces)), frame, settings)
 
