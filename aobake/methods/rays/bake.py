@@ -60,6 +60,10 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         high_local = frame.to_local(high.positions)
         occluders = Occluders(high, high_local, unit_or_zero(face_normals(high_local, high.faces)), frame, settings)
         projector = Projector(data, local, high, high_local, cage, frame, settings)
+        if not settings.match_names and len(occluders.groups) == 1:
+            # The projection's one group is every high face, the occluders' scene's own
+            # triangles (and front normals): one Embree scene of a dense high mesh, not two.
+            projector.tracers[""] = next(iter(occluders.groups.values()))[1]
     timings["build"] = time.perf_counter() - t
     bounce_info = None
     if settings.bounces:
