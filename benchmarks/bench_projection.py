@@ -40,6 +40,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
 
 import aobake  # noqa: E402
 from aobake.core.defects import isolated_texels  # noqa: E402
@@ -49,19 +50,11 @@ SPOT = ROOT / "examples" / "spot" / "spot.obj"
 
 def displaced_copy(mesh: Path, share: float) -> Path:
     """``mesh`` with each vertex moved ``share`` of the diagonal along its normal, as OBJ
-    with the same faces, UVs and normals, in the system temp directory."""
-    from aobake.formats.meshes import load_mesh
+    with the same faces, UVs and normals, in the system temp directory (the test suite's
+    ``test_specks.displaced_copy``)."""
+    from test_specks import displaced_copy as write_copy
 
-    m = load_mesh(mesh)
-    diagonal = float(np.linalg.norm(m.positions.max(0) - m.positions.min(0)))
-    v = m.positions + share * diagonal * m.normals
-    out = Path(tempfile.gettempdir()) / f"{mesh.stem}_copy{share:+g}.obj"
-    lines = ["v %.17g %.17g %.17g" % tuple(p) for p in v]
-    lines += ["vt %.17g %.17g" % tuple(t) for t in m.uv]
-    lines += ["vn %.17g %.17g %.17g" % tuple(n) for n in m.normals]
-    lines += ["f " + " ".join(f"{i + 1}/{i + 1}/{i + 1}" for i in face) for face in m.faces]
-    out.write_text("\n".join(lines) + "\n")
-    return out
+    return write_copy(mesh, share, Path(tempfile.gettempdir()) / f"{mesh.stem}_copy{share:+g}.obj")
 
 
 def subdivided_high(mesh: Path, displace: float, subdivisions: int = 2) -> Path:

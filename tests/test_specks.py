@@ -73,10 +73,11 @@ def oracle_ao(mesh, face, bary, rays=ORACLE_RAYS, seed=0):
     return a, np.sqrt(a * (1 - a) / rays)
 
 
-def displaced_spot(path, share):
-    """Spot with every vertex moved ``share`` of its diagonal along its normal (same faces,
-    UVs and normals), written as OBJ to ``path``."""
-    m = load_mesh(SPOT)
+def displaced_copy(mesh, share, path):
+    """The mesh file ``mesh`` with every vertex moved ``share`` of its bounding-box diagonal
+    along its normal (same faces, UVs and normals), written as OBJ to ``path``. Also the
+    high meshes of ``benchmarks/bench_projection.py``."""
+    m = load_mesh(mesh)
     v = m.positions + share * float(np.linalg.norm(np.ptp(m.positions, axis=0))) * m.normals
     lines = ["v %.17g %.17g %.17g" % tuple(x) for x in v]
     lines += ["vt %.17g %.17g" % tuple(t) for t in m.uv]
@@ -89,7 +90,7 @@ def displaced_spot(path, share):
 @pytest.mark.parametrize("share, res, row, col", [(0.0, 512, 155, 293), (0.0, 1024, 698, 579),
                                                   (0.0025, 512, 332, 276)])
 def test_speck_texels_agree_with_a_float64_oracle(tmp_path, share, res, row, col):
-    path = SPOT if share == 0.0 else displaced_spot(tmp_path / "spot_copy.obj", share)
+    path = SPOT if share == 0.0 else displaced_copy(SPOT, share, tmp_path / "spot_copy.obj")
     mesh = load_mesh(path)
     texels = rasterize(mesh.uv, mesh.faces, (res, res))
     j = np.searchsorted(texels.index, row * res + col)
