@@ -14,10 +14,9 @@ import re
 from dataclasses import dataclass
 
 from aobake.errors import SettingsError
+from aobake.maps import MAP_NAMES, MAPS
 from aobake.names import check_template
 
-#: Maps the bake can write. ``error`` is the per-texel standard error of the AO.
-MAP_NAMES = ("ao", "bent", "error", "indirect")
 SAMPLERS = ("sobol", "random")
 ESTIMATORS = ("net", "replicates")
 BENT_SPACES = ("tangent", "object")
@@ -55,7 +54,7 @@ class BakeSettings:
     samples : int
         Rays per texel (>= 1).
     maps : tuple of str
-        Which of ``MAP_NAMES`` to compute and write.
+        Which of ``MAP_NAMES`` to compute and write (``aobake/maps.py`` declares each).
     max_distance : float or str
         Occluders farther than this (scene units) do not count; ``math.inf`` = unlimited.
         A string such as ``"5%"`` is that share of the mesh's bounding-box diagonal
@@ -263,6 +262,7 @@ class BakeSettings:
     uv_set: int | str = 0
     dither: bool = False
     denoise: bool = False
+    thickness_distance: float | str = "10%"
 
     def __post_init__(self) -> None:
         self._check_numbers()
@@ -297,6 +297,7 @@ class BakeSettings:
             self._real(name, lambda e: 0 < e < 1, "a standard error between 0 and 1 (e.g. 0.01)", optional=True)
         self._real("detail_tiling", lambda t: math.isfinite(t) and t > 0, "a positive number")
         self._distance("max_distance", positive=True)
+        self._distance("thickness_distance", positive=True)
         self._real("spread_angle", lambda a: 0 < a <= 180, "a cone angle in degrees, more than 0 and at most 180")
         if self._real("ground_height", math.isfinite, "a finite height in scene units", optional=True) is not None:
             object.__setattr__(self, "ground_plane", True)
@@ -336,10 +337,16 @@ class BakeSettings:
                 raise SettingsError(f"maps: unknown map {name!r}; choose from {', '.join(MAP_NAMES)}")
         if self.bounces:
             maps = (*maps, "indirect")  # the bounce is what was asked for: its map is written
-        elif "indirect" in maps:
-            raise SettingsError("maps: indirect needs bounces=1 (--bounces 1)")
         # Keep the canonical order so settings compare and serialise the same way.
         object.__setattr__(self, "maps", tuple(m for m in MAP_NAMES if m in maps))
+        for name in self.maps:
+            for need in MAPS[name].needs:
+                why = {"high": (self.high is None, "a high mesh (--high): it is measured between the low surface "
+                                                   "and the high one"),
+                       "rays": (self.method != "rays", "the rays method (--method rays)"),
+                       "bounces": (not self.bounces, "bounces=1 (--bounces 1)")}[need]
+                if why[0]:
+                    raise SettingsError(f"maps: {name} needs {why[1]}")
 
     def _check_combinations(self) -> None:
         """Options that need, or exclude, each other."""
@@ -364,7 +371,6 @@ class BakeSettings:
         if self.method == "disks":
             # Options that need rays (docs/methods.md, "What the disk method does not do").
             bad = [f"{name} ({why})" for name, on, why in (
-                ("maps error", "error" in self.maps, "no Monte Carlo error; the model error is in docs/methods.md"),
                 ("target_error/target_rmse", self.adaptive, "no samples to adapt"),
                 ("normal_map", self.normal_map is not None, "disks are per vertex, coarser than its detail"),
                 ("high/cage", self.high is not None or self.cage is not None, "high-to-low projects rays"),
@@ -378,6 +384,10 @@ class BakeSettings:
             if bad:
                 raise SettingsError("method disks: not with " + "; ".join(bad) + "; use method rays for these")
         if self.per_vertex:
+            other = [m for m in self.maps if m not in ("ao", "bent")]
+            if other:
+                raise SettingsError(f"per_vertex with maps {', '.join(other)}: per-vertex bakes store ao and bent; "
+                                    "bake the other maps as textures")
             for name, why in (("high", "high-to-low writes textures"), ("normal_map", "normal maps need texels"),
                               ("pack", "packs are textures"), ("gltf", "it writes its own GLB")):
                 if getattr(self, name) is not None:
@@ -418,7 +428,8 @@ class BakeSettings:
     @property
     def relative_distances(self) -> dict[str, str]:
         """The distances given as a share of the bounding-box diagonal: field -> ``"N%"``."""
-        return {name: value for name in RELATIVE_DISTANCES if isinstance(value := getattr(self, name), str)}
+        return {name: value for name in RELATIVE_DISTANCES if isinstance(value := getattr(self, name), str)
+                and (name != "thickness_distance" or "thickness" in self.maps)}
 
     def with_model_distances(self, positions) -> "BakeSettings":
         """These settings with every ``"N%"`` distance turned into scene units: N% of the
@@ -467,7 +478,8 @@ class BakeSettings:
 
     @property
     def needs_tangents(self) -> bool:
-        return self.normal_map is not None or ("bent" in self.maps and self.bent_space == "tangent")
+        return (self.normal_map is not None or "normal" in self.maps
+                or ("bent" in self.maps and self.bent_space == "tangent"))
 
     @property
     def supersample_factor(self) -> int:
@@ -490,11 +502,13 @@ class BakeSettings:
         d["res"] = self.res if isinstance(self.res, int) else list(self.res)  # [width, height]
         d["max_distance"] = None if self.max_distance == math.inf else self.max_distance
         d["padding"] = "full" if self.padding is None else self.padding
+        if "thickness" not in self.maps:
+            d.pop("thickness_distance")  # a map not baked has no settings in the outputs
         return d
 
 
 #: Distances that may be given as a share of the bounding-box diagonal ("5%").
-RELATIVE_DISTANCES = ("max_distance", "cage_front", "cage_rear")
+RELATIVE_DISTANCES = ("max_distance", "cage_front", "cage_rear", "thickness_distance")
 
 _PERCENT = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*%\s*$")
 

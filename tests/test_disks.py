@@ -357,7 +357,7 @@ def test_bake_method_disks_matches_analytic_texels(monkeypatch):
         assert res.images[name].tobytes() == again.images[name].tobytes()
 
 
-@pytest.mark.parametrize("kw,word", [({"maps": ("ao", "error")}, "maps error"), ({"target_error": 0.01}, "target_error"),
+@pytest.mark.parametrize("kw,word", [({"maps": ("ao", "error")}, "error needs the rays method"), ({"target_error": 0.01}, "target_error"),
                                      ({"ground_plane": True}, "ground_plane"), ({"ignore_backfaces": True}, "ignore_backfaces"),
                                      ({"disk_passes": 0}, "disk_passes"), ({"disk_threshold": -1.0}, "disk_threshold")])
 def test_disk_settings_refuse_ray_only_options(kw, word):

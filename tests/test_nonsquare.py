@@ -125,7 +125,7 @@ def test_texel_centres_land_on_the_analytic_surface_points(res, monkeypatch):
     w, h = res
     monkeypatch.setattr(bands_module, "BAND_TEXELS", 3 * w)
     (tile,) = raster_tiles(data, layout(data.uv, data.faces, None)[0], settings)
-    images = TileImages(settings.shape, settings, False)
+    images = TileImages(settings.shape, settings)
     bands = Bands(data, tile, settings, images)
     assert len(bands.rows) == -(-h // 3)
     index, points = [], []

@@ -24,9 +24,10 @@ from aobake.core.raster import (
     rasterize,
     rasterize_supersampled,
 )
-from aobake.core.result import BACKGROUND_AO, BACKGROUND_BENT, BACKGROUND_CONE, TileBake
+from aobake.core.result import TileBake
 from aobake.core.shading import cone_aperture
 from aobake.geometry import MeshData
+from aobake.maps import MAPS
 from aobake.mesh.udim import Tile
 from aobake.mesh.uv import coverage
 from aobake.settings import BakeSettings
@@ -99,51 +100,51 @@ class BakeInput:
 class TexelValues:
     """What a method computed for a band's texels, aligned with ``TexelSet.index``.
 
-    ao : (k,) float in [0, 1].  bent : (k, 3) float unit vectors in the output space, or None.
-    spread, coarse : (k,) float64 spreads of the AO estimate (``accumulate.TexelBake``), or
-    None (no Monte Carlo error); the standard error follows from them once the whole map is
-    baked (``TileImages.set_error``).  indirect : (k,) float one-bounce light, or None, with
-    its ``indirect_spread`` and ``indirect_coarse``.
+    maps : map name (``aobake/maps.py``) -> (k,) or (k, c) float values in the map's output
+        space: those of the maps asked for that the method computes, and ``"ao"`` always (a
+        bent cone's aperture follows from it).
+    spreads : (k,) float64 spreads of the estimates (``accumulate.TexelBake``): ``"spread"``
+        and ``"coarse"`` of the AO, and the same names after ``"indirect_"`` and
+        ``"thickness_"`` for those maps; the standard errors follow from them once the whole
+        map is baked (``TileImages.set_error``). Empty where a method has no Monte Carlo error.
     """
 
-    ao: np.ndarray
-    bent: np.ndarray | None = None
-    spread: np.ndarray | None = None
-    coarse: np.ndarray | None = None
-    indirect: np.ndarray | None = None
-    indirect_spread: np.ndarray | None = None
-    indirect_coarse: np.ndarray | None = None
+    maps: dict[str, np.ndarray]
+    spreads: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+
+#: The estimates with a standard error, by the prefix of their spreads' names: AO's error is
+#: ``TileImages.error`` (and the ``error`` map), the others' are in ``TileImages.errors``.
+ESTIMATES = {"": "ao", "indirect_": "indirect", "thickness_": "thickness"}
 
 
 class TileImages:
     """One tile's output images, filled band by band; ``mask`` marks the texels baked.
 
-    picker : a ``validation.Picker`` that keeps the validation texels as they are stored, or
-    None.  ``surface`` records where each texel lies on the low mesh when denoising.
+    Each map asked for is allocated as its declaration says (``aobake/maps.py``): its
+    channels, filled with its background. picker : a ``validation.Picker`` that keeps the
+    validation texels as they are stored, or None.  ``surface`` records where each texel lies
+    on the low mesh when denoising.
     """
 
-    def __init__(self, shape: tuple[int, int], settings: BakeSettings, indirect: bool, picker=None):
+    def __init__(self, shape: tuple[int, int], settings: BakeSettings, picker=None):
         h, w = shape
         self.shape = shape
         self.settings = settings
         self.mask = np.zeros((h, w), bool)
         self.missed = np.zeros((h, w), bool)  # high-to-low texels whose projection missed
         self.error = np.zeros((h, w), np.float32)
-        self.indirect_error = np.zeros((h, w), np.float32)
+        #: (H, W) float32 standard errors of the other estimates (``ESTIMATES``) of the maps asked for.
+        self.errors = {m: np.zeros((h, w), np.float32) for m in ESTIMATES.values() if m != "ao" and m in settings.maps}
         self.images: dict[str, np.ndarray] = {}
-        if "ao" in settings.maps:
-            self.images["ao"] = np.full((h, w), BACKGROUND_AO, np.float32)
-        if "bent" in settings.maps:
-            bent = self.images["bent"] = np.empty((h, w, 4 if settings.bent_cone else 3), np.float32)
-            # The flat normal, not zero: every texel of the map must be a direction
-            # (result.BACKGROUND_BENT says why, and what object space does instead).
-            bent[..., :3] = BACKGROUND_BENT
-            if settings.bent_cone:
-                bent[..., 3] = BACKGROUND_CONE
-        if "error" in settings.maps:
-            self.images["error"] = self.error  # shares the array; padding fills it too
-        if indirect:
-            self.images["indirect"] = np.zeros((h, w), np.float32)
+        for name in settings.maps:
+            spec = MAPS[name]
+            if name == "error":
+                self.images[name] = self.error  # shares the array; padding fills it too
+                continue
+            c = spec.channels_of(settings)
+            self.images[name] = np.empty((h, w) if c == 1 else (h, w, c), np.float32)
+            self.images[name][...] = spec.background_of(settings) if c > 1 else spec.background[0]
         self.texel_count = 0
         self.overlapped = 0
         #: (H, W) float32 spreads of the estimates (``TexelValues``), where a method gives them:
@@ -161,19 +162,20 @@ class TileImages:
             low = texels.frame_face is not None
             self.surface.store(flat, texels.frame_face if low else texels.face,
                                texels.frame_bary if low else texels.bary)
-        for name in ("spread", "coarse", "indirect_spread", "indirect_coarse"):
-            v = getattr(values, name)
-            if v is not None:
-                self.spreads.setdefault(name, np.zeros(self.shape, np.float32)).reshape(-1)[flat] = v
-        if "ao" in self.images:
-            self.images["ao"].reshape(-1)[flat] = values.ao
-        if values.indirect is not None and "indirect" in self.images:
-            self.images["indirect"].reshape(-1)[flat] = values.indirect
-        if values.bent is not None and "bent" in self.images:
-            bent = self.images["bent"].reshape(self.shape[0] * self.shape[1], -1)
-            bent[flat, :3] = values.bent
-            if self.settings.bent_cone:
-                bent[flat, 3] = cone_aperture(values.ao)
+        for name, v in values.spreads.items():
+            self.spreads.setdefault(name, np.zeros(self.shape, np.float32)).reshape(-1)[flat] = v
+        n = self.shape[0] * self.shape[1]
+        for name, v in values.maps.items():
+            img = self.images.get(name)
+            if img is None or name == "error":
+                continue
+            if img.ndim == 2:
+                img.reshape(-1)[flat] = v
+                continue
+            rows = img.reshape(n, -1)
+            rows[flat, :3] = v
+            if rows.shape[1] == 4:  # MapSpec.cone: the aperture the AO gives
+                rows[flat, 3] = cone_aperture(values.maps["ao"])
 
     def spread_sum(self, name: str) -> float:
         """Sum of spread ``name`` over the baked texels, in texel order (any band size gives
@@ -181,21 +183,23 @@ class TileImages:
         v = self.spreads.get(name)
         return float(v[self.mask].sum(dtype=np.float64)) if v is not None else 0.0
 
-    def set_error(self, factor: float, indirect_factor: float) -> None:
-        """The standard errors from the spreads: sqrt(spread x factor), the factor from the
-        rate measured on the whole map (``accumulate.net_variance_factor``)."""
+    def set_error(self, factors: dict[str, float]) -> None:
+        """The standard errors from the spreads: sqrt(spread x factor), with ``factors``
+        (prefix of ``ESTIMATES`` -> factor) from the rate measured on the whole map
+        (``accumulate.net_variance_factor``)."""
         m = self.mask
-        if "spread" in self.spreads:
-            self.error[m] = np.sqrt(self.spreads["spread"][m].astype(np.float64) * factor)
-        if "indirect_spread" in self.spreads:
-            self.indirect_error[m] = np.sqrt(self.spreads["indirect_spread"][m].astype(np.float64) * indirect_factor)
+        for prefix, name in ESTIMATES.items():
+            spread = self.spreads.get(prefix + "spread")
+            out = self.error if name == "ao" else self.errors.get(name)
+            if spread is not None and out is not None:
+                out[m] = np.sqrt(spread[m].astype(np.float64) * factors[prefix])
 
     def finish(self, udim: int | None, adaptive: dict | None = None) -> tuple[TileBake, float]:
         """Pad the charts (texels whose projection missed first take their nearest baked
         neighbour's values, however far); returns the tile and the seconds padding took.
 
-        An object-space bent map is padded over its whole background, whatever ``padding``
-        says: it has no flat normal to fall back on (``result.BACKGROUND_BENT``). Its first
+        An object-space vector map is padded over its whole background, whatever ``padding``
+        says: it has no flat normal to fall back on (``MapSpec.pads_whole_background``). Its first
         ``padding`` rings are the same either way (the search fills ring by ring), and
         ``filled`` stays the padding's, as for the other maps.
         """
@@ -205,10 +209,11 @@ class TileImages:
             chart = self.mask | self.missed
             _fill_from_neighbours(self.images, self.mask, self.missed)
         filled = pad(self.images, chart, self.settings.padding)
-        if "bent" in self.images and self.settings.bent_space == "object" and not filled.all():
-            pad({"bent": self.images["bent"]}, chart, None)
-        tile = TileBake(udim, self.images, self.mask, filled, self.error, self.texel_count, self.indirect_error,
-                        adaptive)
+        whole = {k: v for k, v in self.images.items() if MAPS[k].pads_whole_background(self.settings)}
+        if whole and not filled.all():
+            pad(whole, chart, None)
+        tile = TileBake(udim, self.images, self.mask, filled, self.error, self.texel_count,
+                        self.errors.get("indirect"), adaptive, self.errors.get("thickness"))
         return tile, time.perf_counter() - t
 
 

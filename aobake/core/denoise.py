@@ -23,6 +23,8 @@ import numpy as np
 from aobake.core.dilate import pad
 from aobake.errors import SettingsError
 from aobake.geometry import MeshData
+from aobake.maps import MAPS
+from aobake.settings import BakeSettings
 
 #: Gutter rings given the value across the seam; beyond them the gutter keeps nearest-texel
 #: padding. On spot (512², 16 rays) 4, 8 and 16 rings gave the same edge error (0.0130 to
@@ -112,45 +114,46 @@ class SurfaceRecord:
 
 
 def denoise_images(images: dict, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray,
-                   *, bent_space: str, bent_cone: bool, threads: int) -> dict:
+                   *, settings: BakeSettings) -> dict:
     """Filter the noisy maps of one tile in place, on the baked texels ``mask`` (H, W) bool.
 
-    images : the tile's maps: ``ao`` (H, W), ``bent`` (H, W, 3 or 4), ``indirect`` (H, W),
-        float32; those present are filtered (``error`` is left to the caller).
+    images : the tile's maps, float32; those whose declaration says ``denoise``
+        (``aobake/maps.py``) are filtered: scalars clipped to [0, ``upper``], vectors made unit
+        again (a bent cone's aperture then follows from the filtered AO).
     mesh : the low mesh whose UVs made the tile; uv_offset : (2,) the tile's UV offset.
     Returns figures for the report.
     """
     import pyoidn
 
     t = time.perf_counter()
-    fill = SeamFill(mask, surface, mesh, uv_offset, threads=threads)
+    fill = SeamFill(mask, surface, mesh, uv_offset, threads=settings.thread_count)
     device = pyoidn.Device()
-    if threads:
-        device.set_int("numThreads", int(threads))
+    if settings.thread_count:
+        device.set_int("numThreads", int(settings.thread_count))
     device.commit()
+    noisy = [name for name in images if MAPS[name].denoise]
     try:
         done = []
-        for name in ("ao", "indirect"):
-            if name in images:
-                img = images[name]
+        for name in sorted(noisy, key=lambda n: MAPS[n].vector):  # scalars first: a cone needs the AO
+            spec, img = MAPS[name], images[name]
+            if not spec.vector:
                 out = _run(pyoidn, device, _grey_to_rgb(fill(img)), directional=False)[..., 0]
-                img[mask] = np.clip(out[mask], 0.0, None if name == "indirect" else 1.0)
+                img[mask] = np.clip(out[mask], 0.0, spec.upper)
                 done.append(name)
-        if "bent" in images:
-            bent = images["bent"]
-            vec = np.ascontiguousarray(bent[..., :3])
+                continue
+            vec = np.ascontiguousarray(img[..., :3])
             # Tangent-space vectors change frame across a seam (the tangents follow each chart's
             # UVs): values from the other side would not be comparable, so the gutter is padded.
-            filled = fill(vec) if bent_space == "object" else fill.nearest(vec)
+            filled = fill(vec) if spec.space_of(settings) == "object" else fill.nearest(vec)
             out = _run(pyoidn, device, np.ascontiguousarray(filled, np.float32), directional=True)
             length = np.linalg.norm(out, axis=-1, keepdims=True)
             unit = np.where(length > 1e-6, out / np.maximum(length, 1e-12), vec)
-            bent[mask, :3] = unit[mask]
-            if bent_cone and "ao" in images:
+            img[mask, :3] = unit[mask]
+            if img.shape[-1] == 4 and "ao" in images:
                 from aobake.core.shading import cone_aperture
 
-                bent[mask, 3] = cone_aperture(images["ao"][mask])
-            done.append("bent")
+                img[mask, 3] = cone_aperture(images["ao"][mask])
+            done.append(name)
     finally:
         device.release()
     return {"maps": done, "gutter_texels_across_seams": fill.matched, "gutter_texels_padded": fill.unmatched,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from aobake.maps import RANGE, VECTOR, MapSpec
 from aobake.settings import PACK_TARGETS
 
 
@@ -113,10 +114,15 @@ def _uniform(x: np.ndarray) -> np.ndarray:
     return (_hash32(x).astype(np.float64) + 0.5) * 2.0**-32
 
 
-def png_values(name: str, img: np.ndarray) -> np.ndarray:
-    """Map values to [0, 1] for PNG: AO and error as they are, vectors as n * 0.5 + 0.5."""
-    if name == "bent":
-        out = img.astype(np.float64).copy()
+def png_values(spec: MapSpec, img: np.ndarray, value_range: tuple[float, float] | None = None) -> np.ndarray:
+    """A map's values as [0, 1] for 8- and 16-bit files, by its declared encoding
+    (``MapSpec.encoding``): clipped as they are, vectors as n * 0.5 + 0.5 (an alpha channel
+    as it is), or normalised with ``value_range`` (lo, hi) for a ``RANGE`` map."""
+    out = img.astype(np.float64)
+    if spec.encoding == VECTOR:
+        out = out.copy()
         out[..., :3] = out[..., :3] * 0.5 + 0.5
-        return np.clip(out, 0.0, 1.0)
-    return np.clip(img.astype(np.float64), 0.0, 1.0)
+    elif spec.encoding == RANGE:
+        lo, hi = value_range
+        out = (out - lo) / (hi - lo) if hi > lo else np.full_like(out, 0.5)
+    return np.clip(out, 0.0, 1.0)

@@ -495,7 +495,8 @@ class Projector:
             self.ambiguous_texels += int(proj.ambiguous.sum())
             hit = proj.hit
             out = dc.replace(texels, index=texels.index[hit], face=proj.face[hit], bary=proj.bary[hit],
-                             frame_face=texels.face[hit], frame_bary=texels.bary[hit])
+                             frame_face=texels.face[hit], frame_bary=texels.bary[hit],
+                             height=proj.distance[hit] / self.scale)
         else:
             # A texel keeps the points that hit; it misses when none does.
             start = texels.positions.start
@@ -506,8 +507,10 @@ class Projector:
             hit = counts > 0
             new_start = np.concatenate([[0], np.cumsum(counts[hit])]).astype(np.int64)
             pf, pb = proj.face[keep], proj.bary[keep]
+            height = np.bincount(owner[keep], proj.distance[keep], minlength=texels.count)[hit] / counts[hit]
             out = dc.replace(texels, index=texels.index[hit], face=pf[new_start[:-1]], bary=pb[new_start[:-1]],
-                             positions=SurfacePoints(new_start, pf, pb), frame_face=texels.face[hit], frame_bary=texels.bary[hit])
+                             positions=SurfacePoints(new_start, pf, pb), frame_face=texels.face[hit],
+                             frame_bary=texels.bary[hit], height=height / self.scale)
         self.seconds += time.perf_counter() - t
         return out, texels.index[~hit]
 

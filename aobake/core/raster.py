@@ -108,6 +108,10 @@ class TexelSet:
     #: ``face``/``bary`` (and ``positions``) lie on the high mesh; None otherwise.
     frame_face: np.ndarray | None = None
     frame_bary: np.ndarray | None = None
+    #: High-to-low: (k,) float64 signed distance from the texel's low point to the high
+    #: surface along the projection, scene units, outward positive (the mean over the points
+    #: that hit when supersampling); None otherwise.
+    height: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -146,6 +150,8 @@ class TexelSet:
         frames = {}
         if self.frame_face is not None:
             frames = {"frame_face": self.frame_face[sel], "frame_bary": self.frame_bary[sel]}
+        if self.height is not None:
+            frames["height"] = self.height[sel]
         return dataclasses.replace(self, index=self.index[sel], face=self.face[sel], bary=self.bary[sel],
                                    positions=positions, **frames)
 

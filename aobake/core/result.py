@@ -29,41 +29,18 @@ from aobake.formats.png import read_png, write_png
 from aobake.formats.tga import write_tga
 from aobake.formats.tiff import write_tiff16
 from aobake.geometry import MeshData
+from aobake.maps import MAPS, PACK_DITHER_SALT, RANGE
 from aobake.names import output_name
 from aobake.settings import BakeSettings
 
-#: Value of background texels (neither baked nor padded): no occlusion.
-BACKGROUND_AO = 1.0
-
-#: Bent normal of background texels in tangent space: the flat normal, which encodes as
-#: (128, 128, 255) in 8 bits. Engines read every texel of a normal-like map as a direction,
-#: and mip levels and bilinear filtering blend the background into the charts: the zero
-#: vector (128, 128, 128) is no direction and shortens or tilts what it is blended with.
-#: Y is +0 in both green conventions, so OpenGL and DirectX maps store the same codes.
-#: An object-space bent map has no flat value (any fixed direction, such as object +Z, would
-#: cancel against charts facing the other way): its whole background takes the nearest
-#: baked texel's value instead (``bands.TileImages.finish``), and this vector only where a
-#: tile has no baked texel at all.
-BACKGROUND_BENT = (0.0, 0.0, 1.0)
-
-#: Bent-cone aperture (``--bent-cone`` alpha) of background texels in tangent space:
-#: ``shading.cone_aperture(BACKGROUND_AO)``, the open hemisphere (alpha = pi/2, stored 1.0),
-#: so the alpha agrees with the AO background it stands beside.
-BACKGROUND_CONE = 1.0
-
-
-#: Per-map offsets of the dither noise, so that maps of one bake get independent grain.
-_DITHER_SALT = {"ao": 1, "bent": 2, "error": 3, "indirect": 4, "pack": 5}
-
-
 @dataclass
-
 class TileBake:
     """One output image set: a UDIM tile (``udim``) or the whole layout (``udim`` None).
 
     images, mask, filled, error : as in ``BakeResult``.
-    texel_count : texels baked.  indirect_error : (H, W) float32 standard error of the
-    ``indirect`` map (zeros without a bounce).  adaptive : the adaptive plan's figures, or None.
+    texel_count : texels baked.  indirect_error, thickness_error : (H, W) float32 standard
+    errors of the ``indirect`` and ``thickness`` maps, or None when not baked.
+    adaptive : the adaptive plan's figures, or None.
     """
 
     udim: int | None
@@ -74,6 +51,7 @@ class TileBake:
     texel_count: int = 0
     indirect_error: np.ndarray | None = None
     adaptive: dict | None = None
+    thickness_error: np.ndarray | None = None
 
 
 def settings_json(settings: BakeSettings) -> str:
@@ -86,17 +64,19 @@ class BakeResult:
     """What a bake produced.
 
     images : dict
-        ``"ao"`` (H, W) float32; ``"bent"`` (H, W, 3) float32 unit vectors, in MikkTSpace
-        tangent space unless ``bent_space="object"``, (H, W, 4) with the cone aperture as
-        alpha when ``bent_cone``; ``"error"`` (H, W) float32 standard error of the AO. Only
-        the maps asked for. Texels outside ``filled`` hold the background: ``BACKGROUND_AO``,
-        zero error and indirect, and ``BACKGROUND_BENT`` (object space: the nearest baked
-        texel's bent normal).
+        The maps asked for, each as ``aobake/maps.py`` declares it: ``"ao"`` (H, W) float32;
+        ``"bent"`` (H, W, 3) float32 unit vectors, in MikkTSpace tangent space unless
+        ``bent_space="object"``, (H, W, 4) with the cone aperture as alpha when ``bent_cone``;
+        ``"error"`` (H, W) float32 standard error of the AO; ``"normal"`` /
+        ``"object-normal"`` (H, W, 3) unit vectors; ``"height"`` (H, W) scene units;
+        ``"thickness"`` (H, W) in [0, 1]. Texels outside ``filled`` hold the map's
+        background (``MapSpec.background``; an object-space vector map's whole background
+        holds the nearest baked texel's value).
     mask : (H, W) bool
         Texels baked from the surface (before padding).
     filled : (H, W) bool
-        Texels holding data after padding (of every map but an object-space bent map, which
-        is padded over its whole background).
+        Texels holding data after padding (of every map but an object-space vector map,
+        which is padded over its whole background).
     error : (H, W) float32
         Per-texel standard error of the AO on the baked texels (always computed: the report
         needs it); the same array as ``images["error"]`` when that map is asked for.
@@ -164,15 +144,20 @@ class BakeResult:
             suffix = "" if tile.udim is None else f".{tile.udim}"
             tile_attrs = attrs if tile.udim is None else {**attrs, "aobake:udim": str(tile.udim)}
             for name, img in tile.images.items():
+                spec = MAPS[name]
                 path = out_dir / output_name(s.name, tile.udim, stem=stem, map=name, ext=ext)
+                extra = {"aobake:map": name}
+                if spec.vector:
+                    extra.update({"aobake:space": spec.space_of(s), "aobake:convention": s.normal_convention})
+                value_range = self.value_range(name)
+                if value_range is not None:
+                    # An 8/16-bit code 0 stands for lo and the largest code for hi.
+                    extra["aobake:range"] = f"{value_range[0]!r},{value_range[1]!r}"
                 if s.format == "exr":
                     key = "Y" if img.ndim == 2 else ("RGBA" if img.shape[2] == 4 else "RGB")
-                    extra = {"aobake:map": name}
-                    if name == "bent":
-                        extra.update({"aobake:space": s.bent_space, "aobake:convention": s.normal_convention})
                     write_exr(path, {key: img}, {**tile_attrs, **extra}, half=not s.float32)
                 else:
-                    values = png_values(name, img)
+                    values = png_values(spec, img, value_range)
                     if s.dither:
                         values = self._dithered(values, name, tile)
                     if s.format == "tga":
@@ -181,7 +166,8 @@ class BakeResult:
                         write_tiff16(path, values, settings_json(s))
                     else:
                         write_png(path, values, bits=16 if s.format == "png16" else 8,
-                                  text={**tile_attrs, "aobake:map": name})
+                                  text={**tile_attrs, **{k: v for k, v in extra.items() if k != "aobake:space"
+                                                         and k != "aobake:convention"}})
                 paths[name + suffix] = path
             if s.pack is not None:
                 paths["pack" + suffix] = self._save_pack(out_dir, stem, tile)
@@ -201,15 +187,24 @@ class BakeResult:
         return paths
 
 
+    def value_range(self, name: str) -> tuple[float, float] | None:
+        """(lo, hi) that 8- and 16-bit files of map ``name`` are normalised with (a ``RANGE``
+        map's, measured over every tile and stated in the report), else None."""
+        if MAPS[name].encoding != RANGE:
+            return None
+        lo, hi = self.report[name]["range"]
+        return float(lo), float(hi)
+
     def _dithered(self, values: np.ndarray, name: str, tile: "TileBake") -> np.ndarray:
         """``encode.dithered`` values of map ``name`` (or a packed map), except on the texels
         past the padding, whose codes stay exact: the flat normal's (128, 128, 255), which
-        tools and engines compare against, AO 255. An object-space bent map is dithered
+        tools and engines compare against, AO 255. An object-space vector map is dithered
         everywhere: its background holds its charts' values. The dither only matters on
         gradients, and each texel's noise is keyed by its own index, so the texels that do
         get it get the same noise as when the whole image was dithered."""
-        noisy = dithered(values, self.settings.seed, _DITHER_SALT[name])
-        if name == "bent" and self.settings.bent_space == "object":
+        salt = PACK_DITHER_SALT if name == "pack" else MAPS[name].dither_salt
+        noisy = dithered(values, self.settings.seed, salt)
+        if name != "pack" and MAPS[name].pads_whole_background(self.settings):
             return noisy
         keep = ~tile.filled
         return np.where(keep[..., None] if values.ndim == 3 else keep, values, noisy)

@@ -672,7 +672,7 @@ def bake_disks(inp: BakeInput) -> BakeResult:
     # The model's error is measured on a validation sample, as if 16 rays a texel were the budget.
     pickers = vl.pickers(data, inp.tiles, s.shape, s.seed, 16) if "ao" in s.maps else [None] * len(inp.tiles)
     for tile, picker in zip(inp.tiles, pickers):
-        images = TileImages(s.shape, s, "indirect" in s.maps, picker)
+        images = TileImages(s.shape, s, picker)
         bands = Bands(data, tile, s, images)
         for texels, _ in bands():
             if texels.count:
@@ -718,8 +718,12 @@ class _VertexValues:
             b = np.where(length > 1e-12, b / np.where(length > 0, length, 1.0), 0.0)
             if self.surface is not None:
                 b = self.surface.bent_output(b, self.surface.frames(texels.face, texels.bary))
-        indirect = None if self.indirect is None else _texel_values(self.mesh, texels, points, self.indirect)
-        return TexelValues(ao, b, indirect=indirect)
+        maps = {"ao": ao}
+        if b is not None:
+            maps["bent"] = b
+        if self.indirect is not None:
+            maps["indirect"] = _texel_values(self.mesh, texels, points, self.indirect)
+        return TexelValues(maps)
 
 
 def _validate(data, baked: list, pickers: list, settings) -> dict:

@@ -16,7 +16,8 @@ from pathlib import Path
 import click
 
 from aobake.options.config import ConfigCommand, remember
-from aobake.settings import MAP_NAMES, MAX_RES, BakeSettings, relative_fraction
+from aobake.maps import MAP_NAMES, MAPS
+from aobake.settings import MAX_RES, BakeSettings, relative_fraction
 
 
 class TextureSize(click.ParamType):
@@ -150,10 +151,15 @@ def parse_padding(ctx, param, value: str) -> int | None:
 @click.option("--res", type=TextureSize(), default=2048,
               help="Texture size in texels: N for N x N, or WxH (width x height, e.g. 2048x1024); sides 1 to 16384.")
 @click.option("--samples", type=click.IntRange(min=1), default=64, help="Rays per texel.")
-@click.option("--maps", default="ao,bent", callback=parse_maps, help=f"Maps to compute and write: a comma list of {', '.join(MAP_NAMES)}.")
+@click.option("--maps", default="ao,bent", callback=parse_maps,
+              help="Maps to compute and write, a comma list of: " + "; ".join(f"{m.name} ({m.summary})"
+                                                                             for m in MAPS.values()) + ".")
 @click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance,
               help="Ignore occluders farther than this: scene units, or N% of the bounding-box diagonal.  "
                    "[default: unlimited]", show_default=False)
+@click.option("--thickness-distance", default="10%", metavar="D|N%", callback=parse_max_distance,
+              help="The thickness map's reach: rays into the inside that travel this far unblocked count as "
+                   "thick; scene units, or N% of the bounding-box diagonal.", show_default=True)
 @click.option("--target-error", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=None,
               help="Adaptive: give each texel rays until its AO standard error is below this (e.g. 0.01); "
                    "--samples is then ignored.", show_default=False)
@@ -279,7 +285,7 @@ BAKE_OPTIONS: list[click.Option] = list(_declared.params)
 #: listed (``--help``, batch's own) come last under "Other options".
 HELP_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Configuration", ("--config", "--print-config")),
-    ("Output", ("--res", "--maps", "--format", "--dither", "--float32", "--padding", "--tiles", "--name", "--out-dir",
+    ("Output", ("--res", "--maps", "--thickness-distance", "--format", "--dither", "--float32", "--padding", "--tiles", "--name", "--out-dir",
                 "--bent-space", "--normal-convention", "--pack", "--roughness-map", "--metallic-map", "--gltf",
                 "--quiet")),
     ("Sampling and error", ("--samples", "--target-error", "--target-rmse", "--max-samples", "--estimator",

@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from aobake.core.bands import (
+    ESTIMATES,
     BakeInput,
     Bands,
     TexelValues,
@@ -36,10 +37,12 @@ from aobake.methods.rays.accumulate import (
     net_variance_factor,
     replicate_exponent,
 )
+from aobake.maps import MAPS
 from aobake.methods.rays.bounce import prepare_bounce
 from aobake.methods.rays.occluders import Occluders
+from aobake.methods.rays.surface_maps import inside_scene, normal_source, texel_maps
 from aobake.settings import BakeSettings
-from aobake.trace import LocalFrame
+from aobake.trace import LocalFrame, Tracer
 
 
 def bake_rays(inp: BakeInput) -> BakeResult:
@@ -88,13 +91,13 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     pickers = (vl.pickers(data, inp.tiles, settings.shape, settings.seed, spp) if validate
                else [None] * len(inp.tiles))
     for i, tile in enumerate(inp.tiles):
-        images = TileImages(settings.shape, settings, "indirect" in settings.maps, pickers[i])
+        images = TileImages(settings.shape, settings, pickers[i])
         # A denoised map traces more rays at chart edges (denoise.EDGE_RAYS); an adaptive
         # bake places its rays by the measured variance instead.
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
                       edges=settings.denoise and not settings.adaptive)
-        run = RayTile(occluders, settings, surface, images)
+        run = RayTile(occluders, settings, surface, images, maps_from=(high, data, frame.scale))
         run.bake(bands)
         raster_s += bands.raster_s
         runs.append(run)
@@ -103,7 +106,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         # The error estimate's convergence rate is measured on the whole image: each UDIM
         # tile's errors are those of a bake of that tile alone.
         run.calibration = calibrate(run.images, settings.estimator)
-        run.images.set_error(run.calibration["factor"], run.calibration["indirect_factor"])
+        run.images.set_error({prefix: run.calibration[prefix + "factor"] for prefix in ESTIMATES})
         if settings.denoise:
             run.denoised = denoise_tile(run.images, data, tile, settings)
             denoise_s += run.denoised["seconds"]
@@ -174,6 +177,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         report["ground_height"] = occluders.ground_height
     if projector is not None:
         report["projection"] = projector.summary(missed)
+    report.update(surface_map_report(baked, runs, settings, surface))
     if bounce_info is not None:
         ind = np.concatenate([b.indirect_error[b.mask] for b in baked])
         report["bounce"] = {**bounce_info, "indirect_estimated_rmse": rms(ind)}
@@ -184,17 +188,38 @@ def bake_rays(inp: BakeInput) -> BakeResult:
                                timings=timings)
 
 
+def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: BakeSettings, surface) -> dict:
+    """The report's entries of the normal, height and thickness maps asked for."""
+    out = {}
+    maps = settings.maps
+    if "normal" in maps or "object-normal" in maps:
+        out["normal"] = {"source": normal_source(settings), "convention": settings.normal_convention,
+                         "tangents": surface.source if surface is not None else None}
+    if "height" in maps:
+        values = np.concatenate([b.images["height"][b.mask] for b in baked]).astype(np.float64)
+        lo, hi = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
+        out["height"] = {"range": [lo, hi], "units": "scene",
+                         "encoding": "EXR: the distance itself; 8/16-bit: (height - lo) / (hi - lo) with "
+                                     "[lo, hi] = range (0.5 where the range is empty)"}
+    if "thickness" in maps:
+        se = np.concatenate([b.thickness_error[b.mask] for b in baked])
+        out["thickness"] = {"distance": settings.thickness_distance, "samples_per_texel": settings.samples,
+                            "estimated_rmse": rms(se),
+                            "variance_exponent": round(runs[0].calibration["thickness_gamma"], 3)}
+    return out
+
+
 #: Why a denoised bake writes no per-texel error map.
 ERROR_MAP_NOTE = ("not written: the filter trades noise for bias, so a denoised texel's error is not known texel by "
                   "texel; the validation sample measures the map's RMSE and bias (report 'error')")
 
 
 def denoise_tile(images: TileImages, mesh, tile, settings: BakeSettings) -> dict:
-    """Filter one tile's noisy maps in place (``core/denoise.py``); the error map is dropped."""
-    maps = {k: v for k, v in images.images.items() if k in ("ao", "bent", "indirect")}
-    figures = denoise_images(maps, images.mask, images.surface, mesh, tile.offset, bent_space=settings.bent_space,
-                             bent_cone=settings.bent_cone, threads=settings.thread_count)
-    images.images.pop("error", None)
+    """Filter one tile's noisy maps in place (``core/denoise.py``); the maps only a raw bake
+    writes (``MapSpec.raw_only``: the error map) are dropped."""
+    figures = denoise_images(images.images, images.mask, images.surface, mesh, tile.offset, settings=settings)
+    for name in [k for k in images.images if MAPS[k].raw_only]:
+        images.images.pop(name)
     return figures
 
 
@@ -258,8 +283,8 @@ def calibrate(images: TileImages, estimator: str) -> dict:
     """The factor that turns each texel's spread into its variance, for the AO and the
     indirect light, from the rate measured on the whole image (``accumulate``)."""
     out = {}
-    for key, spread, coarse in (("", "spread", "coarse"), ("indirect_", "indirect_spread", "indirect_coarse")):
-        s, c = images.spread_sum(spread), images.spread_sum(coarse)
+    for key in ESTIMATES:
+        s, c = images.spread_sum(key + "spread"), images.spread_sum(key + "coarse")
         if estimator == "net":
             gamma = net_exponent(s, c)
             out[key + "factor"], out[key + "gamma"] = net_variance_factor(gamma), gamma
@@ -269,11 +294,22 @@ def calibrate(images: TileImages, estimator: str) -> dict:
 
 
 class RayTile:
-    """Trace one tile's texels, band by band, into its ``TileImages``; counts rays."""
+    """Trace one tile's texels, band by band, into its ``TileImages``; counts rays.
 
-    def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None, images: TileImages):
+    maps_from : (high mesh or None, low mesh, the local frame's scale) for the maps that come
+    from the surface and the projection (``surface_maps``), or None (the validation sample's).
+    """
+
+    def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None, images: TileImages,
+                 maps_from: tuple | None = None):
         self.occluders, self.settings, self.surface, self.images = occluders, settings, surface, images
+        self.maps_from = maps_from
         self.want_bent = "bent" in settings.maps
+        #: The thickness rays' groups (``surface_maps.inside_scene`` of each), when asked for.
+        self.inside = None
+        if maps_from is not None and "thickness" in settings.maps:
+            self.inside = {p: (inside_scene(scene, settings, maps_from[2]), _unculled(occluders, p, tracer, settings))
+                           for p, (scene, tracer) in occluders.groups.items()}
         self.rays_traced = 0
         self.rays_known = 0
         self.thread_seconds: dict[str, float] = {}
@@ -298,25 +334,44 @@ class RayTile:
             for texels, report in bands(0):
                 samples = np.where(bands.on_edge(texels), edge, interior) if bands.edges else s.samples
                 result = self._bake(texels, report, samples=samples, want_bent=self.want_bent)
-                self.images.store(texels, _values(result))
+                self.images.store(texels, self._values(texels, result))
         else:
             self._bake_adaptive(bands)
         self.overlapped = self.images.overlapped
         self.missed_count = int(self.images.missed.sum())
 
-    def _bake(self, texels: TexelSet, report, **kw) -> TexelBake:
-        """Bake a band's texels, group by group of occluders; results in ``texels`` order."""
+    def _values(self, texels: TexelSet, result: TexelBake) -> TexelValues:
+        """The band's values of every map asked for: the AO rays' (bent normals already in
+        the output space: the chunk hook rewrote them), the surface's and the thickness rays'."""
+        maps = {"ao": result.ao}
+        if result.bent is not None:
+            maps["bent"] = result.bent
+        spreads = {"spread": result.spread, "coarse": result.coarse}
+        if result.indirect is not None:
+            maps["indirect"] = result.indirect
+            spreads.update(indirect_spread=result.indirect_spread, indirect_coarse=result.indirect_coarse)
+        if self.maps_from is not None:
+            high, low, _ = self.maps_from
+            maps.update(texel_maps(texels, self.settings, self.surface, high, low))
+        if self.inside is not None:
+            inner = self._bake(texels, None, samples=self.settings.samples, want_bent=False, want_indirect=False,
+                               groups=self.inside, shade=False)
+            maps["thickness"] = inner.ao
+            spreads.update(thickness_spread=inner.spread, thickness_coarse=inner.coarse)
+        return TexelValues(maps, spreads)
+
+    def _bake(self, texels: TexelSet, report, groups=None, **kw) -> TexelBake:
+        """Bake a band's texels, group by group of occluders (``groups``, default the
+        occluders'); results in ``texels`` order."""
         s = self.settings
         kw = {"estimator": s.estimator, "replicates": s.replicate_count, **kw}
-        groups = self.occluders.groups
+        groups = self.occluders.groups if groups is None else groups
         if len(groups) == 1:
             (scene, tracer), = groups.values()
             return self._bake_group(texels, scene, tracer, report, **kw)
         part = self.occluders.part_of_face[texels.face]
         k = texels.count
-        want_bent = kw["want_bent"]
-        out = TexelBake(np.empty(k, np.float32), np.empty(k, np.float32),
-                        np.empty((k, 3), np.float32) if want_bent else None, np.empty(k), np.empty(k))
+        parts: list[tuple[np.ndarray, TexelBake]] = []
         samples = kw.pop("samples")
         for p, (scene, tracer) in groups.items():
             sel = np.flatnonzero(part == p)
@@ -325,19 +380,17 @@ class RayTile:
             sub = texels.subset(sel)
             n = samples if np.ndim(samples) == 0 else np.asarray(samples)[sel]
             # Progress per group is not meaningful enough to show: report band totals only.
-            result = self._bake_group(sub, scene, tracer, None, samples=n, **kw)
-            out.ao[sel], out.error[sel] = result.ao, result.error
-            out.spread[sel], out.coarse[sel] = result.spread, result.coarse
-            if want_bent:
-                out.bent[sel] = result.bent
+            parts.append((sel, self._bake_group(sub, scene, tracer, None, samples=n, **kw)))
         if report is not None:
             report(k, k)
-        return out
+        return _merged(parts, k)
 
-    def _bake_group(self, texels: TexelSet, scene, tracer, report, **kw) -> TexelBake:
+    def _bake_group(self, texels: TexelSet, scene, tracer, report, shade: bool = True, **kw) -> TexelBake:
+        """shade : spread the rays around the shading normals and write the bent normals in
+        the output space (the chunk hook); off for the thickness rays."""
         s = self.settings
         hook = None
-        if self.surface is not None:
+        if self.surface is not None and shade:
             surface = self.surface
 
             # Frames come from the texel's own (low) surface point, also when it bakes a high one.
@@ -389,7 +442,7 @@ class RayTile:
             # Sequences numbered after the pilot's: the fresh rays are independent of the plan.
             fresh = self._bake(texels, report, samples=fresh_rays.reshape(-1)[texels.index], replicates=replicates,
                                stream=1 if net else ad.PILOT_REPLICATES, want_bent=self.want_bent)
-            images.store(texels, _values(fresh))
+            images.store(texels, self._values(texels, fresh))
         self._plan = {"fresh_rays": fresh_rays, "pilot_se": pilot_se, "gamma": gamma, "pilot_rays": pilot_rays,
                       "target": target}
 
@@ -422,7 +475,31 @@ class RayTile:
         }
 
 
-def _values(result: TexelBake) -> TexelValues:
-    # Bent normals are already in the output space (the chunk hook rewrote them).
-    return TexelValues(result.ao, result.bent, result.spread, result.coarse, result.indirect, result.indirect_spread,
-                       result.indirect_coarse)
+def _unculled(occluders: Occluders, part: int, tracer: Tracer, settings: BakeSettings) -> Tracer:
+    """A tracer of group ``part`` that counts every hit: the group's own, unless it culls
+    back faces (``ignore_backfaces``), which every hit from inside would be."""
+    if not settings.ignore_backfaces:
+        return tracer
+    scene = occluders.groups[part][0]
+    return Tracer(scene.positions, scene.faces[np.flatnonzero(occluders.part_of_face == part)], None)
+
+
+def _merged(parts: list[tuple[np.ndarray, TexelBake]], k: int) -> TexelBake:
+    """One ``TexelBake`` of k texels from the groups' (texel indices, result) parts: every
+    per-texel array of the results, put back in texel order; the counts summed."""
+    first = parts[0][1] if parts else TexelBake(np.zeros(0, np.float32), np.zeros(0, np.float32), None)
+    out = {}
+    for f in dataclasses.fields(TexelBake):
+        v = getattr(first, f.name)
+        if isinstance(v, np.ndarray):
+            merged = np.empty((k, *v.shape[1:]), v.dtype)
+            for sel, result in parts:
+                merged[sel] = getattr(result, f.name)
+            out[f.name] = merged
+        elif isinstance(v, dict):
+            out[f.name] = {key: sum(r.timings.get(key, 0.0) for _, r in parts) for key in v}
+        elif v is None:
+            out[f.name] = None
+        else:
+            out[f.name] = sum(getattr(r, f.name) for _, r in parts)
+    return TexelBake(**out)

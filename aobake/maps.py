@@ -1,0 +1,116 @@
+"""One declaration per output map: what it holds and how every stage treats it.
+
+The stages read a map's facts from here and nowhere else: the images a tile allocates and
+their background (``core/bands.py``), which maps the denoiser filters (``core/denoise.py``),
+how 8- and 16-bit files store them (``core/encode.py``), the dither salt and the file
+headers (``core/result.py``), the settings' checks (``settings.py``) and ``--maps``'s help.
+A new map is one entry here plus its computation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: ``MapSpec.encoding`` values: how 8- and 16-bit files store a map. EXR always stores the
+#: values themselves.
+UNIT, VECTOR, RANGE = "unit", "vector", "range"
+
+
+@dataclass(frozen=True)
+class MapSpec:
+    """What one output map is.
+
+    name : its ``--maps`` name and the ``{map}`` of its file name.
+    summary : one line for ``--help`` and the docs.
+    channels : 1 for a scalar map (H, W); 3 for unit vectors (H, W, 3).
+    background : the value of texels neither baked nor padded, one per channel.
+    encoding : 8- and 16-bit files: ``UNIT`` stores the value clipped to [0, 1], ``VECTOR``
+        n * 0.5 + 0.5, ``RANGE`` (v - lo) / (hi - lo) with the map's measured range [lo, hi],
+        which the report and the file's header state.
+    upper : the largest value the map can hold (the denoiser clips to [0, upper]); None: no bound.
+    denoise : whether the denoiser filters it (it has sampling noise to filter).
+    dither_salt : its dither noise's offset, so the maps of one bake get independent grain.
+    space : for vector maps, a fixed space (``"tangent"``, ``"object"``) or the settings
+        field that names it (``"bent_space"``).
+    cone : it takes the bent-cone aperture as a fourth channel when ``settings.bent_cone``.
+    raw_only : only a raw bake writes it (a denoised texel's error is not known texel by texel).
+    needs : ``"high"`` (a high mesh), ``"bounces"`` (one bounce), ``"rays"`` (the rays method) or None.
+    role : ``"occlusion"`` for the map channel packs and glTF bind as occlusion, else None.
+    """
+
+    name: str
+    summary: str
+    channels: int
+    background: tuple[float, ...]
+    encoding: str
+    upper: float | None
+    denoise: bool
+    dither_salt: int
+    space: str | None = None
+    cone: bool = False
+    raw_only: bool = False
+    needs: tuple[str, ...] = ()
+    role: str | None = None
+
+    @property
+    def vector(self) -> bool:
+        return self.channels == 3
+
+    def space_of(self, settings) -> str | None:
+        """"tangent" or "object" for a vector map under ``settings``; None for a scalar one."""
+        if self.space is None or self.space in ("tangent", "object"):
+            return self.space
+        return getattr(settings, self.space)
+
+    def channels_of(self, settings) -> int:
+        return self.channels + (1 if self.cone and settings.bent_cone else 0)
+
+    def background_of(self, settings) -> tuple[float, ...]:
+        # A cone's background aperture is the open hemisphere's (shading.cone_aperture(1) = 1),
+        # beside the AO background it stands next to.
+        return self.background + ((CONE_BACKGROUND,) if self.cone and settings.bent_cone else ())
+
+    def pads_whole_background(self, settings) -> bool:
+        """An object-space vector map has no flat value to stand for "no data" (any fixed
+        direction would cancel against charts facing the other way): its whole background
+        takes the nearest baked texel's value (``bands.TileImages.finish``)."""
+        return self.space_of(settings) == "object"
+
+
+#: The bent-cone aperture (alpha) of background texels: the open hemisphere, stored 1.0.
+CONE_BACKGROUND = 1.0
+
+#: The flat normal in tangent space: (128, 128, 255) in 8 bits. Engines read every texel of
+#: a normal-like map as a direction, and mip levels and bilinear filtering blend the
+#: background into the charts, where the zero vector would shorten or tilt them. Y is +0 in
+#: both green conventions, so OpenGL and DirectX maps store the same codes. An object-space
+#: map has no flat value: its background takes the nearest baked texel's value instead
+#: (``MapSpec.pads_whole_background``), and this vector only where a tile has no baked texel.
+FLAT_NORMAL = (0.0, 0.0, 1.0)
+
+_ALL = (
+    MapSpec("ao", "accessibility: the cosine-weighted unoccluded share of the hemisphere (1 = open)",
+            1, (1.0,), UNIT, 1.0, True, 1, role="occlusion"),
+    MapSpec("bent", "bent normals: the mean unoccluded direction (--bent-space, --normal-convention)",
+            3, FLAT_NORMAL, VECTOR, None, True, 2, space="bent_space", cone=True),
+    MapSpec("error", "the AO's per-texel standard error (a raw bake's)",
+            1, (0.0,), UNIT, None, False, 3, raw_only=True, needs=("rays",)),
+    MapSpec("indirect", "one bounce of light from the lit surroundings (--bounces 1)",
+            1, (0.0,), UNIT, None, True, 4, needs=("bounces",)),
+    MapSpec("normal", "tangent-space normal map of the high mesh (else the --normal-map resampled, or flat)",
+            3, FLAT_NORMAL, VECTOR, None, False, 6, space="tangent", needs=("rays",)),
+    MapSpec("object-normal", "object-space normals of the high mesh (else of the mesh, --normal-map applied)",
+            3, FLAT_NORMAL, VECTOR, None, False, 7, space="object", needs=("rays",)),
+    MapSpec("height", "signed distance from the low surface to the high one along the projection, outward +",
+            1, (0.0,), RANGE, None, False, 8, needs=("high",)),
+    MapSpec("thickness", "share of cosine-weighted rays into the inside that travel --thickness-distance "
+                         "unblocked (0 = thin)",
+            1, (1.0,), UNIT, 1.0, False, 9, needs=("rays",)),
+)
+
+#: name -> MapSpec, in the canonical order settings, files and reports use.
+MAPS: dict[str, MapSpec] = {m.name: m for m in _ALL}
+MAP_NAMES: tuple[str, ...] = tuple(MAPS)
+
+#: The dither salt of a channel pack (not a map of its own).
+PACK_DITHER_SALT = 5
