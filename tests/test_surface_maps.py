@@ -72,9 +72,9 @@ def test_tilted_plane_normal_object_normal_and_height(tilted_high, res, supersam
     want = C + S * pts[:, 0] + T * pts[:, 1]
     keep = m[rows, cols]
     np.testing.assert_allclose(r.images["height"][rows, cols][keep], want[keep], atol=1e-5)
-    lo, hi = r.report["height"]["range"]
+    lo, hi = r.report["height_map"]["range"]
     assert lo == pytest.approx(float(r.images["height"][r.mask].min())) and hi > lo
-    assert r.report["normal"]["source"].startswith("high mesh")
+    assert r.report["normal_maps"]["source"].startswith("high mesh")
 
 
 def test_height_png16_is_normalised_with_the_stated_range(tmp_path, tilted_high):
@@ -83,13 +83,13 @@ def test_height_png16_is_normalised_with_the_stated_range(tmp_path, tilted_high)
     r = aobake.bake(_mesh([grid_plane(HALF, 8)], "low"), res=32, samples=4, high=tilted_high, cage_front=0.2,
                     padding=0, maps=("height",), format="png16")
     paths = r.save(tmp_path, "t")
-    lo, hi = r.report["height"]["range"]
+    lo, hi = r.report["height_map"]["range"]
     decoded = read_png(paths["height"]).astype(np.float64) * (hi - lo) + lo
     step = (hi - lo) / 65535
     m = r.mask
     assert np.abs(decoded[m] - r.images["height"][m]).max() <= step / 2 + 1e-9
     report = json.loads(paths["report"].read_text())
-    assert report["height"]["range"] == [lo, hi]
+    assert report["height_map"]["range"] == [lo, hi]
 
 
 def slab(d):
@@ -128,7 +128,7 @@ def test_thickness_of_a_slab_matches_the_closed_form(distance):
     se = r.tiles[0].thickness_error[rows, cols][keep]
     assert abs(z_mean_bias(est, truth, se)) < Z_LIMIT
     assert 0.0 < float(np.mean(se)) < 0.2
-    assert r.report["thickness"]["distance"] == distance
+    assert r.report["thickness_map"]["distance"] == distance
     assert np.all(r.images["ao"][rows, cols][keep] == 1.0)  # the open top sees the whole sky
 
 
@@ -144,7 +144,7 @@ def test_relative_thickness_distance_is_a_share_of_the_diagonal():
     used = box.positions
     diagonal = float(np.linalg.norm(used.max(0) - used.min(0)))
     r = aobake.bake(box, res=8, samples=4, maps=("thickness",), thickness_distance="5%")
-    assert r.report["thickness"]["distance"] == pytest.approx(0.05 * diagonal)
+    assert r.report["thickness_map"]["distance"] == pytest.approx(0.05 * diagonal)
 
 
 def test_normal_without_high_is_flat_or_the_normal_map_resampled(tmp_path):
@@ -153,7 +153,7 @@ def test_normal_without_high_is_flat_or_the_normal_map_resampled(tmp_path):
     plane = _mesh([grid_plane(HALF, 4)], "p")
     flat = aobake.bake(plane, res=16, samples=4, maps=("normal",), padding=0)
     assert np.all(flat.images["normal"][flat.mask] == np.array([0, 0, 1], np.float32))
-    assert flat.report["normal"]["source"].startswith("flat")
+    assert flat.report["normal_maps"]["source"].startswith("flat")
     # A uniform tilted normal map: every texel gets its (decoded, unit) vector back.
     codes = np.array([160, 110, 240]) / 255.0
     write_png(tmp_path / "n.png", np.broadcast_to(codes, (8, 8, 3)).copy(), bits=8)
@@ -162,7 +162,7 @@ def test_normal_without_high_is_flat_or_the_normal_map_resampled(tmp_path):
     want /= np.linalg.norm(want)
     np.testing.assert_allclose(mapped.images["normal"][mapped.mask], np.broadcast_to(want, (mapped.mask.sum(), 3)),
                                atol=1e-6)
-    assert "resampled" in mapped.report["normal"]["source"]
+    assert "resampled" in mapped.report["normal_maps"]["source"]
 
 
 def _angle_deg(a, b):
@@ -248,3 +248,35 @@ def test_cli_writes_the_new_maps(tmp_path, spot_path):
                      "spot_thickness.exr"]
     bad = CliRunner().invoke(main, [str(spot_path), "--maps", "ao,curvature"])
     assert bad.exit_code == 2 and "curvature is not a map" in bad.output
+
+
+def test_udim_tiles_each_get_their_normal_and_height(tmp_path):
+    """Two planes, one per UDIM tile (1001 and 1002), over their tilted high copies."""
+    def shifted(part, dx):
+        v, f, uv, n = part
+        v = v.copy()
+        v[:, 0] += dx
+        return v, f, uv, n
+
+    low_parts = [grid_plane(HALF, 8), shifted(grid_plane(HALF, 8, uv_box=(1.0, 0.0, 2.0, 1.0)), 3.0)]
+    high_parts = []
+    for part, dx in zip((grid_plane(HALF, 8), grid_plane(HALF, 8)), (0.0, 3.0)):
+        v, f, uv, _ = tilted(*part)
+        v[:, 0] += dx
+        v[:, 2] += S * dx  # the same plane z = C + S x + T y continued to the shifted x
+        high_parts.append((v, f, uv, None))
+    path = tmp_path / "high.obj"
+    export_mesh(_mesh(high_parts, "high"), path)
+    r = aobake.bake(_mesh(low_parts, "low"), res=32, samples=4, high=str(path), cage_front=0.3, cage_rear=0.3,
+                    padding=0, maps=("normal", "height"))
+    assert [t.udim for t in r.tiles] == [1001, 1002]
+    for tile, dx in zip(r.tiles, (0.0, 3.0)):
+        m = interior(tile)
+        np.testing.assert_allclose(tile.images["normal"][m], np.broadcast_to(expected_normal(), (m.sum(), 3)),
+                                   atol=1e-5)
+        pts, rows, cols = texel_points(tile, HALF)
+        keep = m[rows, cols]
+        want = C + S * (pts[:, 0] + dx) + T * pts[:, 1]
+        np.testing.assert_allclose(tile.images["height"][rows, cols][keep], want[keep], atol=1e-5)
+    paths = r.save(tmp_path / "o", "p")
+    assert {"normal.1001", "normal.1002", "height.1001", "height.1002"} <= set(paths)

@@ -107,6 +107,14 @@ def summary(report: dict) -> str:
         lines.append(f"  one bounce (albedo {b['albedo_map'] or b['albedo']}): indirect estimated RMSE "
                      f"{b['indirect_estimated_rmse']:.4f}, plus the per-vertex AO pre-pass's {b['prepass_ao_rmse']:.4f}"
                      " at the hits")
+    if report.get("normal_maps"):
+        lines.append(f"  normal maps: {report['normal_maps']['source']}")
+    if report.get("height_map"):
+        lo, hi = report["height_map"]["range"]
+        lines.append(f"  height: {lo:+.6g} to {hi:+.6g} scene units (8/16-bit files span this range)")
+    if report.get("thickness_map"):
+        t = report["thickness_map"]
+        lines.append(f"  thickness: out to {t['distance']:.6g} scene units, estimated RMSE {t['estimated_rmse']:.4f}")
     if report.get("tracer_note"):
         lines.append(f"  tracer: embreex, not Embree packets: {report['tracer_note']}")
     if report["warnings"]:

@@ -192,7 +192,7 @@ class BakeResult:
         map's, measured over every tile and stated in the report), else None."""
         if MAPS[name].encoding != RANGE:
             return None
-        lo, hi = self.report[name]["range"]
+        lo, hi = self.report[f"{name}_map"]["range"]
         return float(lo), float(hi)
 
     def _dithered(self, values: np.ndarray, name: str, tile: "TileBake") -> np.ndarray:

@@ -40,6 +40,7 @@ from aobake.methods.rays.accumulate import (
 from aobake.maps import MAPS
 from aobake.methods.rays.bounce import prepare_bounce
 from aobake.methods.rays.occluders import Occluders
+from aobake.methods.rays import surface_maps
 from aobake.methods.rays.surface_maps import inside_scene, normal_source, texel_maps
 from aobake.settings import BakeSettings
 from aobake.trace import LocalFrame, Tracer
@@ -120,7 +121,10 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     project_s = projector.seconds if projector is not None else 0.0
     if projector is not None:
         timings["project"] = project_s
-    timings["trace"] = time.perf_counter() - t - raster_s - project_s - pad_s - denoise_s
+    surface_maps_s = sum(r.surface_maps_s for r in runs)
+    timings["trace"] = time.perf_counter() - t - raster_s - project_s - pad_s - denoise_s - surface_maps_s
+    if surface_maps.wanted(settings):
+        timings["surface_maps"] = surface_maps_s
     timings["pad"] = pad_s
     if settings.denoise:
         timings["denoise"] = denoise_s
@@ -193,17 +197,18 @@ def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: B
     out = {}
     maps = settings.maps
     if "normal" in maps or "object-normal" in maps:
-        out["normal"] = {"source": normal_source(settings), "convention": settings.normal_convention,
+        out["normal_maps"] = {"source": normal_source(settings), "convention": settings.normal_convention,
                          "tangents": surface.source if surface is not None else None}
     if "height" in maps:
         values = np.concatenate([b.images["height"][b.mask] for b in baked]).astype(np.float64)
         lo, hi = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
-        out["height"] = {"range": [lo, hi], "units": "scene",
+        out["height_map"] = {"range": [lo, hi], "units": "scene",
                          "encoding": "EXR: the distance itself; 8/16-bit: (height - lo) / (hi - lo) with "
                                      "[lo, hi] = range (0.5 where the range is empty)"}
     if "thickness" in maps:
         se = np.concatenate([b.thickness_error[b.mask] for b in baked])
-        out["thickness"] = {"distance": settings.thickness_distance, "samples_per_texel": settings.samples,
+        out["thickness_map"] = {"distance": settings.thickness_distance, "samples_per_texel": settings.samples,
+                            "seconds": round(sum(r.thickness_s for r in runs), 4),
                             "estimated_rmse": rms(se),
                             "variance_exponent": round(runs[0].calibration["thickness_gamma"], 3)}
     return out
@@ -304,6 +309,8 @@ class RayTile:
                  maps_from: tuple | None = None):
         self.occluders, self.settings, self.surface, self.images = occluders, settings, surface, images
         self.maps_from = maps_from
+        #: Seconds of the surface maps (``surface_maps.texel_maps``) and of the thickness rays.
+        self.surface_maps_s = self.thickness_s = 0.0
         self.want_bent = "bent" in settings.maps
         #: The thickness rays' groups (``surface_maps.inside_scene`` of each), when asked for.
         self.inside = None
@@ -351,11 +358,15 @@ class RayTile:
             maps["indirect"] = result.indirect
             spreads.update(indirect_spread=result.indirect_spread, indirect_coarse=result.indirect_coarse)
         if self.maps_from is not None:
+            t = time.perf_counter()
             high, low, _ = self.maps_from
             maps.update(texel_maps(texels, self.settings, self.surface, high, low))
+            self.surface_maps_s += time.perf_counter() - t
         if self.inside is not None:
+            t = time.perf_counter()
             inner = self._bake(texels, None, samples=self.settings.samples, want_bent=False, want_indirect=False,
                                groups=self.inside, shade=False)
+            self.thickness_s += time.perf_counter() - t
             maps["thickness"] = inner.ao
             spreads.update(thickness_spread=inner.spread, thickness_coarse=inner.coarse)
         return TexelValues(maps, spreads)
