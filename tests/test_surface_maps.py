@@ -280,3 +280,13 @@ def test_udim_tiles_each_get_their_normal_and_height(tmp_path):
         np.testing.assert_allclose(tile.images["height"][rows, cols][keep], want[keep], atol=1e-5)
     paths = r.save(tmp_path / "o", "p")
     assert {"normal.1001", "normal.1002", "height.1001", "height.1002"} <= set(paths)
+
+
+@pytest.mark.parametrize("fmt,ext", [("png8", "png"), ("png16", "png"), ("tga", "tga"), ("tiff16", "tif")])
+def test_every_format_writes_the_new_maps(tmp_path, tilted_high, fmt, ext):
+    r = aobake.bake(_mesh([grid_plane(HALF, 8)], "low"), res=16, samples=4, high=tilted_high, cage_front=0.2,
+                    maps=("normal", "object-normal", "height", "thickness"), format=fmt,
+                    normal_convention="directx")
+    paths = r.save(tmp_path, "t")
+    for name in ("normal", "object-normal", "height", "thickness"):
+        assert paths[name].name == f"t_{name}.{ext}" and paths[name].stat().st_size > 0
