@@ -210,10 +210,12 @@ class BakeResult:
         return np.where(keep[..., None] if values.ndim == 3 else keep, values, noisy)
 
     def _ao_for_export(self, images=None) -> np.ndarray:
+        """The map packs and glTF bind as occlusion (``MapSpec.role``)."""
         images = self.images if images is None else images
-        if "ao" in images:
-            return images["ao"]
-        raise OutputError("--pack and --gltf need the AO map: include ao in --maps")
+        (name,) = (m.name for m in MAPS.values() if m.role == "occlusion")
+        if name in images:
+            return images[name]
+        raise OutputError(f"--pack and --gltf need the {name} map: include {name} in --maps")
 
     def _save_pack(self, out_dir: Path, stem: str, tile: "TileBake") -> Path:
         s = self.settings
