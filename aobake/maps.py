@@ -36,6 +36,7 @@ class MapSpec:
     raw_only : only a raw bake writes it (a denoised texel's error is not known texel by texel).
     needs : ``"high"`` (a high mesh), ``"bounces"`` (one bounce), ``"rays"`` (the rays method) or None.
     role : ``"occlusion"`` for the map channel packs and glTF bind as occlusion, else None.
+    ao_rays : it comes from the AO's hemisphere rays; a bake asking for no such map traces none.
     """
 
     name: str
@@ -51,6 +52,7 @@ class MapSpec:
     raw_only: bool = False
     needs: tuple[str, ...] = ()
     role: str | None = None
+    ao_rays: bool = False
 
     @property
     def vector(self) -> bool:
@@ -90,13 +92,13 @@ FLAT_NORMAL = (0.0, 0.0, 1.0)
 
 _ALL = (
     MapSpec("ao", "accessibility: the cosine-weighted unoccluded share of the hemisphere (1 = open)",
-            1, (1.0,), UNIT, 1.0, True, 1, role="occlusion"),
+            1, (1.0,), UNIT, 1.0, True, 1, role="occlusion", ao_rays=True),
     MapSpec("bent", "bent normals: the mean unoccluded direction (--bent-space, --normal-convention)",
-            3, FLAT_NORMAL, VECTOR, None, True, 2, space="bent_space", cone=True),
+            3, FLAT_NORMAL, VECTOR, None, True, 2, space="bent_space", cone=True, ao_rays=True),
     MapSpec("error", "the AO's per-texel standard error (a raw bake's)",
-            1, (0.0,), UNIT, None, False, 3, raw_only=True, needs=("rays",)),
+            1, (0.0,), UNIT, None, False, 3, raw_only=True, needs=("rays",), ao_rays=True),
     MapSpec("indirect", "one bounce of light from the lit surroundings (--bounces 1)",
-            1, (0.0,), UNIT, None, True, 4, needs=("bounces",)),
+            1, (0.0,), UNIT, None, True, 4, needs=("bounces",), ao_rays=True),
     MapSpec("normal", "tangent-space normal map of the high mesh (else the --normal-map resampled, or flat)",
             3, FLAT_NORMAL, VECTOR, None, False, 6, space="tangent", needs=("rays",)),
     MapSpec("object-normal", "object-space normals of the high mesh (else of the mesh, --normal-map applied)",
@@ -114,3 +116,8 @@ MAP_NAMES: tuple[str, ...] = tuple(MAPS)
 
 #: The dither salt of a channel pack (not a map of its own).
 PACK_DITHER_SALT = 5
+
+
+def needs_ao_rays(maps) -> bool:
+    """Whether any of ``maps`` (names) comes from the AO's hemisphere rays."""
+    return any(MAPS[m].ao_rays for m in maps)

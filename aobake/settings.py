@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass
 
 from aobake.errors import SettingsError
-from aobake.maps import MAP_NAMES, MAPS
+from aobake.maps import MAP_NAMES, MAPS, needs_ao_rays
 from aobake.names import check_template
 
 SAMPLERS = ("sobol", "random")
@@ -352,6 +352,9 @@ class BakeSettings:
         """Options that need, or exclude, each other."""
         if self.target_error is not None and self.target_rmse is not None:
             raise SettingsError("target_error and target_rmse: choose one (per texel or for the whole map)")
+        if self.adaptive and not needs_ao_rays(self.maps):
+            raise SettingsError(f"target_error/target_rmse: they place the AO's rays, and maps {', '.join(self.maps)} "
+                                "trace none; bake with --samples, or add ao to maps")
         if self.dither and self.format not in EIGHT_BIT_FORMATS:
             raise SettingsError(f"dither: only 8-bit outputs band; use it with format {' or '.join(EIGHT_BIT_FORMATS)}")
         if self.detail_normal_map is not None and self.normal_map is None:

@@ -179,10 +179,11 @@ REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference" 
 @pytest.mark.skipif(not (REFERENCE / "suzanne_uv.npz").exists(), reason="needs ../shared/reference/mikktspace")
 def test_decoding_with_blenders_tangents_gives_the_high_normal_back(tmp_path):
     """Suzanne (Blender's corners: positions, the normals Blender fed MikkTSpace, UVs) onto a
-    displaced subdivided copy: the tangent-space map, decoded x T + y B + z N with Blender's
-    own per-corner tangents and signs in a per-pixel frame (interpolated N, T Gram-Schmidt'ed
-    against it, B = sign N x T), equals the object-space map. Blender's tangents and aobake's
-    agree within 5.6e-4 degrees on these corners (test_tangents), which bounds the angle."""
+    displaced subdivided copy: the tangent-space map, decoded as the MikkTSpace pixel shader
+    does, normalize(x t + y b + z n) with Blender's own per-corner tangents and normals
+    interpolated (unnormalised) and b = sign n x t, equals the object-space map. Blender's
+    tangents and aobake's agree within 5.6e-4 degrees on these corners (test_tangents),
+    which bounds the angle."""
     import trimesh
 
     from aobake.core.raster import rasterize
@@ -207,10 +208,7 @@ def test_decoding_with_blenders_tangents_gives_the_high_normal_back(tmp_path):
     normals = d["normal"].astype(np.float64).reshape(-1, 3, 3)
     signs = d["bitangent_sign"].astype(np.float64).reshape(-1, 3)
     n = np.einsum("kc,kcd->kd", b, normals[f])
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
     t = np.einsum("kc,kcd->kd", b, tangents[f])
-    t -= np.sum(t * n, axis=1, keepdims=True) * n
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
     bt = signs[f, np.argmax(b, axis=1)][:, None] * np.cross(n, t)
     enc = r.images["normal"].reshape(-1, 3)[texels.index].astype(np.float64)
     decoded = enc[:, :1] * t + enc[:, 1:2] * bt + enc[:, 2:3] * n
@@ -290,3 +288,15 @@ def test_every_format_writes_the_new_maps(tmp_path, tilted_high, fmt, ext):
     paths = r.save(tmp_path, "t")
     for name in ("normal", "object-normal", "height", "thickness"):
         assert paths[name].name == f"t_{name}.{ext}" and paths[name].stat().st_size > 0
+
+
+def test_maps_without_ao_trace_no_ao_ray(tilted_high):
+    kw = dict(res=16, samples=8, high=tilted_high, cage_front=0.2, padding=0)
+    alone = aobake.bake(_mesh([grid_plane(HALF, 8)], "low"), maps=("normal", "height"), **kw)
+    assert alone.report["rays_traced"] == 0 and "not_traced" in alone.report["error"]
+    with_ao = aobake.bake(_mesh([grid_plane(HALF, 8)], "low"), maps=("ao", "normal", "height"), **kw)
+    assert with_ao.report["rays_traced"] > 0
+    for name in ("normal", "height"):
+        np.testing.assert_array_equal(alone.images[name], with_ao.images[name])
+    with pytest.raises(SettingsError, match="trace none"):
+        aobake.BakeSettings(maps=("normal",), target_rmse=0.01)

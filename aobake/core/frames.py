@@ -156,3 +156,51 @@ def from_tangent_space(vectors: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.
     y = -v[:, 1:2] if convention == "directx" else v[:, 1:2]
     out = v[:, :1] * T + y * B + v[:, 2:3] * N
     return unit_or_zero(out)
+
+
+def to_decoder_tangent_space(vectors: np.ndarray, tangent: np.ndarray, normal: np.ndarray, sign: np.ndarray,
+                             convention: str = "opengl", fallback=None) -> np.ndarray:
+    """Object-space unit vectors as a normal map stores them for the MikkTSpace pixel shader.
+
+    That shader (mikktspace.h; Blender's Normal Map node, Unreal, Unity) decodes a stored
+    (x, y, z) as normalize(x t + y b + z n) with t and n the bary-interpolated corner tangent
+    and normal, unnormalised, and b = sign * cross(n, t). The stored vector is therefore
+    M^-1 v normalised, M = [t | b | n] (what Blender's own normal bake computes): decoding it
+    gives v back exactly, where an orthonormalised frame is off by the interpolated
+    tangent's skew (0.05 degrees mean, 2 degrees at worst on a displaced spot).
+
+    vectors, tangent, normal : (k, 3) float.  sign : (k,) +-1, the bitangent sign.
+    fallback : (T, B, N) orthonormal frames for the texels whose M is singular (a tangent
+    parallel to the normal, or zero), else those texels get ``to_tangent_space`` of the
+    Gram-Schmidt frame. Returns (k, 3) float64 unit vectors, Y negated for "directx"; a
+    vector within ``FLAT_SNAP_RAD`` of the decoded normal direction gives exactly (0, 0, 1).
+    """
+    check_convention(convention)
+    v = np.asarray(vectors, np.float64)
+    t = np.asarray(tangent, np.float64)
+    n = np.asarray(normal, np.float64)
+    b = np.asarray(sign, np.float64)[:, None] * np.cross(n, t)
+    m = np.stack([t, b, n], axis=2)
+    det = np.linalg.det(m)
+    scale = np.sqrt(row_dot(t, t) * row_dot(b, b) * row_dot(n, n))
+    ok = np.isfinite(det) & (np.abs(det) > 1e-9 * scale)
+    out = np.empty_like(v)
+    if ok.any():
+        out[ok] = np.linalg.solve(m[ok], v[ok][:, :, None])[:, :, 0]
+    if not ok.all():
+        if fallback is None:
+            nn = unit_or_zero(n[~ok])
+            tt, bb = orthonormal_basis(np.where(row_dot(nn, nn)[:, None] > 0, nn, (0.0, 0.0, 1.0)))
+            frame = (tt, bb, nn)
+        else:
+            frame = tuple(np.asarray(a, np.float64)[~ok] for a in fallback)
+        out[~ok] = to_tangent_space(v[~ok], *frame, "opengl")
+    length = np.sqrt(row_dot(out, out))
+    lateral = np.hypot(out[:, 0], out[:, 1])
+    flat = (length == 0.0) | ((out[:, 2] > 0.0) & (lateral <= FLAT_SNAP_RAD * length))
+    out /= np.where(flat, 1.0, length)[:, None]
+    out[flat] = (0.0, 0.0, 1.0)
+    if convention == "directx":
+        out[:, 1] = -out[:, 1]
+        out[flat, 1] = 0.0
+    return out

@@ -124,6 +124,8 @@ def summary(report: dict) -> str:
 
 def _error_lines(report: dict) -> list[str]:
     e = report["error"]
+    if "not_traced" in e:
+        return [f"  AO: {e['not_traced']}"]
     if e.get("measured_by") == "validation sample":
         return _measured_lines(report)
     out = [f"  AO error: estimated RMSE {e['ao_estimated_rmse']:.4f}, mean std. error "

@@ -52,6 +52,16 @@ class Surface:
 
         return texel_frames(self.tangents, self.signs, self.corner_normals, face, bary)
 
+    def decoder_frames(self, face: np.ndarray, bary: np.ndarray):
+        """(t, n, sign): the bary-interpolated corner tangent and normal, unnormalised, (k, 3)
+        float64, and the bitangent sign (k,) of the corner of largest weight: what a MikkTSpace
+        pixel shader decodes a normal map with (``frames.to_decoder_tangent_space``)."""
+        face = np.asarray(face, np.int64)
+        t = np.einsum("kc,kcd->kd", bary, self.tangents[face])
+        n = np.einsum("kc,kcd->kd", bary, self.corner_normals[face])
+        sign = self.signs[face, np.argmax(bary, axis=1)]
+        return t, n, np.where(sign < 0, -1.0, 1.0)
+
     def uv_at(self, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
         """(k, 2) UV of each texel's surface point (v up)."""
         return np.einsum("kj,kjc->kc", bary, self.mesh.uv[self.mesh.faces[face]])

@@ -37,7 +37,7 @@ from aobake.methods.rays.accumulate import (
     net_variance_factor,
     replicate_exponent,
 )
-from aobake.maps import MAPS
+from aobake.maps import MAPS, needs_ao_rays
 from aobake.methods.rays.bounce import prepare_bounce
 from aobake.methods.rays.occluders import Occluders
 from aobake.methods.rays import surface_maps
@@ -149,7 +149,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         for key, value in r.thread_seconds.items():
             thread_seconds[key] = thread_seconds.get(key, 0.0) + value
     se = np.concatenate([b.error[b.mask] for b in baked])
-    error = standard_error_summary(se)
+    error = standard_error_summary(se) if needs_ao_rays(settings.maps) else {"not_traced": AO_NOT_TRACED}
     if validation is not None:
         error = validation.pop("error")
         error["before_denoising"] = standard_error_summary(se)
@@ -212,6 +212,10 @@ def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: B
                             "estimated_rmse": rms(se),
                             "variance_exponent": round(runs[0].calibration["thickness_gamma"], 3)}
     return out
+
+
+#: The report's AO error when no map asked for needs the AO's rays.
+AO_NOT_TRACED = "no AO ray was traced: none of the maps asked for comes from them"
 
 
 #: Why a denoised bake writes no per-texel error map.
@@ -332,7 +336,13 @@ class RayTile:
         """Run the pass(es): the spreads go into ``images``, the errors follow once the whole
         map is baked (``calibrate``)."""
         s = self.settings
-        if not s.adaptive:
+        if not needs_ao_rays(s.maps):
+            # No map asked for comes from the AO's rays (normal, height, thickness only).
+            for texels, report in bands(0):
+                self.images.store(texels, self._values(texels, None))
+                if report is not None:
+                    report(texels.count, texels.count)
+        elif not s.adaptive:
             interior = edge = s.samples
             if bands.edges:
                 edge_texels, texels_in_all = bands.edge_share()
@@ -347,14 +357,17 @@ class RayTile:
         self.overlapped = self.images.overlapped
         self.missed_count = int(self.images.missed.sum())
 
-    def _values(self, texels: TexelSet, result: TexelBake) -> TexelValues:
-        """The band's values of every map asked for: the AO rays' (bent normals already in
-        the output space: the chunk hook rewrote them), the surface's and the thickness rays'."""
-        maps = {"ao": result.ao}
-        if result.bent is not None:
+    def _values(self, texels: TexelSet, result: TexelBake | None) -> TexelValues:
+        """The band's values of every map asked for: the AO rays' (``result``, None when no
+        map needs them; bent normals already in the output space: the chunk hook rewrote
+        them), the surface's and the thickness rays'."""
+        maps, spreads = {}, {}
+        if result is not None:
+            maps["ao"] = result.ao
+            spreads = {"spread": result.spread, "coarse": result.coarse}
+        if result is not None and result.bent is not None:
             maps["bent"] = result.bent
-        spreads = {"spread": result.spread, "coarse": result.coarse}
-        if result.indirect is not None:
+        if result is not None and result.indirect is not None:
             maps["indirect"] = result.indirect
             spreads.update(indirect_spread=result.indirect_spread, indirect_coarse=result.indirect_coarse)
         if self.maps_from is not None:

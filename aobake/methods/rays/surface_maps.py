@@ -5,10 +5,11 @@
 Definitions (docs/methods.md, "Normal, height and thickness maps"):
 
 * ``normal``: the high mesh's interpolated vertex normal at the texel's projected point,
-  in the low mesh's per-texel MikkTSpace frame (T, B, N) at the texel's own low point, the
-  frame a per-pixel MikkTSpace shader builds (``frames.texel_frames``): stored (n.T, n.B, n.N),
-  so decoding x T + y B + z N with the same tangents gives the high normal back. Y is negated
-  for ``normal_convention="directx"``. Without a high mesh: the ``normal_map`` resampled into
+  stored for the MikkTSpace pixel shader at the texel's own low point: M^-1 n normalised,
+  M = [t | sign n x t | n] of the interpolated low tangent and normal
+  (``frames.to_decoder_tangent_space``), so the shader's normalize(x t + y b + z n) gives the
+  high normal back (Blender's bake does the same). Y is negated for
+  ``normal_convention="directx"``. Without a high mesh: the ``normal_map`` resampled into
   the mesh's own layout (the shading normal the rays spread around), else the flat normal.
 * ``object-normal``: the same normal in object space (the mesh file's axes).
 * ``height``: the signed distance from the low point to the high hit along the projection
@@ -29,7 +30,7 @@ import dataclasses
 
 import numpy as np
 
-from aobake.core.frames import to_tangent_space
+from aobake.core.frames import to_decoder_tangent_space, to_tangent_space
 from aobake.core.raster import TexelSet
 from aobake.geometry import MeshData, unit_or_zero
 from aobake.maps import FLAT_NORMAL
@@ -82,10 +83,15 @@ def texel_maps(texels: TexelSet, settings: BakeSettings, surface, high: MeshData
         if "object-normal" in names:
             out["object-normal"] = n
         if "normal" in names:
-            if high is None and surface.base is None:
-                out["normal"] = np.broadcast_to(np.asarray(FLAT_NORMAL), n.shape).copy()
-            else:
+            if high is not None:
+                out["normal"] = to_decoder_tangent_space(n, *surface.decoder_frames(own_face, own_bary),
+                                                         settings.normal_convention, fallback=frames)
+            elif surface.base is not None:
+                # The inverse of the decode that tilted the rays (``normalmap.perturb``), so an
+                # input map in the mesh's own layout comes back as it was.
                 out["normal"] = to_tangent_space(n, *frames, settings.normal_convention)
+            else:
+                out["normal"] = np.broadcast_to(np.asarray(FLAT_NORMAL), n.shape).copy()
     if "height" in names:
         out["height"] = texels.height
     return out
