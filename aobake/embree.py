@@ -65,7 +65,15 @@ _RTC_DEVICE_PROPERTY_NATIVE = {4: 32, 8: 33, 16: 34}  # NATIVE_RAY{4,8,16}_SUPPO
 _RTC_GEOMETRY_TYPE_TRIANGLE = 0
 _RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1
 _RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
-_RTC_SCENE_FLAG_ROBUST = 1 << 2
+_RTC_SCENE_FLAG_COMPACT, _RTC_SCENE_FLAG_ROBUST = 1 << 1, 1 << 2
+#: Embree's build qualities (``RTCBuildQuality``).
+QUALITY_LOW, QUALITY_MEDIUM, QUALITY_HIGH = 0, 1, 2
+#: The quality the scenes' BVHs are built at; None leaves Embree's default (medium).
+#: ``benchmarks/bench_dense_high.py --quality`` measures the others.
+BUILD_QUALITY: int | None = None
+#: Whether scenes are built with ``RTC_SCENE_FLAG_COMPACT`` (leaves that index the vertex
+#: buffer instead of holding copies of their triangles).
+COMPACT = False
 _RTC_ERRORS = {1: "unknown error", 2: "invalid argument", 3: "invalid operation", 4: "out of memory",
                5: "unsupported CPU", 6: "cancelled", 7: "level zero error"}
 
@@ -124,6 +132,7 @@ class _Library:
             "rtcGetDeviceProperty": (ctypes.c_ssize_t, [vp, ctypes.c_int]),
             "rtcNewScene": (vp, [vp]),
             "rtcSetSceneFlags": (None, [vp, ctypes.c_int]),
+            "rtcSetSceneBuildQuality": (None, [vp, ctypes.c_int]),
             "rtcCommitScene": (None, [vp]),
             "rtcReleaseScene": (None, [vp]),
             "rtcNewGeometry": (vp, [vp, ctypes.c_int]),
@@ -254,14 +263,20 @@ def _self_test(library: _Library, width: int) -> str | None:
         library.lib.rtcReleaseScene(scene)
 
 
-def _new_scene(library: _Library, vertices: np.ndarray, faces: np.ndarray, robust: bool) -> int:
-    """A committed scene of one triangle geometry (Embree copies the buffers)."""
+def _new_scene(library: _Library, vertices: np.ndarray, faces: np.ndarray, robust: bool,
+               quality: int | None = None, compact: bool = False) -> int:
+    """A committed scene of one triangle geometry (Embree copies the buffers), its BVH built
+    at ``quality`` (``BUILD_QUALITY``; None: Embree's default, medium)."""
     lib, dev = library.lib, library.device
     scene = lib.rtcNewScene(dev)
     library.check("rtcNewScene")
     try:
-        if robust:
-            lib.rtcSetSceneFlags(scene, _RTC_SCENE_FLAG_ROBUST)
+        flags = (_RTC_SCENE_FLAG_ROBUST if robust else 0) | (_RTC_SCENE_FLAG_COMPACT if compact else 0)
+        if flags:
+            lib.rtcSetSceneFlags(scene, flags)
+        if quality is not None:
+            lib.rtcSetSceneBuildQuality(scene, int(quality))
+            library.check("rtcSetSceneBuildQuality")
         geom = lib.rtcNewGeometry(dev, _RTC_GEOMETRY_TYPE_TRIANGLE)
         library.check("rtcNewGeometry")
         try:
@@ -288,8 +303,9 @@ class PacketScene:
     """A committed Embree scene of triangles for the packet kernels; ``handle`` is what they
     take. Released by ``close()`` or when garbage-collected."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, robust: bool = False):
-        """vertices : (n, 3) float32.  faces : (m, 3) uint32 (Embree copies both)."""
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, robust: bool = False, quality: int | None = None):
+        """vertices : (n, 3) float32.  faces : (m, 3) uint32 (Embree copies both).
+        quality : Embree's build quality (``QUALITY_LOW`` ...); None: ``BUILD_QUALITY``."""
         self._library = _library()
         self.width = self._library.width
         v = np.ascontiguousarray(vertices, np.float32)
@@ -298,7 +314,7 @@ class PacketScene:
             # Embree rejects an empty index buffer: one triangle collapsed to a point is
             # never hit and keeps every query well-defined.
             v, f = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint32)
-        self.handle = _new_scene(self._library, v, f, robust)
+        self.handle = _new_scene(self._library, v, f, robust, BUILD_QUALITY if quality is None else quality, COMPACT)
 
     def close(self) -> None:
         handle, self.handle = getattr(self, "handle", 0), 0

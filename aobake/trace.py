@@ -30,8 +30,25 @@ class LocalFrame:
 
     @classmethod
     def fit(cls, positions: np.ndarray) -> "LocalFrame":
-        lo = positions.min(axis=0)
-        hi = positions.max(axis=0)
+        return cls._of_bounds(positions.min(axis=0), positions.max(axis=0))
+
+    @classmethod
+    def fit_meshes(cls, meshes) -> "LocalFrame":
+        """``fit`` to the vertices the faces of ``meshes`` (``MeshData``, None skipped) use,
+        without stacking copies of them (a dense high mesh's are 72 MB per 3 M vertices)."""
+        from aobake.geometry import used_bounds, used_vertices
+
+        meshes = [m for m in meshes if m is not None]
+        bounds = [used_bounds(m.positions, m.faces) for m in meshes]
+        lo = np.min([b[0] for b in bounds], axis=0)
+        hi = np.max([b[1] for b in bounds], axis=0)
+        if len(bounds) > 1 and not (np.all(lo != 0.0) and np.all(hi != 0.0)):
+            # Which zero numpy's min keeps depends on its lanes: ask it the same question.
+            return cls.fit(np.vstack([m.positions[used_vertices(m.faces, len(m.positions))] for m in meshes]))
+        return cls._of_bounds(lo, hi)
+
+    @classmethod
+    def _of_bounds(cls, lo: np.ndarray, hi: np.ndarray) -> "LocalFrame":
         centre = 0.5 * (lo + hi)
         half_diag = 0.5 * float(np.linalg.norm(hi - lo))
         if not math.isfinite(half_diag) or half_diag <= 0.0:
@@ -39,7 +56,10 @@ class LocalFrame:
         return cls(centre=centre, scale=2.0 ** -math.ceil(math.log2(half_diag)))
 
     def to_local(self, positions: np.ndarray) -> np.ndarray:
-        return (positions - self.centre) * self.scale
+        """(n, 3) float64 ``(positions - centre) * scale``, rounded as written, in one new array."""
+        local = positions - self.centre
+        local *= self.scale
+        return local
 
 
 class Tracer:

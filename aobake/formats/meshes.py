@@ -8,6 +8,7 @@ into a new atlas (docs/conventions: trimesh surprises 6 and 9). Everything is lo
 
 from __future__ import annotations
 
+import gc
 import os
 from pathlib import Path
 
@@ -68,7 +69,19 @@ def load_mesh(path: str | os.PathLike, uv_set: int | str = 0) -> MeshData:
     except Exception as exc:  # trimesh raises many unrelated types for corrupt files
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{path}: cannot read as {suffix[1:].upper()} ({reason[:160]}); check that the file is complete") from exc
-    return _flatten(scene, path, trimesh, uv_set)
+    mesh = _flatten(scene, path, trimesh, uv_set, own=True)
+    # trimesh's meshes hold themselves in reference cycles: without a collection the arrays
+    # of a dense file (a 6 M-triangle PLY: 330 MB, its raw PLY data included) outlive the
+    # load until Python's collector happens to run, and add to the bake's peak. A full
+    # collection takes 0.14 s here, so small files leave it to Python.
+    del scene
+    if mesh.face_count >= COLLECT_FACES:
+        gc.collect()
+    return mesh
+
+
+#: Faces from which ``load_mesh`` collects trimesh's garbage at once.
+COLLECT_FACES = 1 << 20
 
 
 def mesh_from_trimesh(mesh, name: str = "mesh") -> MeshData:
@@ -124,7 +137,9 @@ def material_albedo(path: str | os.PathLike) -> list[tuple[np.ndarray | None, fl
     return out
 
 
-def _flatten(scene, path: Path, trimesh, uv_set: int = 0) -> MeshData:
+def _flatten(scene, path: Path, trimesh, uv_set: int = 0, own: bool = False) -> MeshData:
+    """The scene's triangle parts as one ``MeshData``. own : the scene was read here and
+    nothing else holds its arrays, so they may become the mesh's own."""
     positions, faces, normals, uvs, parts, tangents, names = [], [], [], [], [], [], []
     primitives = _gltf_primitives(path) if path.suffix.lower() in (".gltf", ".glb") else []
     file_normals = True
@@ -140,13 +155,20 @@ def _flatten(scene, path: Path, trimesh, uv_set: int = 0) -> MeshData:
             raise InputError(f"{path}: part {geom_name!r} has faces that index missing vertices; "
                              "the file is corrupt or truncated")
         m = np.asarray(transform, dtype=np.float64)
+        # A part without rotation or scale (every PLY, STL and OFF file, most OBJ parts):
+        # adding the offset gives the bits of the product with the identity (zeros lose
+        # their sign, as in the product) without numpy's matrix product, which took 1.4 s
+        # on the 3 M vertices of a 6 M-triangle sculpt.
+        identity = np.array_equal(m[:3, :3], np.eye(3))
         with np.errstate(invalid="ignore", over="ignore"):  # non-finite input is reported later
-            positions.append(v @ m[:3, :3].T + m[:3, 3])
+            positions.append(v + (m[:3, 3] + 0.0) if identity else v @ m[:3, :3].T + m[:3, 3])
         # Normals recorded by the file sit in trimesh's cache (it would otherwise compute them
         # lazily); they transform with the inverse transpose.
         n = geom._cache.cache.get("vertex_normals") if hasattr(geom, "_cache") else None
         if n is not None and len(n) == len(v):
-            normals.append(np.asarray(n, dtype=np.float64) @ np.linalg.inv(m[:3, :3]))
+            n = np.asarray(n, dtype=np.float64)
+            with np.errstate(invalid="ignore", over="ignore"):
+                normals.append(n + 0.0 if identity else n @ np.linalg.inv(m[:3, :3]))
         else:
             normals.append(None)
             file_normals = False
@@ -173,8 +195,11 @@ def _flatten(scene, path: Path, trimesh, uv_set: int = 0) -> MeshData:
             w = -t[:, 3:] * np.sign(np.linalg.det(m[:3, :3]) or 1.0)
             t = np.concatenate([t[:, :3] @ m[:3, :3].T, w], 1)
         tangents.append(t)
-        faces.append(f + offset)
-        parts.append(np.full(len(f), len(parts), dtype=np.int32))
+        # A file's own first part keeps trimesh's array (nothing else holds it); faces of a
+        # caller's mesh are copied.
+        faces.append(f if own and offset == 0 else f + offset)
+        # (np.zeros for the first part: memory the system maps only when it is written.)
+        parts.append(np.full(len(f), len(parts), dtype=np.int32) if parts else np.zeros(len(f), np.int32))
         names.append(str(node))
         offset += len(v)
     if not faces:

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from aobake import embree
-from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero, used_vertices
+from aobake.geometry import MeshData, face_normals, outward_normals, unit_or_zero, used_bounds, used_vertices
 from aobake.methods.rays.accumulate import RayScene
 from aobake.settings import BakeSettings
 from aobake.trace import LocalFrame, Tracer
@@ -28,7 +28,8 @@ class Occluders:
         """data : the occluding mesh; local : (n, 3) float64 its positions in ``frame``;
         fn : (m, 3) float64 its unit geometric normals in that frame (zero if degenerate)."""
         s = settings
-        front = outward_normals(data, fn)
+        # Only back-face culling needs the front sides (an (m, 3) float64 array).
+        front = outward_normals(data, fn) if s.ignore_backfaces else None
         self.ground = None
         self.ground_height = None
         if s.ground_plane:
@@ -44,9 +45,15 @@ class Occluders:
         self.groups: dict[int, tuple] = {}
         for p in np.unique(self.part_of_face):
             faces_p = np.flatnonzero(self.part_of_face == p)
-            tracer = Tracer(local, data.faces[faces_p], front[faces_p] if s.ignore_backfaces else None)
-            used = local[used_vertices(data.faces[faces_p], len(local))]
-            scene = RayScene(local, data.faces, data.normals, fn, used.min(axis=0), used.max(axis=0),
+            if len(faces_p) == len(data.faces):
+                # One group of every face: the mesh's own arrays, not copies of them (a
+                # dense high mesh's faces are 144 MB per 6 M triangles).
+                faces, front_p = data.faces, front
+            else:
+                faces, front_p = data.faces[faces_p], None if front is None else front[faces_p]
+            tracer = Tracer(local, faces, front_p)
+            lo, hi = used_bounds(local, faces)
+            scene = RayScene(local, data.faces, data.normals, fn, lo, hi,
                              s.max_distance * frame.scale, falloff=s.falloff, cull_backfaces=s.ignore_backfaces,
                              ground=self.ground, spread=spread)
             self.groups[int(p)] = (scene, tracer)
