@@ -82,7 +82,9 @@ def test_directx_flips_green_only(spot_path):
 
 
 def test_tangent_and_object_space_describe_the_same_vectors(spot_path):
-    from aobake.core.frames import to_tangent_space
+    """The tangent-space bent map, decoded as the MikkTSpace pixel shader decodes a normal
+    map, normalize(x t + y b + z n) with the interpolated (unnormalised) corner tangent and
+    normal and b = sign n x t, is the object-space bent map."""
     from aobake.core.shading import Surface
     from aobake.core.raster import rasterize
 
@@ -90,9 +92,14 @@ def test_tangent_and_object_space_describe_the_same_vectors(spot_path):
     tan = aobake.bake(spot_path, res=32, samples=8, padding=0)
     surface = Surface(obj.mesh, obj.settings)
     ts = rasterize(obj.mesh.uv, obj.mesh.faces, (32, 32))
-    T, B, N = surface.frames(ts.face, ts.bary)
-    back = to_tangent_space(obj.images["bent"].reshape(-1, 3)[ts.index].astype(float), T, B, N)
-    assert np.allclose(back, tan.images["bent"].reshape(-1, 3)[ts.index], atol=2e-5)
+    t = np.einsum("kc,kcd->kd", ts.bary, surface.tangents[ts.face])
+    n = np.einsum("kc,kcd->kd", ts.bary, obj.mesh.normals[obj.mesh.faces[ts.face]])
+    sign = surface.signs[ts.face, np.argmax(ts.bary, axis=1)]
+    b = sign[:, None] * np.cross(n, t)
+    enc = tan.images["bent"].reshape(-1, 3)[ts.index].astype(float)
+    decoded = enc[:, :1] * t + enc[:, 1:2] * b + enc[:, 2:3] * n
+    decoded /= np.linalg.norm(decoded, axis=1, keepdims=True)
+    assert np.allclose(decoded, obj.images["bent"].reshape(-1, 3)[ts.index], atol=2e-5)
 
 
 def test_bent_cone_alpha(tmp_path):

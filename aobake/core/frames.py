@@ -180,13 +180,14 @@ def to_decoder_tangent_space(vectors: np.ndarray, tangent: np.ndarray, normal: n
     t = np.asarray(tangent, np.float64)
     n = np.asarray(normal, np.float64)
     b = np.asarray(sign, np.float64)[:, None] * np.cross(n, t)
-    m = np.stack([t, b, n], axis=2)
-    det = np.linalg.det(m)
+    # M^-1 by its adjugate: the rows of the inverse of [t | b | n] are b x n, n x t, t x b
+    # over det = t . (b x n). Only the direction counts, so det's sign is all that is kept.
+    bn = np.cross(b, n)
+    det = row_dot(t, bn)
     scale = np.sqrt(row_dot(t, t) * row_dot(b, b) * row_dot(n, n))
     ok = np.isfinite(det) & (np.abs(det) > 1e-9 * scale)
-    out = np.empty_like(v)
-    if ok.any():
-        out[ok] = np.linalg.solve(m[ok], v[ok][:, :, None])[:, :, 0]
+    out = np.stack([row_dot(bn, v), row_dot(np.cross(n, t), v), row_dot(np.cross(t, b), v)], axis=1)
+    out *= np.sign(det)[:, None]
     if not ok.all():
         if fallback is None:
             nn = unit_or_zero(n[~ok])

@@ -86,14 +86,17 @@ class Surface:
         T1, B1, N1 = perturb(T, B, N, n1)
         return perturb(T1, B1, N1, n2)[2]
 
-    def bent_output(self, bent: np.ndarray, frames) -> np.ndarray:
-        """Bent normals (k, 3) object space -> the output space and convention."""
+    def bent_output(self, bent: np.ndarray, frames, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        """Bent normals (k, 3) object space -> the output space and convention. In tangent
+        space they are stored as a normal map is, for the MikkTSpace pixel shader that decodes
+        both (``frames.to_decoder_tangent_space`` at the points ``face``, ``bary``; ``frames``
+        the orthonormal ones, for texels whose tangent is degenerate)."""
         if self.settings.bent_space == "object":
             return bent
-        from aobake.core.frames import to_tangent_space
+        from aobake.core.frames import to_decoder_tangent_space
 
-        T, B, N = frames
-        return to_tangent_space(bent, T, B, N, self.settings.normal_convention)
+        return to_decoder_tangent_space(bent, *self.decoder_frames(face, bary), self.settings.normal_convention,
+                                        fallback=frames)
 
 
 def cone_aperture(ao: np.ndarray) -> np.ndarray:

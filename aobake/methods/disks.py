@@ -717,7 +717,8 @@ class _VertexValues:
             length = np.linalg.norm(b, axis=1, keepdims=True)
             b = np.where(length > 1e-12, b / np.where(length > 0, length, 1.0), 0.0)
             if self.surface is not None:
-                b = self.surface.bent_output(b, self.surface.frames(texels.face, texels.bary))
+                b = self.surface.bent_output(b, self.surface.frames(texels.face, texels.bary), texels.face,
+                                             texels.bary)
         maps = {"ao": ao}
         if b is not None:
             maps["bent"] = b

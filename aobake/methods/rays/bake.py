@@ -424,7 +424,7 @@ class RayTile:
             def hook(lo, hi):
                 frames = surface.frames(fface[lo:hi], fbary[lo:hi])
                 shading = surface.shading_normals(fface[lo:hi], fbary[lo:hi], frames)
-                return shading, (lambda bent: surface.bent_output(bent, frames))
+                return shading, (lambda bent: surface.bent_output(bent, frames, fface[lo:hi], fbary[lo:hi]))
 
         result = bake_texels(texels.index, texels.face, texels.bary, scene, tracer, seed=s.seed,
                              threads=s.thread_count, random_points=s.sampler == "random", chunk_hook=hook,
