@@ -154,6 +154,17 @@ def smooth_normals(positions: np.ndarray, faces: np.ndarray, threads: int | None
     return out
 
 
+def weld_labels(positions: np.ndarray) -> np.ndarray:
+    """(n,) int64 a label per vertex, equal where the positions are (0.0 and -0.0 equal),
+    numbered in order of first appearance: the grouping of ``np.unique(positions, axis=0,
+    return_inverse=True)`` (other numbers) in one compiled pass (``_weld``) instead of a sort
+    of the rows. positions : (n, 3) finite floats."""
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
+    label = np.empty(len(positions), np.int64)
+    _weld(positions, positions.view(np.uint64), label)
+    return label
+
+
 #: Faces per chunk of ``smooth_normals``'s parallel pass.
 SMOOTH_NORMALS_CHUNK = 1 << 19
 

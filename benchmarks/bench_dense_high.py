@@ -14,9 +14,16 @@ the kinds alternate within each repeat so a busy machine slows all of them alike
 
 - ``read``: ``trimesh.load(path, process=False)``, what ``formats.meshes.load_mesh`` calls,
   and a plain numpy read of the same binary PLY (``np.fromfile`` past the header);
+- ``load``: ``load_mesh`` of the PLY, and of the same mesh with its vertex normals stored
+  (``spot_subLn.ply``: no smooth normals to compute), against ``trimesh.load_scene`` in the
+  same process, fastest of two each, after numba's start-up;
 - ``embreex``: embreex's own scene of the same triangles (float32 vertices, int32
   indices; ``EmbreeScene`` + ``TriangleMesh``, committed by its first query), and Embree's
   commit alone on the same buffers (``embree.PacketScene``), at each ``--quality``;
+- ``quality`` (not by default): the build qualities' builds and occlusion traces of the
+  same bake-like rays, alternating in one process (``child_quality``);
+- ``rate`` (not by default): that trace at medium quality on spot itself and on every
+  subdivision level up to ``--levels``: the occlusion rate against the triangle count;
 - ``bake``: ``aobake.bake('examples/spot/spot.obj', high=PLY, res=2048, samples=S,
   maps=('ao',))`` with the report's stage timings, rays per second and the peak RSS;
 - ``low``: the same bake of spot alone (no ``--high``): the low-only trace rate.
@@ -42,13 +49,20 @@ SPOT = ROOT / "examples" / "spot" / "spot.obj"
 QUALITIES = {"low": 0, "medium": 1, "high": 2}
 
 
-def make_high(level: int, cache: Path) -> Path:
-    """spot subdivided ``level`` times and displaced, as a binary PLY in ``cache`` (made once)."""
+def make_high(level: int, cache: Path, normals: bool = False) -> Path:
+    """spot subdivided ``level`` times and displaced, as a binary PLY in ``cache`` (made once);
+    ``normals``: the same mesh with trimesh's vertex normals stored (``spot_subLn.ply``)."""
     import numpy as np
     import trimesh
 
-    path = cache / f"spot_sub{level}.ply"
+    path = cache / f"spot_sub{level}{'n' if normals else ''}.ply"
     if path.exists():
+        return path
+    if normals:
+        mesh = trimesh.load(make_high(level, cache), process=False)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(mesh.export(file_type="ply", encoding="binary", vertex_normal=True))
+        tmp.replace(path)
         return path
     cache.mkdir(parents=True, exist_ok=True)
     spot = trimesh.load(SPOT, process=False, force="mesh")
@@ -107,6 +121,103 @@ def child_read(path: Path) -> dict:
     numpy_s = time.perf_counter() - t
     assert np.array_equal(f, mesh.faces) and np.allclose(v, mesh.vertices, atol=0, rtol=1e-7)
     return {"trimesh_read_s": trimesh_s, "numpy_read_s": numpy_s, "triangles": len(f), "vertices": len(v)}
+
+
+def child_load(paths: list[Path]) -> dict:
+    """``load_mesh`` of each file after numba's start-up (a tiny mesh first: the first
+    compiled call of a process costs about 1.7 s, whatever the mesh), against trimesh's read
+    of the same file in the same process, alternating."""
+    import numpy as np
+    import trimesh
+
+    from aobake.formats.meshes import load_mesh
+    from aobake.geometry import smooth_normals
+
+    smooth_normals(np.eye(3), np.array([[0, 1, 2]]))
+    out = {}
+    for path in paths:
+        name = path.stem
+        for _ in range(2):
+            t = time.perf_counter()
+            trimesh.load_scene(str(path), process=False)
+            out[f"{name}_trimesh_s"] = min(out.get(f"{name}_trimesh_s", 1e9), time.perf_counter() - t)
+            t = time.perf_counter()
+            mesh = load_mesh(path)
+            out[f"{name}_load_mesh_s"] = min(out.get(f"{name}_load_mesh_s", 1e9), time.perf_counter() - t)
+            del mesh
+    return out
+
+
+def child_quality(path: Path, rays: int, rounds: int, kinds: str = "low,medium,high,medium_compact") -> dict:
+    """Embree's three build qualities (and medium compact) on the same triangles in one
+    process: each scene's build, then the same ``rays`` bake-like rays (16 cosine directions
+    about the face normal from each of rays / 16 random points on the surface, started 1e-5
+    above it, unlimited) traced for occlusion on two threads, the scenes in turn, ``rounds``
+    times: the median seconds of each, so a busy machine slows all of them alike."""
+    import numpy as np
+    import trimesh
+
+    from aobake import embree
+    from aobake.parallel import run_chunks
+    from aobake.trace import LocalFrame
+
+    mesh = trimesh.load(str(path), process=False, force="mesh")
+    p = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces, np.int64)
+    del mesh
+    local = LocalFrame.fit(p).to_local(p)
+    v32, f32 = local.astype(np.float32), f.astype(np.uint32)
+    rng = np.random.default_rng(0)
+    # 16 rays from each point, the points in the order of their faces (neighbours in the
+    # file are neighbours on the surface): about as coherent as a bake's texels.
+    face = np.repeat(np.sort(rng.integers(0, len(f), rays // 16)), 16)
+    rays = len(face)
+    b = np.repeat(rng.dirichlet((1.0, 1.0, 1.0), rays // 16), 16, axis=0)
+    tri = local[f[face]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    # Cosine directions about n: a uniform point on the unit sphere, plus n, normalised.
+    w = rng.normal(size=(rays, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    d = w + n
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    origins = (np.einsum("ij,ijk->ik", b, tri) + 1e-5 * n).astype(np.float32)
+    directions = d.astype(np.float32)
+    tmax = np.full(rays, np.inf, np.float32)
+    every = {"low": (0, False), "medium": (1, False), "high": (2, False), "medium_compact": (1, True)}
+    kinds = {name: every[name] for name in kinds.split(",")}
+    scenes, out = {}, {}
+    for name, (quality, compact) in kinds.items():
+        embree.COMPACT = compact
+        t = time.perf_counter()
+        scenes[name] = embree.PacketScene(v32, f32, quality=quality)
+        out[f"{name}_build_s"] = time.perf_counter() - t
+    embree.COMPACT = False
+    half = rays // 2
+    chunks = [(0, half), (half, rays)]
+    times: dict[str, list[float]] = {name: [] for name in kinds}
+    answers = {}
+    for _ in range(rounds):
+        for name, scene in scenes.items():
+            hit = np.empty(rays, np.bool_)
+
+            def work(lo, hi, scene=scene, hit=hit):
+                embree.occluded_rays(scene.handle, scene.width, *embree.new_packet(scene.width), origins[lo:hi],
+                                     directions[lo:hi], tmax[lo:hi], hit[lo:hi])
+
+            t = time.perf_counter()
+            for _ in run_chunks(work, chunks, 2):
+                pass
+            times[name].append(time.perf_counter() - t)
+            answers.setdefault(name, hit)
+    for name in kinds:
+        out[f"{name}_trace_s"] = statistics.median(times[name])
+        out[f"{name}_same_answers"] = bool(np.array_equal(answers[name], answers["medium"]))
+    out["occluded_fraction"] = float(answers["medium"].mean())
+    out["rays"] = rays
+    out["triangles"] = len(f)
+    out["medium_mrays_per_s"] = rays / out["medium_trace_s"] / 1e6
+    return out
 
 
 def child_embreex(path: Path, quality: str) -> dict:
@@ -185,7 +296,8 @@ def main() -> None:
     p.add_argument("--res", type=int, default=2048)
     p.add_argument("--samples", default="16", help="rays per texel, comma-separated")
     p.add_argument("--quality", default="medium", help="Embree build qualities: low,medium,high")
-    p.add_argument("--kinds", default="read,embreex,bake,low")
+    p.add_argument("--kinds", default="read,load,embreex,bake,low")
+    p.add_argument("--quality-rays", type=int, default=4_000_000, help="rays per trace of the 'quality' kind")
     p.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "aobake-dense-high")
     p.add_argument("--json", type=Path, help="also append the JSON lines to this file")
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
@@ -194,6 +306,10 @@ def main() -> None:
         kind, *rest = a.child
         if kind == "read":
             out = child_read(Path(rest[0]))
+        elif kind == "quality":
+            out = child_quality(Path(rest[0]), int(rest[1]), int(rest[2]), *rest[3:])
+        elif kind == "load":
+            out = child_load([Path(r) for r in rest])
         elif kind == "embreex":
             out = child_embreex(Path(rest[0]), rest[1])
         else:
@@ -211,6 +327,14 @@ def main() -> None:
         jobs = []
         if "read" in kinds:
             jobs.append((("read", level), ["read", str(ply)]))
+        if "quality" in kinds:
+            jobs.append((("quality", level), ["quality", str(ply), str(a.quality_rays), "5"]))
+        if "rate" in kinds:
+            # The same rays' rate on spot itself and on each level up to this one.
+            for name, mesh in [("spot", SPOT)] + [(f"sub{k}", make_high(k, a.cache)) for k in range(1, level + 1)]:
+                jobs.append((("rate", level, name), ["quality", str(mesh), str(a.quality_rays), "3", "medium"]))
+        if "load" in kinds:
+            jobs.append((("load", level), ["load", str(ply), str(make_high(level, a.cache, normals=True))]))
         for q in qualities:
             if "embreex" in kinds:
                 jobs.append((("embreex", level, q), ["embreex", str(ply), q]))

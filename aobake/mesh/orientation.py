@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aobake.geometry import MeshData
+from aobake.geometry import MeshData, weld_labels
 
 #: A closed shell with |signed volume| <= FLAT_SHELL * area^(3/2) has no inside (a two-sided
 #: card, a flat closed pillow): it is not called inside out. The ratio is scale-free (a
@@ -111,7 +111,12 @@ def orientation(positions: np.ndarray, faces: np.ndarray) -> Orientation:
     m = len(faces)
     if m == 0:
         return Orientation(0, 0, (0, 0), (0, 0))
-    _, weld = np.unique(positions, axis=0, return_inverse=True)
+    if np.isfinite(positions).all():
+        # The same groups as the sort below, in a hash table (a 6 M-triangle mesh: 0.4 s,
+        # not 3 s); only which vertices share a label matters from here on.
+        weld = weld_labels(positions)
+    else:
+        _, weld = np.unique(positions, axis=0, return_inverse=True)
     owner, edge, count, f0, f1, against = _edge_pairs(weld.reshape(-1)[faces])
     graph = coo_matrix((np.ones(len(f0)), (f0, f1)), shape=(m, m))
     shells, label = connected_components(graph, directed=False)

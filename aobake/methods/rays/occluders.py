@@ -43,13 +43,17 @@ class Occluders:
         spread = math.sin(math.radians(s.spread_angle) / 2.0) if s.spread_angle < 180.0 else 1.0
         self.part_of_face = data.part if s.self_occlusion == "same-part" else np.zeros(len(data.faces), np.int32)
         self.groups: dict[int, tuple] = {}
-        for p in np.unique(self.part_of_face):
-            faces_p = np.flatnonzero(self.part_of_face == p)
-            if len(faces_p) == len(data.faces):
+        if s.self_occlusion == "same-part":
+            parts = np.unique(self.part_of_face)
+        else:  # np.unique of the zeros, without sorting a copy of them
+            parts = np.zeros(min(1, len(data.faces)), np.int32)
+        for p in parts:
+            if len(parts) == 1:
                 # One group of every face: the mesh's own arrays, not copies of them (a
                 # dense high mesh's faces are 144 MB per 6 M triangles).
                 faces, front_p = data.faces, front
             else:
+                faces_p = np.flatnonzero(self.part_of_face == p)
                 faces, front_p = data.faces[faces_p], None if front is None else front[faces_p]
             tracer = Tracer(local, faces, front_p)
             lo, hi = used_bounds(local, faces)
