@@ -26,6 +26,11 @@ PROXY_MIN = 512
 #: The share of the proxy the charts' own area fills at the first try (above what xatlas
 #: packs with gutters, so the first try spills and the spill sets the shrink).
 FIRST_TRY = 0.7
+#: After a pack that spills, the next aims the charts' footprint at this share of what the
+#: first atlas held (a full atlas has holes the last charts could not use), and is at most
+#: SETTLE_SHRINK of its scale.
+SETTLE_ROOM = 0.97
+SETTLE_SHRINK = 0.99
 #: After a shrink that fits, one try this much larger (the shrink often overshoots); also
 #: at full resolution when the layout covers less than LOW_COVERAGE.
 GROW = 1.07
@@ -54,7 +59,7 @@ def _areas(t: np.ndarray) -> np.ndarray:
                         - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
 
 
-def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData:
+def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=None) -> MeshData:
     """Return a copy of ``mesh`` with a fresh xatlas layout for a ``res`` x ``res`` texture, or
     a ``(width, height)`` one.
 
@@ -73,9 +78,16 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     ``PackOptions.resolution`` alone does not bound the atlas size in xatlas; it is exact only
     when ``texels_per_unit`` is set as well, and then charts may spill into several atlases
     (docs/conventions.md (c)). The mesh's connected pieces are charted as separate xatlas
-    meshes (``piece_groups``); a mesh of hundreds of pieces that meet at their edges (UV
-    seams of the file, or a vertex per face corner) is welded by position for the charting,
-    so xatlas is not forced to cut a chart at every old seam. Faces xatlas leaves uncharted
+    meshes (``piece_groups``), a piece of more than ``MAX_PIECE_FACES`` faces cut into
+    blocks of at most ``BLOCK_FACES`` (xatlas's charting of one mesh takes time growing much
+    faster than its faces: its chart merging compares every chart with every other after
+    each merge); a mesh of hundreds of pieces that meet at their edges (UV seams of the
+    file, or a vertex per face corner) is welded by position for the charting, so xatlas is
+    not forced to cut a chart at every old seam. A mesh of more than ``BATCH_FACES`` faces
+    is charted in batches of groups (``_chart_in_batches``), every chart at the direct
+    pack's density, and its charts are packed together at that density; where that spills,
+    the next scale is the one at which all the charts' texels with their gutters take the
+    room that the first atlas's charts took (``settle``). Faces xatlas leaves uncharted
     get charts of their own (``chart_missed_faces``), and so do faces of a chart that
     overlaps itself (``split_overlapping_charts``). Charts are ``gap`` = res/256 texels
     apart (2 to ``padding``; less when the texture is too small for that: the gap used is in
@@ -88,9 +100,16 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     atlas without rotating them (a rotation of a squeezed chart would shear it once
     stretched back), and the atlas is stretched back to W x H: every chart keeps its shape in
     texels, and gutters are at least the square's (wider along the long side).
+
+    progress : callable(stage, done, total) or None, called as the unwrap goes: "charting"
+        with the faces charted so far of all (after each batch: xatlas's generate holds
+        Python while it runs, so nothing can report from inside it), "checking" (the
+        repairs of what xatlas gave, 0 then 1 of 1), then "packing" with the re-packs made
+        and that number plus one while another runs, ending with done == total.
     """
     import xatlas
 
+    report = progress if progress is not None else (lambda stage, done, total: None)
     width, height = (res, res) if isinstance(res, int) else res
     side = min(width, height)  # the side of the square xatlas packs into
     # Chart texels -> square-atlas texels; (1, 1) for a square texture.
@@ -108,19 +127,32 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
             pack.rotate_charts_to_axis = False
         return pack
 
-    def pack(scale: float, resolution: int, gap: int):
+    def pack(scale: float, resolution: int, gap: int, kept: list | None = None):
         """(atlas, share of the chart area that spilled out of the first atlas) for the
-        charts re-packed at ``scale`` resolution texels per first-layout texel."""
+        charts re-packed at ``scale`` resolution texels per first-layout texel; ``kept``, if
+        given, gets the (m,) bool faces in the first atlas appended (all of them if none
+        spilled)."""
+        report("packing", packs_made[0], packs_made[0] + 1)
         atlas = xatlas.Atlas()
         atlas.add_uv_mesh((uv_texels * scale * squeeze).astype(np.float32), np.asarray(faces1, np.uint32))
         # xatlas leaves 2 * padding + 1 texels between charts.
         atlas.generate(pack_options=options(resolution, gap // 2, 1.0))
+        packs_made[0] += 1
         if atlas.atlas_count == 1 and atlas.width <= resolution and atlas.height <= resolution:
+            if kept is not None:
+                kept.append(np.ones(len(faces1), bool))
             return atlas, 0.0
         which, _ = atlas.get_mesh_vertex_assignment(0)
         _, indices, _ = atlas[0]
         out = np.asarray(which)[np.asarray(indices, np.int64)].max(axis=1) > 0
+        if kept is not None:
+            kept.append(~out)
+        if resolution == side:
+            full_spills.append((scale, gap))
         return atlas, max(float(area1[out].sum() / area1.sum()), 0.01)
+
+    packs_made = [0]  # re-packs so far, for the progress report
+    full_spills = []  # (scale, gap) of the full-resolution packs that spilled
 
     def fit(scale: float, resolution: int, gap: int, grow: bool, tries: int = 24):
         """The first atlas at ``scale`` or below that holds every chart, and its scale; (None,
@@ -141,6 +173,35 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
             if not spilled:
                 return grown, GROW * scale
         return atlas, scale
+
+    def settle(scale: float, inside: np.ndarray, tries: int):
+        """After a full-resolution pack at ``scale`` that kept only faces ``inside`` ((m,)
+        bool) in its first atlas: (the first atlas that holds every chart, its scale), or
+        (None, scale) after ``tries`` more packs that spill. The texels the kept charts
+        take (``_footprint``, gutters counted) are the room the atlas has; the next scale
+        makes every chart take that (``_scale_for``), and at least SETTLE_SHRINK less."""
+        chart, chart_area, chart_boundary = sizes()
+        for _ in range(tries):
+            kept = np.ones(len(chart_area), bool)
+            kept[chart[~inside]] = False
+            room = SETTLE_ROOM * _footprint(chart_area[kept], chart_boundary[kept], scale, reach)
+            scale = min(_scale_for(chart_area, chart_boundary, room, reach), SETTLE_SHRINK * scale)
+            if not scale > 0.0:
+                break
+            faces_kept = []
+            atlas, spilled = pack(scale, side, gap, faces_kept)
+            if not spilled:
+                return atlas, scale
+            inside = faces_kept[0]
+        return None, scale
+
+    chart_sizes = []
+
+    def sizes():
+        """``_chart_sizes`` of the layout to pack, computed once."""
+        if not chart_sizes:
+            chart_sizes.append(_chart_sizes(uv_texels, faces1))
+        return chart_sizes[0]
 
     def search(gap: int):
         """(atlas, scale, gap): the scale searched for on the proxy, then one full pack."""
@@ -169,6 +230,9 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
     gap = max(1, min(padding, max(2, side // 256)))
     # The search runs on a half-resolution proxy where its gutters stay at least as wide.
     proxy = side // 2 if side >= 2 * PROXY_MIN else side
+    # How far a chart's texels reach beyond its UV shape in a pack (``_footprint``): half of
+    # the 2 * (gap // 2) + 1 texels between charts, and the rounding of its raster.
+    reach = gap // 2 + 1.0
     try:
         chart_input = _chart_input(mesh)
         positions, faces, normals = chart_input.positions, chart_input.faces, chart_input.normals
@@ -181,25 +245,38 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         size = float(np.max(high - low)) if len(used) else 0.0
         if size > 0.0 and np.isfinite(size):
             positions = (positions - (low + high) / 2.0) / size
-        charts = xatlas.Atlas()
-        # One xatlas mesh per group of connected pieces: xatlas charts its meshes in
-        # parallel, and no chart can cross from one piece to another anyway.
+        # One xatlas mesh per group of connected pieces (a large piece cut into blocks):
+        # xatlas charts its meshes in parallel, its time grows much faster than a mesh's
+        # faces, and no chart can cross from one piece to another anyway.
         groups = piece_groups(positions, faces)
-        for faces_g, vertices_g in groups:
-            local = np.searchsorted(vertices_g, faces[faces_g])
-            charts.add_mesh(positions[vertices_g].astype(np.float32), local.astype(np.uint32),
-                            normals[vertices_g].astype(np.float32))
+        batches = _batches(groups)
         # A square texture is packed at once at the density that makes the charts cover
         # FIRST_FILL of it (xatlas's charts keep their surface area). A squeezed layout
         # keeps only the charts' shapes from this pack, so it is made small and cheap.
         area3 = float(np.linalg.norm(np.cross(positions[faces[:, 1]] - positions[faces[:, 0]],
                                               positions[faces[:, 2]] - positions[faces[:, 0]]), axis=1).sum() / 2)
-        direct = rotate and area3 > 0.0
-        charts.generate(pack_options=options(side, gap // 2, math.sqrt(FIRST_FILL * side * side / area3))
-                        if direct else options(FIRST_PACK, 1, 0.0))
-        vmap1, faces1, uv1, atlas_of_face = _merge_meshes(charts, groups, len(faces))
-        # Chart UVs in texels of that first layout.
-        uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
+        density = math.sqrt(FIRST_FILL * side * side / area3) if area3 > 0.0 else 0.0
+        direct = rotate and area3 > 0.0 and len(batches) == 1
+        if len(batches) == 1:
+            report("charting", 0, len(faces))
+            charts = xatlas.Atlas()
+            for faces_g, vertices_g in groups:
+                local = np.searchsorted(vertices_g, faces[faces_g])
+                charts.add_mesh(positions[vertices_g].astype(np.float32), local.astype(np.uint32),
+                                normals[vertices_g].astype(np.float32))
+            charts.generate(pack_options=options(side, gap // 2, density) if direct else options(FIRST_PACK, 1, 0.0))
+            report("charting", len(faces), len(faces))
+            vmap1, faces1, uv1, atlas_of_face = _merge_meshes(charts, groups, len(faces))
+            # Chart UVs in texels of that first layout.
+            uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
+        else:
+            # A mesh too large to chart in one call (which holds Python, so nothing could say
+            # how far it got): in batches, progress reported after each, every chart at the
+            # direct pack's density (a smaller one inflates small charts: xatlas rounds them
+            # up towards a texel), to be packed together below.
+            vmap1, faces1, uv_texels = _chart_in_batches(positions, faces, normals, groups, batches,
+                                                         options(0, 1, density if density > 0.0 else 1.0), report)
+        report("checking", 0, 1)
         vmap1, faces1, uv_texels, uncharted = chart_missed_faces(positions, np.asarray(vmap1, np.int64),
                                                                  np.asarray(faces1, np.int64), uv_texels)
         # xatlas's charts are not always one-to-one: a chart whose boundary winds back over
@@ -207,6 +284,7 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
         # since the packer only moves whole charts. Cut such faces out before the pack.
         vmap1, faces1, uv_texels, cut = split_overlapping_charts(vmap1, faces1, uv_texels)
         area1 = _areas(uv_texels[faces1])
+        report("checking", 1, 1)
         if not area1.sum() > 0.0:
             # Nothing to pack: every face degenerate, or slivers thinner than float32 resolves.
             raise UVError(f"{mesh.source or mesh.name}: no face has an area to unwrap (all are degenerate "
@@ -221,11 +299,22 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
                 # full resolution: one more pack, most of the time.
                 spilled = float(area1[atlas_of_face > 0].sum() / area1.sum())
                 atlas, scale = fit(_shrink(max(spilled, 0.01)), side, gap, grow=False, tries=2)
+            elif rotate and area3 > 0.0:
+                # Charted in batches, at the direct pack's density: packed together at that
+                # density, as the direct pack would, and if that spills, settled from what
+                # its first atlas kept.
+                faces_kept = []
+                atlas, spilled = pack(1.0, side, gap, faces_kept)
+                scale = 1.0
+                if spilled:
+                    atlas, scale = settle(scale, faces_kept[0], tries=3)
             if atlas is None:
                 atlas, scale, gap = search(gap)
-            if _fill(atlas, side) < LOW_COVERAGE:
+            spilled_above = [at for at, g in full_spills if g == gap and at > scale]
+            if _fill(atlas, side) < LOW_COVERAGE and min(spilled_above, default=math.inf) > GROW * scale:
                 # The proxy's wider gutters may leave room: one try larger, only where the
-                # texture is poorly covered, since a full-resolution pack costs the most.
+                # texture is poorly covered, since a full-resolution pack costs the most
+                # (and not where a pack at full resolution spilled below that size).
                 grown, spilled = pack(GROW * scale, side, gap)
                 if not spilled:
                     atlas = grown
@@ -233,6 +322,7 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int) -> MeshData
             layout = (atlas.width, atlas.height, indices, uvs)
     except (RuntimeError, ValueError) as exc:
         raise UVError(f"{mesh.source or mesh.name}: xatlas could not unwrap the mesh ({exc})") from exc
+    report("packing", max(packs_made[0], 1), max(packs_made[0], 1))
 
     # The packed atlas is at most side x side; rescale so one UV unit is exactly the texture
     # (for a non-square one, this also stretches the squeezed charts back).
@@ -469,12 +559,25 @@ def overlapping_pairs(t: np.ndarray, group: np.ndarray) -> np.ndarray:
 
 
 #: At most this many xatlas meshes: pieces are grouped, largest first, so that a triangle
-#: soup of 100,000 pieces does not become 100,000 meshes.
+#: soup of 100,000 pieces does not become 100,000 meshes (more where a piece is cut into
+#: blocks: one mesh per BLOCK_FACES faces).
 MAX_MESHES = 16
 #: Pieces joined by vertex indices are used while there are at most this many of them;
 #: beyond that the mesh is split at every face or so (a per-face OBJ), and pieces are
 #: joined by vertex positions instead.
 MAX_INDEX_PIECES = 64
+#: A piece of more faces than this is charted in blocks of at most BLOCK_FACES faces, each
+#: its own xatlas mesh. xatlas's time to chart one mesh grows much faster than its faces: a
+#: 97k-face scan in one piece (tests/scan_meshes.py, 3,800 charts) takes 31.9 s, and cut
+#: into 2, 4, 8 blocks 13.7, 7.4, 5.3 s, on one core, with as many charts (3,834, 3,799,
+#: 3,799). A cut is a seam that xatlas's charts would not all have had, so pieces up to
+#: this size (the rocker arm's 20k faces, 43 charts, 53 in two blocks) stay whole.
+MAX_PIECE_FACES = 32768
+BLOCK_FACES = 16384
+#: Meshes of more faces than this are charted in batches of about this many (several xatlas
+#: meshes each, charted in parallel), with progress reported between: xatlas's generate
+#: holds Python for its whole run.
+BATCH_FACES = 65536
 
 
 def _pieces(faces: np.ndarray, vertex_count: int) -> np.ndarray:
@@ -490,8 +593,11 @@ def _pieces(faces: np.ndarray, vertex_count: int) -> np.ndarray:
 
 
 def piece_groups(positions: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The mesh's connected pieces in at most ``MAX_MESHES`` groups of about equal face
-    counts: [(face indices, sorted vertex indices)] per group, each (k,) int64.
+    """The mesh's connected pieces, those of more than ``MAX_PIECE_FACES`` faces cut into
+    blocks (``_blocks``), in groups of about equal face counts: [(face indices, sorted vertex
+    indices)] per group, each (k,) int64. At most ``MAX_MESHES`` groups, or one per
+    ``BLOCK_FACES`` faces where that is more; two blocks of one piece never share a group
+    (xatlas would join them again at their shared vertices).
 
     Pieces are joined by shared vertex indices: where the source split its vertices (the
     seams of the UVs it had), xatlas then charts each side on its own, which is much faster
@@ -509,17 +615,109 @@ def piece_groups(positions: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndar
         weld = weld.reshape(-1)
         label = _pieces(weld[faces], int(weld.max()) + 1)
     sizes = np.bincount(label)
-    pieces = np.flatnonzero(sizes)
-    count = min(MAX_MESHES, len(pieces))
-    # Largest piece first into the group with the fewest faces so far (ties: lowest index).
+    # Units to group: the pieces, a large one replaced by its blocks; ``parent`` is the
+    # piece a unit came from.
+    unit = label.copy()
+    parent = list(range(len(sizes)))
+    for piece in np.flatnonzero(sizes > MAX_PIECE_FACES):
+        members = np.flatnonzero(label == piece)
+        blocks = _blocks(positions[faces[members]].mean(axis=1), -(-len(members) // BLOCK_FACES))
+        unit[members[blocks > 0]] = len(parent) + blocks[blocks > 0] - 1
+        parent += [int(piece)] * int(blocks.max())
+    parent = np.asarray(parent)
+    sizes = np.bincount(unit, minlength=len(parent))
+    units = np.flatnonzero(sizes)
+    count = min(max(MAX_MESHES, -(-m // BLOCK_FACES)), len(units))
+    # Largest unit first into the group with the fewest faces so far (ties: lowest index),
+    # among the groups holding no other block of its piece.
     load = np.zeros(count, np.int64)
+    holds = [set() for _ in range(count)]
     group_of = np.zeros(len(sizes), np.int64)
-    for piece in pieces[np.argsort(-sizes[pieces], kind="stable")]:
-        g = int(np.argmin(load))
-        group_of[piece] = g
-        load[g] += sizes[piece]
-    face_group = group_of[label]
+    cut = np.bincount(parent, minlength=len(parent)) > 1  # pieces cut into blocks
+    for u in units[np.argsort(-sizes[units], kind="stable")]:
+        piece = int(parent[u])
+        if cut[piece]:
+            g = min((g for g in range(count) if piece not in holds[g]), key=lambda g: (load[g], g))
+            holds[g].add(piece)
+        else:
+            g = int(np.argmin(load))
+        group_of[u] = g
+        load[g] += sizes[u]
+    face_group = group_of[unit]
     return [(np.flatnonzero(face_group == g), np.unique(faces[face_group == g])) for g in range(count)]
+
+
+def _blocks(centres: np.ndarray, count: int) -> np.ndarray:
+    """(n,) int64 block 0 .. count - 1 of each face, from the (n, 3) face centres: ``count``
+    blocks of equal size to within a face, by cutting across the longest side of the
+    centres' box at the rank that splits the blocks in two, again in each part."""
+    block = np.zeros(len(centres), np.int64)
+
+    def cut(index: np.ndarray, first: int, k: int) -> None:
+        if k == 1:
+            block[index] = first
+            return
+        c = centres[index]
+        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+        order = index[np.argsort(c[:, axis], kind="stable")]
+        left = k // 2
+        at = len(order) * left // k
+        cut(order[:at], first, left)
+        cut(order[at:], first + left, k - left)
+
+    cut(np.arange(len(centres)), 0, max(1, count))
+    return block
+
+
+def _batches(groups: list) -> list[list[int]]:
+    """The groups (``piece_groups``) in consecutive batches of at most ``BATCH_FACES`` faces
+    (a larger group alone): one batch when the mesh has no more faces than that."""
+    batches, faces = [[]], 0
+    for g, (faces_g, _) in enumerate(groups):
+        if batches[-1] and faces + len(faces_g) > BATCH_FACES:
+            batches.append([])
+            faces = 0
+        batches[-1].append(g)
+        faces += len(faces_g)
+    return batches
+
+
+def _chart_in_batches(positions: np.ndarray, faces: np.ndarray, normals: np.ndarray, groups: list,
+                      batches: list, pack_options, report) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vmap, faces, uv) of the charts of every batch of groups, each batch one xatlas
+    generate with ``pack_options`` (``report``: "charting", faces done, faces), one layout
+    in texels of that pack: each batch's charts to the right of the last batch's, a few
+    texels clear (the re-pack joins charts that share UV points).
+
+    vmap : (k,) int64 layout vertex -> mesh vertex.  faces : (m, 3) int64 into the layout's
+    vertices, in the mesh's face order.  uv : (k, 2) float64 texels.
+    """
+    import xatlas
+
+    vmaps, uvs = [], []
+    out = np.zeros((len(faces), 3), np.int64)
+    vertices, right, done = 0, 0.0, 0
+    report("charting", 0, len(faces))
+    for batch in batches:
+        chosen = [groups[g] for g in batch]
+        atlas = xatlas.Atlas()
+        for faces_g, vertices_g in chosen:
+            local = np.searchsorted(vertices_g, faces[faces_g])
+            atlas.add_mesh(positions[vertices_g].astype(np.float32), local.astype(np.uint32),
+                           normals[vertices_g].astype(np.float32))
+        atlas.generate(pack_options=pack_options)
+        vmap, faces_b, uv, _ = _merge_meshes(atlas, chosen, len(faces))
+        uv = uv * (atlas.width, atlas.height)
+        uv[:, 0] += right - uv[:, 0].min(initial=0.0)
+        right = float(uv[:, 0].max(initial=right)) + 4.0
+        rows = np.concatenate([faces_g for faces_g, _ in chosen])
+        out[rows] = faces_b[rows] + vertices
+        vmaps.append(vmap)
+        uvs.append(uv)
+        vertices += len(uv)
+        done += len(rows)
+        report("charting", done, len(faces))
+    return np.concatenate(vmaps), out, np.concatenate(uvs)
 
 
 def _shrink(spilled: float) -> float:
@@ -527,6 +725,36 @@ def _shrink(spilled: float) -> float:
     chart area out of its first atlas. Gutters and the packer's own waste make a spill of
     share p need more than a 1 - p smaller area: the side shrinks by p (at least 4%)."""
     return min(0.96, 0.98 * (1.0 - min(spilled, 0.5)))
+
+
+def _chart_sizes(uv: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(chart of each face (m,) int64, area (c,), boundary length (c,)) of a layout's charts:
+    faces sharing layout vertices (xatlas gives each chart vertices of its own), areas and
+    lengths in the units of ``uv`` (k, 2) float64; faces (m, 3) int64."""
+    chart = _pieces(faces, len(uv))
+    count = int(chart.max(initial=-1)) + 1
+    area = np.bincount(chart, _areas(uv[faces]), minlength=count)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, first, uses = np.unique(edges, axis=0, return_index=True, return_counts=True)
+    once = first[uses == 1]  # an edge of one face only: on its chart's boundary
+    length = np.linalg.norm(uv[edges[once, 1]] - uv[edges[once, 0]], axis=1)
+    return chart, area, np.bincount(np.tile(chart, 3)[once], length, minlength=count)
+
+
+def _footprint(area: np.ndarray, boundary: np.ndarray, scale: float, reach: float) -> float:
+    """Texels the charts take in a pack at ``scale``: each chart's area grown by ``reach``
+    texels all round (its gutter and its raster's rounding), area + boundary * reach +
+    pi * reach^2, summed."""
+    return float(area.sum() * scale * scale + boundary.sum() * scale * reach + len(area) * math.pi * reach * reach)
+
+
+def _scale_for(area: np.ndarray, boundary: np.ndarray, room: float, reach: float) -> float:
+    """The scale at which ``_footprint`` is ``room`` texels; 0.0 where even charts of no size
+    would not leave it."""
+    a, b, c = float(area.sum()), float(boundary.sum()) * reach, len(area) * math.pi * reach * reach - room
+    if c >= 0.0 or a <= 0.0:
+        return 0.0
+    return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
 
 
 def _fill(atlas, side: int) -> float:
