@@ -370,36 +370,36 @@ def _outward_normals(normals, faces, fn, out):
             out[f, 0], out[f, 1], out[f, 2] = fn[f, 0], fn[f, 1], fn[f, 2]
 
 
-def sanitize_normals(positions, faces, normals, warnings: dict) -> np.ndarray:
+def sanitize_normals(positions, faces, normals, warnings: dict, threads: int | None = None) -> np.ndarray:
     """Unit normals; zero-length or non-finite ones are replaced by smooth normals (counted)."""
     unit = unit_or_zero(normals)
     bad = ~np.any(unit != 0.0, axis=1)
     if bad.any():
         warnings["bad_file_normals"] = int(bad.sum())
         with np.errstate(invalid="ignore", over="ignore"):
-            unit[bad] = smooth_normals(positions, faces)[bad]
+            unit[bad] = smooth_normals(positions, faces, threads)[bad]
     return unit
 
 
 def joined_parts(positions: list, faces: list, normals: list | None, uvs: list, tangents: list, part: list,
-                 names: list, warnings: dict, *, name: str, source: str) -> MeshData:
+                 names: list, warnings: dict, *, name: str, source: str, threads: int | None = None) -> MeshData:
     """One ``MeshData`` from a file's parts, as every loader ends.
 
     positions, faces, uvs, tangents, part : per-part arrays ((n_i, 3), (m_i, 3) offset into
     the joined vertices, (n_i, 2) or None, (n_i, 4) or None, (m_i,) int32).  normals :
     per-part (n_i, 3) file normals, or None to compute smooth ones. The UVs are kept when
     every part has them (parts without are counted in ``warnings``), the tangents when every
-    part has them as well.
+    part has them as well. threads : for ``smooth_normals``.
     """
     # One part (every PLY, STL and OFF file) is taken as it is: np.vstack would copy it.
     positions = np.ascontiguousarray(positions[0]) if len(positions) == 1 else np.vstack(positions)
     faces = np.ascontiguousarray(faces[0]) if len(faces) == 1 else np.vstack(faces)
     if normals is not None:
         normals = np.ascontiguousarray(normals[0]) if len(normals) == 1 else np.vstack(normals)
-        unit = sanitize_normals(positions, faces, normals, warnings)
+        unit = sanitize_normals(positions, faces, normals, warnings, threads)
     else:
         with np.errstate(invalid="ignore", over="ignore"):
-            unit = smooth_normals(positions, faces)
+            unit = smooth_normals(positions, faces, threads)
     uv = None if any(u is None for u in uvs) else np.vstack(uvs)
     if uv is None and any(u is not None for u in uvs):
         warnings["parts_without_uv"] = sum(u is None for u in uvs)

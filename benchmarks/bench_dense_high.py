@@ -22,13 +22,16 @@ the kinds alternate within each repeat so a busy machine slows all of them alike
   commit alone on the same buffers (``embree.PacketScene``), at each ``--quality``;
 - ``quality`` (not by default): the build qualities' builds and occlusion traces of the
   same bake-like rays, alternating in one process (``child_quality``);
-- ``rate`` (not by default): that trace at medium quality on spot itself and on every
-  subdivision level up to ``--levels``: the occlusion rate against the triangle count;
+- ``rate`` (not by default): such rays at medium quality on spot itself and on every
+  subdivision level up to ``--levels``, the meshes in turn in one process: the occlusion
+  rate against the triangle count;
 - ``bake``: ``aobake.bake('examples/spot/spot.obj', high=PLY, res=2048, samples=S,
   maps=('ao',))`` with the report's stage timings, rays per second and the peak RSS;
 - ``low``: the same bake of spot alone (no ``--high``): the low-only trace rate.
 
-Prints one JSON line per measurement (``--json FILE`` keeps them), then medians.
+Prints one JSON line per measurement (``--json FILE`` keeps them), then medians. The meshes
+are made in a child process too: a child's ``ru_maxrss`` starts from the size of the
+process it was forked from.
 """
 
 from __future__ import annotations
@@ -81,6 +84,14 @@ def make_high(level: int, cache: Path, normals: bool = False) -> Path:
     return path
 
 
+def _made(level: int, cache: Path, normals: bool = False) -> Path:
+    """``make_high`` in a child process (trimesh's garbage stays there)."""
+    path = cache / f"spot_sub{level}{'n' if normals else ''}.ply"
+    if not path.exists():
+        run_child(["make", str(level), str(cache), "1" if normals else "0"])
+    return path
+
+
 def _peak_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9  # kB on Linux
 
@@ -116,10 +127,14 @@ def child_read(path: Path) -> dict:
     t = time.perf_counter()
     mesh = trimesh.load(str(path), process=False)
     trimesh_s = time.perf_counter() - t
+    # A few rows as a check that both read the same (all of them would double the peak).
+    rows = np.linspace(0, len(mesh.faces) - 1, 1000).astype(np.int64)
+    check = np.asarray(mesh.faces)[rows], np.asarray(mesh.vertices)[rows % len(mesh.vertices)]
+    del mesh
     t = time.perf_counter()
     v, f = _read_ply_numpy(path)
     numpy_s = time.perf_counter() - t
-    assert np.array_equal(f, mesh.faces) and np.allclose(v, mesh.vertices, atol=0, rtol=1e-7)
+    assert np.array_equal(f[rows], check[0]) and np.array_equal(v[rows % len(v)].astype(np.float64), check[1])
     return {"trimesh_read_s": trimesh_s, "numpy_read_s": numpy_s, "triangles": len(f), "vertices": len(v)}
 
 
@@ -148,17 +163,11 @@ def child_load(paths: list[Path]) -> dict:
     return out
 
 
-def child_quality(path: Path, rays: int, rounds: int, kinds: str = "low,medium,high,medium_compact") -> dict:
-    """Embree's three build qualities (and medium compact) on the same triangles in one
-    process: each scene's build, then the same ``rays`` bake-like rays (16 cosine directions
-    about the face normal from each of rays / 16 random points on the surface, started 1e-5
-    above it, unlimited) traced for occlusion on two threads, the scenes in turn, ``rounds``
-    times: the median seconds of each, so a busy machine slows all of them alike."""
+def _bake_like_rays(path: Path, rays: int):
+    """(local float32 vertices, uint32 faces, origins, directions, tmax) of ``child_quality``'s rays."""
     import numpy as np
     import trimesh
 
-    from aobake import embree
-    from aobake.parallel import run_chunks
     from aobake.trace import LocalFrame
 
     mesh = trimesh.load(str(path), process=False, force="mesh")
@@ -166,24 +175,81 @@ def child_quality(path: Path, rays: int, rounds: int, kinds: str = "low,medium,h
     f = np.asarray(mesh.faces, np.int64)
     del mesh
     local = LocalFrame.fit(p).to_local(p)
-    v32, f32 = local.astype(np.float32), f.astype(np.uint32)
     rng = np.random.default_rng(0)
     # 16 rays from each point, the points in the order of their faces (neighbours in the
     # file are neighbours on the surface): about as coherent as a bake's texels.
-    face = np.repeat(np.sort(rng.integers(0, len(f), rays // 16)), 16)
-    rays = len(face)
-    b = np.repeat(rng.dirichlet((1.0, 1.0, 1.0), rays // 16), 16, axis=0)
+    points = rays // 16
+    face = np.sort(rng.integers(0, len(f), points))
     tri = local[f[face]]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
+    origin = np.einsum("ij,ijk->ik", rng.dirichlet((1.0, 1.0, 1.0), points), tri) + 1e-5 * n
+    del tri
     # Cosine directions about n: a uniform point on the unit sphere, plus n, normalised.
-    w = rng.normal(size=(rays, 3))
+    w = rng.normal(size=(points * 16, 3))
     w /= np.linalg.norm(w, axis=1, keepdims=True)
-    d = w + n
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    origins = (np.einsum("ij,ijk->ik", b, tri) + 1e-5 * n).astype(np.float32)
-    directions = d.astype(np.float32)
-    tmax = np.full(rays, np.inf, np.float32)
+    w += np.repeat(n, 16, axis=0)
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    origins = np.repeat(origin, 16, axis=0).astype(np.float32)
+    return (local.astype(np.float32), f.astype(np.uint32), origins, w.astype(np.float32),
+            np.full(len(origins), np.inf, np.float32))
+
+
+def _trace_seconds(scene, origins, directions, tmax):
+    """(seconds, hits) of an occlusion trace of the rays on two threads."""
+    import numpy as np
+
+    from aobake import embree
+    from aobake.parallel import run_chunks
+
+    k = len(origins)
+    hit = np.empty(k, np.bool_)
+
+    def work(lo, hi):
+        embree.occluded_rays(scene.handle, scene.width, *embree.new_packet(scene.width), origins[lo:hi],
+                             directions[lo:hi], tmax[lo:hi], hit[lo:hi])
+
+    t = time.perf_counter()
+    for _ in run_chunks(work, [(0, k // 2), (k // 2, k)], 2):
+        pass
+    return time.perf_counter() - t, hit
+
+
+def child_rate(rays: int, rounds: int, paths: list[Path]) -> dict:
+    """``child_quality``'s rays on each mesh at medium quality, the meshes in turn, ``rounds``
+    times: the occlusion rate against the triangle count, on a machine equally busy for all."""
+    import numpy as np
+
+    from aobake import embree
+
+    scenes = {}
+    for path in paths:
+        v, f, o, d, tmax = _bake_like_rays(path, rays)
+        scenes[path.stem if path.suffix != ".obj" else "spot"] = (embree.PacketScene(v, f), len(f), o, d, tmax)
+        del v, f
+    times: dict[str, list[float]] = {name: [] for name in scenes}
+    for _ in range(rounds):
+        for name, (scene, _, o, d, tmax) in scenes.items():
+            times[name].append(_trace_seconds(scene, o, d, tmax)[0])
+    out = {}
+    for name, (_, m, o, _, _) in scenes.items():
+        out[f"{name}_triangles"] = m
+        out[f"{name}_mrays_per_s"] = len(o) / statistics.median(times[name]) / 1e6
+    return out
+
+
+def child_quality(path: Path, rays: int, rounds: int, kinds: str = "low,medium,high,medium_compact") -> dict:
+    """Embree's three build qualities (and medium compact) on the same triangles in one
+    process: each scene's build, then the same ``rays`` bake-like rays (16 cosine directions
+    about the face normal from each of rays / 16 random points on the surface, started 1e-5
+    above it, unlimited) traced for occlusion on two threads, the scenes in turn, ``rounds``
+    times: the median seconds of each, so a busy machine slows all of them alike."""
+    import numpy as np
+
+    from aobake import embree
+
+    v32, f32, origins, directions, tmax = _bake_like_rays(path, rays)
+    rays = len(origins)
     every = {"low": (0, False), "medium": (1, False), "high": (2, False), "medium_compact": (1, True)}
     kinds = {name: every[name] for name in kinds.split(",")}
     scenes, out = {}, {}
@@ -193,29 +259,19 @@ def child_quality(path: Path, rays: int, rounds: int, kinds: str = "low,medium,h
         scenes[name] = embree.PacketScene(v32, f32, quality=quality)
         out[f"{name}_build_s"] = time.perf_counter() - t
     embree.COMPACT = False
-    half = rays // 2
-    chunks = [(0, half), (half, rays)]
     times: dict[str, list[float]] = {name: [] for name in kinds}
     answers = {}
     for _ in range(rounds):
         for name, scene in scenes.items():
-            hit = np.empty(rays, np.bool_)
-
-            def work(lo, hi, scene=scene, hit=hit):
-                embree.occluded_rays(scene.handle, scene.width, *embree.new_packet(scene.width), origins[lo:hi],
-                                     directions[lo:hi], tmax[lo:hi], hit[lo:hi])
-
-            t = time.perf_counter()
-            for _ in run_chunks(work, chunks, 2):
-                pass
-            times[name].append(time.perf_counter() - t)
+            seconds, hit = _trace_seconds(scene, origins, directions, tmax)
+            times[name].append(seconds)
             answers.setdefault(name, hit)
     for name in kinds:
         out[f"{name}_trace_s"] = statistics.median(times[name])
         out[f"{name}_same_answers"] = bool(np.array_equal(answers[name], answers["medium"]))
     out["occluded_fraction"] = float(answers["medium"].mean())
     out["rays"] = rays
-    out["triangles"] = len(f)
+    out["triangles"] = len(f32)
     out["medium_mrays_per_s"] = rays / out["medium_trace_s"] / 1e6
     return out
 
@@ -306,6 +362,10 @@ def main() -> None:
         kind, *rest = a.child
         if kind == "read":
             out = child_read(Path(rest[0]))
+        elif kind == "make":
+            out = {"path": str(make_high(int(rest[0]), Path(rest[1]), rest[2] == "1"))}
+        elif kind == "rate":
+            out = child_rate(int(rest[0]), int(rest[1]), [Path(r) for r in rest[2:]])
         elif kind == "quality":
             out = child_quality(Path(rest[0]), int(rest[1]), int(rest[2]), *rest[3:])
         elif kind == "load":
@@ -323,18 +383,18 @@ def main() -> None:
     qualities = a.quality.split(",")
     results: dict[tuple, list[dict]] = {}
     for level in (int(x) for x in a.levels.split(",")):
-        ply = make_high(level, a.cache)
+        ply = _made(level, a.cache)
         jobs = []
         if "read" in kinds:
             jobs.append((("read", level), ["read", str(ply)]))
         if "quality" in kinds:
             jobs.append((("quality", level), ["quality", str(ply), str(a.quality_rays), "5"]))
         if "rate" in kinds:
-            # The same rays' rate on spot itself and on each level up to this one.
-            for name, mesh in [("spot", SPOT)] + [(f"sub{k}", make_high(k, a.cache)) for k in range(1, level + 1)]:
-                jobs.append((("rate", level, name), ["quality", str(mesh), str(a.quality_rays), "3", "medium"]))
+            # The same kind of rays on spot itself and on each level up to this one.
+            meshes = [str(SPOT)] + [str(_made(k, a.cache)) for k in range(1, level + 1)]
+            jobs.append((("rate", level), ["rate", str(a.quality_rays), "5", *meshes]))
         if "load" in kinds:
-            jobs.append((("load", level), ["load", str(ply), str(make_high(level, a.cache, normals=True))]))
+            jobs.append((("load", level), ["load", str(ply), str(_made(level, a.cache, normals=True))]))
         for q in qualities:
             if "embreex" in kinds:
                 jobs.append((("embreex", level, q), ["embreex", str(ply), q]))

@@ -25,14 +25,15 @@ SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".stl", ".off", ".fbx")
 MAX_UV_SETS = 8
 
 
-def load_mesh(path: str | os.PathLike, uv_set: int | str = 0) -> MeshData:
+def load_mesh(path: str | os.PathLike, uv_set: int | str = 0, threads: int | None = None) -> MeshData:
     """Read ``path`` into a ``MeshData`` (scene transforms applied, seams kept).
 
     uv_set : which UV set becomes ``MeshData.uv``: 0 is the first (an OBJ's, a PLY's, glTF's
     ``TEXCOORD_0``); N > 0 is glTF's ``TEXCOORD_N``, read from the accessors (the file's
     tangents then belong to another set and are not used), or an FBX file's N-th UV layer.
     A name (str) picks an FBX UV layer by its name. FBX files are read by ``formats.fbx``
-    (the ``fbx`` extra).
+    (the ``fbx`` extra). threads : for smooth normals (``geometry.smooth_normals``; None:
+    one per core); the mesh does not depend on it.
 
     Raises ``InputError`` with a one-line message for a missing, empty, unreadable or
     unsupported file, and for a file that holds no triangles.
@@ -69,7 +70,7 @@ def load_mesh(path: str | os.PathLike, uv_set: int | str = 0) -> MeshData:
     except Exception as exc:  # trimesh raises many unrelated types for corrupt files
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{path}: cannot read as {suffix[1:].upper()} ({reason[:160]}); check that the file is complete") from exc
-    mesh = _flatten(scene, path, trimesh, uv_set, own=True)
+    mesh = _flatten(scene, path, trimesh, uv_set, own=True, threads=threads)
     # trimesh's meshes hold themselves in reference cycles: without a collection the arrays
     # of a dense file (a 6 M-triangle PLY: 330 MB, its raw PLY data included) outlive the
     # load until Python's collector happens to run, and add to the bake's peak. A full
@@ -137,7 +138,7 @@ def material_albedo(path: str | os.PathLike) -> list[tuple[np.ndarray | None, fl
     return out
 
 
-def _flatten(scene, path: Path, trimesh, uv_set: int = 0, own: bool = False) -> MeshData:
+def _flatten(scene, path: Path, trimesh, uv_set: int = 0, own: bool = False, threads: int | None = None) -> MeshData:
     """The scene's triangle parts as one ``MeshData``. own : the scene was read here and
     nothing else holds its arrays, so they may become the mesh's own."""
     positions, faces, normals, uvs, parts, tangents, names = [], [], [], [], [], [], []
@@ -207,7 +208,7 @@ def _flatten(scene, path: Path, trimesh, uv_set: int = 0, own: bool = False) -> 
         raise InputError(f"{path}: holds {what}; aobake needs a triangle mesh")
 
     return joined_parts(positions, faces, normals if file_normals else None, uvs, tangents, parts, names, {},
-                        name=path.stem, source=str(path))
+                        name=path.stem, source=str(path), threads=threads)
 
 
 _COMPONENTS = {5126: np.float32, 5123: np.uint16, 5125: np.uint32, 5121: np.uint8}
