@@ -538,3 +538,131 @@ def test_ogre_unwraps_at_512():
     out = unwrap(load_mesh(SHARED / "ogre.obj"), 512, 8)
     assert out.uv.min() >= 0.0 and out.uv.max() <= 1.0
     assert rasterize(out.uv, out.faces, (512, 512)).overlapped == 0
+
+
+def test_a_thin_limbed_scan_in_one_piece_unwraps_in_blocks_and_batches(monkeypatch):
+    """A closed one-piece scan with dozens of thin limbs (tests/scan_meshes.py, 14k faces),
+    with the block and batch sizes made small so that this mesh is cut into blocks and
+    charted in batches as a 100k-face one is: every face with an area gets a UV area, no
+    texel is covered twice, the surface and face order are kept, and progress comes for
+    every batch, stage by stage, ending done."""
+    from scan_meshes import thin_limbs
+
+    from aobake.geometry import MeshData, smooth_normals
+    from aobake.mesh import uv as uvmod
+
+    positions, faces = thin_limbs(25_000)
+    scan = trimesh.Trimesh(positions, faces, process=False)
+    assert scan.is_watertight and scan.is_winding_consistent and scan.body_count == 1
+    mesh = MeshData(positions, faces, smooth_normals(positions, faces), None, np.zeros(len(faces), np.int32))
+    monkeypatch.setattr(uvmod, "MAX_PIECE_FACES", 2048)
+    monkeypatch.setattr(uvmod, "BLOCK_FACES", 1500)
+    monkeypatch.setattr(uvmod, "BATCH_FACES", 4096)
+    groups = uvmod.piece_groups(positions, faces)
+    assert len(groups) == -(-len(faces) // 1500) and max(len(f) for f, _ in groups) <= 1500
+    calls = []
+    out = uvmod.unwrap(mesh, 512, 4, progress=lambda *call: calls.append(call))
+    assert out.uv.min() >= 0.0 and out.uv.max() <= 1.0
+    np.testing.assert_allclose(out.positions[out.faces], positions[faces])
+    assert np.all(uvmod._areas(out.uv[out.faces]) > 0.0)
+    assert rasterize(out.uv, out.faces, (512, 512)).overlapped == 0
+    stages = [stage for stage, _, _ in calls]
+    assert stages == sorted(stages, key=["charting", "checking", "packing"].index)
+    charting = [(done, total) for stage, done, total in calls if stage == "charting"]
+    batches = len(uvmod._batches(groups))
+    assert batches >= 3 and len(charting) == batches + 1
+    assert charting[0] == (0, len(faces)) and charting[-1] == (len(faces), len(faces))
+    assert all(a[0] < b[0] for a, b in zip(charting, charting[1:]))
+    assert all(0 <= done <= total for _, done, total in calls)
+    assert calls[-1][0] == "packing" and calls[-1][1] == calls[-1][2] > 0
+
+
+def test_a_large_piece_is_cut_into_balanced_blocks_in_different_groups(monkeypatch):
+    """A piece over MAX_PIECE_FACES goes to xatlas as blocks of at most BLOCK_FACES faces (xatlas
+    would weld two blocks of one mesh again): every face once, each block in a group of its
+    own, blocks of equal size to within a face, each a slab across the longest side; small
+    pieces beside it are grouped as before."""
+    from aobake.mesh import uv as uvmod
+
+    grid = trimesh.creation.box(extents=(8.0, 1.0, 1.0))
+    for _ in range(4):
+        grid = grid.subdivide()  # 3,072 faces
+    small = trimesh.creation.icosphere(subdivisions=1)
+    small.apply_translation((0.0, 5.0, 0.0))
+    mesh = trimesh.util.concatenate([grid, small])
+    faces = np.asarray(mesh.faces, np.int64)
+    positions = np.asarray(mesh.vertices)
+    monkeypatch.setattr(uvmod, "MAX_PIECE_FACES", 1000)
+    monkeypatch.setattr(uvmod, "BLOCK_FACES", 800)
+    groups = uvmod.piece_groups(positions, faces)
+    assert np.array_equal(np.sort(np.concatenate([f for f, _ in groups])), np.arange(len(faces)))
+    big = [f for f, _ in groups if f.max() < len(grid.faces)]
+    assert len(big) == 4 and sorted(len(f) for f in big) == [768] * 4
+    assert sum(len(f) for f, _ in groups if f.min() >= len(grid.faces)) == len(small.faces)
+    for f, v in groups:
+        assert np.array_equal(v, np.unique(faces[f]))
+    # Slabs across x, the box's long side: the blocks' face centres do not interleave in x.
+    x = [np.sort(positions[faces[f]].mean(axis=1)[:, 0]) for f in big]
+    x.sort(key=lambda c: c[0])
+    assert all(a[-1] <= b[0] for a, b in zip(x, x[1:]))
+
+
+def test_the_pack_footprint_is_the_charts_grown_by_their_gutters():
+    """``_footprint`` of a chart is the area of the points within ``reach`` of it (Steiner's
+    formula, exact for a convex chart), counted here on a fine grid for a 3 x 2 rectangle and
+    a triangle; ``_scale_for`` gives the scale back from the footprint."""
+    from aobake.mesh.uv import _chart_sizes, _footprint, _scale_for
+
+    def grown_area(corners, reach, step=0.01):
+        lo, hi = corners.min(axis=0) - reach, corners.max(axis=0) + reach
+        x, y = np.meshgrid(np.arange(lo[0], hi[0], step) + step / 2, np.arange(lo[1], hi[1], step) + step / 2)
+        p = np.stack([x.ravel(), y.ravel()], axis=1)
+        inside = np.ones(len(p), bool)
+        near = np.zeros(len(p), bool)
+        for k in range(len(corners)):
+            a, b = corners[k], corners[(k + 1) % len(corners)]
+            d = b - a
+            side = d[0] * (p[:, 1] - a[1]) - d[1] * (p[:, 0] - a[0])
+            inside &= side >= 0
+            s = np.clip(((p - a) @ d) / (d @ d), 0.0, 1.0)
+            near |= np.linalg.norm(p - (a + s[:, None] * d), axis=1) <= reach
+        return float(np.count_nonzero(inside | near)) * step * step
+
+    rect = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 2.0], [0.0, 2.0]])
+    tri = np.array([[5.0, 0.0], [9.0, 0.0], [6.0, 3.0]])
+    uv = np.concatenate([rect, tri])
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]])
+    chart, area, boundary = _chart_sizes(uv, faces)
+    assert chart.tolist() == [0, 0, 1]
+    np.testing.assert_allclose(area, [6.0, 6.0])
+    np.testing.assert_allclose(boundary, [10.0, 4.0 + np.hypot(3, 3) + np.hypot(1, 3)])
+    for which, corners in ((0, rect), (1, tri)):
+        got = _footprint(area[[which]], boundary[[which]], 1.0, 0.7)
+        assert abs(got - grown_area(corners, 0.7)) < 0.02 * got
+    room = _footprint(area, boundary, 2.5, 0.7)
+    assert abs(_scale_for(area, boundary, room, 0.7) - 2.5) < 1e-12
+    assert _scale_for(area, boundary, 2 * np.pi * 0.7 ** 2, 0.7) == 0.0  # no room beyond the gutters
+
+
+def test_overlapping_pairs_find_the_same_pairs_among_long_slivers():
+    """A fan of long slivers from one point (a scan's flat base, closed by a fan) over a field
+    of small triangles: the slivers are paired on a grid of their own size, and the pairs are
+    exactly those whose intersection has area."""
+    from aobake.mesh.uv import LONG_SLIVER, overlapping_pairs
+
+    rng = np.random.default_rng(11)
+    small = rng.uniform(0, 100, (400, 1, 2)) + rng.normal(0, 0.8, (400, 3, 2))
+    angle = rng.uniform(0, 2 * np.pi, 20)
+    tips = 50.0 + 45.0 * np.stack([np.cos(angle), np.sin(angle)], axis=1)[:, None]  # 32 to 45 long in x or y
+    fan = np.concatenate([np.full((20, 1, 2), 50.0), tips, tips + rng.normal(0, 1.0, (20, 1, 2))], axis=1)
+    folded = fan[:5] + [[0.0, 0.0], [0.4, 0.4], [0.4, 0.4]]  # five slivers laid over their neighbours
+    t = np.concatenate([small, fan, folded])
+    group = rng.integers(0, 2, len(t))
+    group[420:] = group[400:405]
+    extent = (t.max(axis=1) - t.min(axis=1)).max(axis=1)
+    cell = 2 * np.median(extent)  # overlapping_pairs's cell
+    assert np.array_equal(np.flatnonzero(extent > LONG_SLIVER * cell), np.arange(400, 425))  # the slivers, only
+    expected = _oracle_pairs(t, group, tiny=1e-9)
+    fan_members = (expected >= 400).sum(axis=1)
+    assert {0, 1, 2} <= set(fan_members.tolist())  # small with small, with a sliver, two slivers
+    np.testing.assert_array_equal(overlapping_pairs(t, group), expected)

@@ -495,43 +495,25 @@ def overlapping_pairs(t: np.ndarray, group: np.ndarray) -> np.ndarray:
     the separating-axis test over the six edge normals. Each edge's projections are taken
     from its first corner, so the two corners of an edge project to exactly 0 and triangles
     that share an edge or a vertex (a chart's neighbours) never count as overlapping through
-    rounding.
+    rounding. Triangles more than ``LONG_SLIVER`` cells long (the fan of a scan's flat base,
+    hundreds of cells each) are paired with every triangle on a grid of their own size
+    instead: on the small grid their boxes filled whole regions of it (the relief scan's
+    873 fan faces made 73% of its entries and 31 M candidates).
     """
     m = len(t)
     lo, hi = t.min(axis=1), t.max(axis=1)
+    extent = (hi - lo).max(axis=1)
     # Cells two triangles across: fewer entries, and few more candidates (ogre's 124k faces:
     # 0.34M entries, 0.56M candidates whose boxes meet).
-    cell = 2.0 * float(np.median((hi - lo).max(axis=1)))
+    cell = 2.0 * float(np.median(extent))
     if not (cell > 0.0 and np.isfinite(cell)):
         return np.zeros((0, 2), np.int64)
-    while True:
-        c_lo = np.floor(lo / cell).astype(np.int64)
-        span = np.floor(hi / cell).astype(np.int64) - c_lo + 1
-        cells = span.prod(axis=1)
-        # Long slivers cross many cells: coarser cells keep the grid near m entries.
-        if cells.sum() <= 16 * m + 1024:
-            break
-        cell *= 2.0
-    owner = np.repeat(np.arange(m), cells)
-    k = np.arange(len(owner)) - np.repeat(np.cumsum(cells) - cells, cells)
-    cx = c_lo[owner, 0] + k % span[owner, 0]
-    cy = c_lo[owner, 1] + k // span[owner, 0]
-    order = np.lexsort((owner, cy, cx, group[owner]))
-    owner, cx, cy, g = owner[order], cx[order], cy[order], group[owner][order]
-    new_cell = np.ones(len(owner), bool)
-    new_cell[1:] = (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1]) | (g[1:] != g[:-1])
-    start = np.flatnonzero(new_cell)
-    length = np.diff(np.append(start, len(owner)))
-    # Every entry paired with the later entries of its cell.
-    later = np.repeat(length, length) - (np.arange(len(owner)) - np.repeat(start, length)) - 1
-    a = np.repeat(np.arange(len(owner)), later)
-    b = a + 1 + (np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later))
-    i, j = owner[a], owner[b]
-    # Each pair once: in the cell of the low corner of the two boxes' overlap (floor is
-    # monotonic, so that cell is the larger of the two boxes' first cells).
-    c_x, c_y = np.ascontiguousarray(c_lo[:, 0]), np.ascontiguousarray(c_lo[:, 1])
-    home = (np.maximum(c_x[i], c_x[j]) == cx[a]) & (np.maximum(c_y[i], c_y[j]) == cy[a])
-    i, j = i[home], j[home]
+    long = extent > LONG_SLIVER * cell
+    i, j = _cell_candidates(lo, hi, group, np.flatnonzero(~long), cell)
+    if long.any():
+        slivers = np.flatnonzero(long)
+        i2, j2 = _cell_candidates(lo, hi, group, np.arange(m), 2.0 * float(np.median(extent[slivers])), slivers)
+        i, j = np.concatenate([i, i2]), np.concatenate([j, j2])
     meet = np.ones(len(i), bool)
     for axis in range(2):  # one coordinate at a time: row gathers of (m, 2) arrays are slow
         low, high = np.ascontiguousarray(lo[:, axis]), np.ascontiguousarray(hi[:, axis])
@@ -556,6 +538,66 @@ def overlapping_pairs(t: np.ndarray, group: np.ndarray) -> np.ndarray:
             i, j = i[~apart], j[~apart]
     pairs = np.stack([i, j], axis=1).astype(np.int64)
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+#: A triangle whose box is more than this many of ``overlapping_pairs``'s cells long is
+#: paired on a grid of its own.
+LONG_SLIVER = 8.0
+
+
+def _cell_candidates(lo: np.ndarray, hi: np.ndarray, group: np.ndarray, members: np.ndarray, cell: float,
+                     firsts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) int64 candidate pairs among triangles ``members`` (indices into the (m, 2) box
+    corners ``lo``, ``hi``) of one ``group`` whose boxes share a cell of side ``cell``, each
+    unordered pair once; with ``firsts``, only pairs with a member of ``firsts`` (itself a
+    subset of ``members``). Cells grow (doubling) until the entries are about 16 per member.
+    """
+    while True:
+        c_lo = np.floor(lo[members] / cell).astype(np.int64)
+        span = np.floor(hi[members] / cell).astype(np.int64) - c_lo + 1
+        cells = span.prod(axis=1)
+        # Long slivers cross many cells: coarser cells keep the grid near m entries.
+        if cells.sum() <= 16 * len(members) + 1024:
+            break
+        cell *= 2.0
+    entry = np.repeat(np.arange(len(members)), cells)
+    k = np.arange(len(entry)) - np.repeat(np.cumsum(cells) - cells, cells)
+    cx = c_lo[entry, 0] + k % span[entry, 0]
+    cy = c_lo[entry, 1] + k // span[entry, 0]
+    owner = members[entry]
+    order = np.lexsort((owner, cy, cx, group[owner]))
+    owner, cx, cy, entry = owner[order], cx[order], cy[order], entry[order]
+    g = group[owner]
+    new_cell = np.ones(len(owner), bool)
+    new_cell[1:] = (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1]) | (g[1:] != g[:-1])
+    start = np.flatnonzero(new_cell)
+    length = np.diff(np.append(start, len(owner)))
+    cell_of = np.repeat(np.arange(len(start)), length)
+    if firsts is None:
+        # Every entry paired with the later entries of its cell.
+        later = np.repeat(length, length) - (np.arange(len(owner)) - np.repeat(start, length)) - 1
+        a = np.repeat(np.arange(len(owner)), later)
+        b = a + 1 + (np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later))
+    else:
+        # Every entry of ``firsts`` paired with every other entry of its cell; a pair of two
+        # of ``firsts`` is met twice, and kept once (the lower index first).
+        is_first = np.zeros(len(lo), bool)
+        is_first[firsts] = True
+        of_firsts = np.flatnonzero(is_first[owner])
+        others = length[cell_of[of_firsts]]
+        a = np.repeat(of_firsts, others)
+        b = np.repeat(start[cell_of[of_firsts]], others) + (np.arange(len(a)) - np.repeat(np.cumsum(others) - others,
+                                                                                          others))
+        keep = (owner[a] != owner[b]) & ~(is_first[owner[b]] & (owner[b] < owner[a]))
+        a, b = a[keep], b[keep]
+    i, j = owner[a], owner[b]
+    # Each pair once: in the cell of the low corner of the two boxes' overlap (floor is
+    # monotonic, so that cell is the larger of the two boxes' first cells).
+    first = np.zeros((len(lo), 2), np.int64)
+    first[members] = c_lo
+    c_x, c_y = np.ascontiguousarray(first[:, 0]), np.ascontiguousarray(first[:, 1])
+    home = (np.maximum(c_x[i], c_x[j]) == cx[a]) & (np.maximum(c_y[i], c_y[j]) == cy[a])
+    return i[home], j[home]
 
 
 #: At most this many xatlas meshes: pieces are grouped, largest first, so that a triangle
