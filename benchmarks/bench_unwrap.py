@@ -41,6 +41,23 @@ def xatlas_alone(mesh, res: int, padding: int = 0) -> float:
     return time.perf_counter() - t
 
 
+def revision_unwrap(rev: str):
+    """``unwrap`` from aobake/mesh/uv.py at git revision ``rev`` (the rest of aobake as now)."""
+    import importlib.util
+    import subprocess
+    import tempfile
+
+    repo = Path(__file__).resolve().parents[1]
+    source = subprocess.run(["git", "-C", str(repo), "show", f"{rev}:aobake/mesh/uv.py"], check=True,
+                            capture_output=True, text=True).stdout
+    path = Path(tempfile.mkdtemp()) / f"uv_{rev}.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location(f"uv_{rev}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.unwrap
+
+
 def centred(mesh):
     """``mesh`` moved and scaled as the unwrap gives it to xatlas: the box of the vertices
     its faces use centred on the origin, its longest side 1."""
@@ -62,26 +79,32 @@ def main() -> None:
                     help="give xatlas's generate the unwrap's gutters (padding res/512) instead of its default 0")
     ap.add_argument("--centred", action="store_true",
                     help="give xatlas's generate the mesh centred and about 1 across, as the unwrap does")
+    ap.add_argument("--against", help="also time the unwrap of aobake/mesh/uv.py at this git revision (alternating)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--meshes", default=",".join(MESHES), help="comma-separated paths under shared/meshes")
     a = ap.parse_args()
+    before = revision_unwrap(a.against) if a.against else None
     rows = []
     print("| mesh | faces | res | coverage | zero-area UV faces (of them zero in 3-D) | unwrap s | xatlas generate s "
-          "| ratio |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+          "| ratio |" + (f" unwrap at {a.against} s | its coverage | same layout |" if before else ""))
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |" + (" ---: | ---: | --- |" if before else ""))
     for name in a.meshes.split(","):
         path = SHARED / name
         if not path.is_file():
             continue
         mesh = load_mesh(path)
         for res in (int(r) for r in a.res.split(",")):
-            ours, theirs = [], []
+            ours, theirs, old = [], [], []
             for _ in range(a.repeat):
                 t = time.perf_counter()
                 out = unwrap(mesh, res, 8)
                 ours.append(time.perf_counter() - t)
                 theirs.append(xatlas_alone(centred(mesh) if a.centred else mesh, res,
                                            max(1, res // 512) if a.same_gutters else 0))
+                if before:
+                    t = time.perf_counter()
+                    out_old = before(mesh, res, 8)
+                    old.append(time.perf_counter() - t)
             seconds, alone = float(np.median(ours)), float(np.median(theirs))
             covered, flat = coverage(out.uv, out.faces)
             p = out.positions[out.faces]
@@ -90,12 +113,20 @@ def main() -> None:
             rows.append({"mesh": name, "faces": int(mesh.face_count), "res": res, "coverage": covered,
                          "zero_area_uv_faces": flat, "zero_area_3d_faces": flat_3d, "unwrap_s": seconds,
                          "xatlas_generate_s": alone, "unwrap_runs_s": ours, "xatlas_runs_s": theirs})
-            print(f"| {name} | {mesh.face_count:,} | {res} | {100 * covered:.1f}% | {flat} ({flat_3d}) | "
-                  f"{seconds:.2f} | {alone:.2f} | {seconds / alone:.2f} |", flush=True)
+            line = (f"| {name} | {mesh.face_count:,} | {res} | {100 * covered:.1f}% | {flat} ({flat_3d}) | "
+                    f"{seconds:.2f} | {alone:.2f} | {seconds / alone:.2f} |")
+            if before:
+                same = bool(np.array_equal(out.uv, out_old.uv) and np.array_equal(out.faces, out_old.faces))
+                rows[-1].update({"against": a.against, "against_s": float(np.median(old)), "against_runs_s": old,
+                                 "against_coverage": coverage(out_old.uv, out_old.faces)[0], "same_layout": same})
+                line += f" {np.median(old):.2f} | {100 * rows[-1]['against_coverage']:.1f}% | {'yes' if same else 'no'} |"
+            print(line, flush=True)
     if a.out:
         a.out.write_text(json.dumps({"command": f"python benchmarks/bench_unwrap.py --res {a.res} --repeat {a.repeat}"
                                                 + (" --same-gutters" if a.same_gutters else "")
-                                                + (" --centred" if a.centred else ""),
+                                                + (" --centred" if a.centred else "")
+                                                + (f" --meshes {a.meshes}" if a.meshes != ",".join(MESHES) else "")
+                                                + (f" --against {a.against}" if a.against else ""),
                                      "rows": rows},
                                     indent=1))
 
