@@ -37,6 +37,7 @@ process it was forked from.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import resource
@@ -174,7 +175,9 @@ def _bake_like_rays(path: Path, rays: int):
     p = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.faces, np.int64)
     del mesh
+    gc.collect()  # trimesh's cyclic garbage: the raw PLY data of a 24 M file is 0.5 GB
     local = LocalFrame.fit(p).to_local(p)
+    del p
     rng = np.random.default_rng(0)
     # 16 rays from each point, the points in the order of their faces (neighbours in the
     # file are neighbours on the surface): about as coherent as a bake's texels.
@@ -227,6 +230,7 @@ def child_rate(rays: int, rounds: int, paths: list[Path]) -> dict:
         v, f, o, d, tmax = _bake_like_rays(path, rays)
         scenes[path.stem if path.suffix != ".obj" else "spot"] = (embree.PacketScene(v, f), len(f), o, d, tmax)
         del v, f
+        gc.collect()
     times: dict[str, list[float]] = {name: [] for name in scenes}
     for _ in range(rounds):
         for name, (scene, _, o, d, tmax) in scenes.items():
