@@ -63,9 +63,21 @@ def make_high(level: int, cache: Path, normals: bool = False) -> Path:
     if path.exists():
         return path
     if normals:
+        # Area-weighted normals in numpy (trimesh's own vertex_normals took the 24 M mesh's
+        # process past 8 GB).
         mesh = trimesh.load(make_high(level, cache), process=False)
+        v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+        del mesh
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        n = np.zeros_like(v)
+        for k in range(3):
+            np.add.at(n, f[:, k], fn)
+        del fn
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
         tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(mesh.export(file_type="ply", encoding="binary", vertex_normal=True))
+        data = trimesh.Trimesh(v, f, vertex_normals=n, process=False).export(file_type="ply", encoding="binary",
+                                                                              vertex_normal=True)
+        tmp.write_bytes(data)
         tmp.replace(path)
         return path
     cache.mkdir(parents=True, exist_ok=True)
