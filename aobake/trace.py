@@ -78,7 +78,6 @@ class Tracer:
         if backend is None:
             backend = embree.PACKETS if embree.availability().packets else embree.EMBREEX
         self.backend = backend
-        self.vertices = vertices  # (n, 3) float32, what the scene was built from
         self._packets = None
         self._scene = None
         if backend == embree.PACKETS:

@@ -33,8 +33,10 @@ from aobake.mesh.uv import coverage
 from aobake.settings import BakeSettings
 
 #: Texels per band: the image is rasterised and traced in bands of rows this large, so the
-#: per-texel working set (about 100 bytes a texel) stays near 0.5 GB at any resolution.
-BAND_TEXELS = 1 << 22
+#: per-texel working set (about 100 bytes a texel) stays near 26 MB at any resolution: a
+#: 2048² map in 16 bands, which cost no measurable trace time, kept the 6 M-triangle
+#: high-to-low bake's peak 0.25 GB lower than one band of 4 M texels (issue 26).
+BAND_TEXELS = 1 << 18
 
 
 @dataclass

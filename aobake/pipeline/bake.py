@@ -102,9 +102,9 @@ def _load(mesh, settings: BakeSettings) -> tuple[MeshData, str, MeshData | None,
     data = check_finite(data)
     high = cage = None
     if settings.high is not None:
-        high = check_finite(load_mesh(settings.high))
+        high = check_finite(load_mesh(settings.high, threads=settings.thread_count))
         if settings.cage is not None:
-            cage = check_finite(load_mesh(settings.cage))
+            cage = check_finite(load_mesh(settings.cage, threads=settings.thread_count))
     return data, suffix, high, cage
 
 

@@ -26,7 +26,7 @@ from aobake.core.raster import TexelSet
 from aobake.core.report import standard_error_summary, texture_report
 from aobake.core.result import BakeResult, TileBake
 from aobake.core.shading import Surface
-from aobake.geometry import face_normals, rms, unit_or_zero, used_vertices
+from aobake.geometry import face_normals, rms, unit_or_zero
 from aobake.methods.rays import adaptive as ad
 from aobake.methods.rays import validation as vl
 from aobake.methods.rays.accumulate import (
@@ -52,8 +52,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     t = time.perf_counter()
     # Bounds of the vertices faces use: isolated vertices must not stretch the frame. Low,
     # high and cage meshes share one frame, so they meet in the same float32 coordinates.
-    frame = LocalFrame.fit(np.vstack([m.positions[used_vertices(m.faces, len(m.positions))]
-                                       for m in (data, high, cage) if m is not None]))
+    frame = LocalFrame.fit_meshes((data, high, cage))
     local = frame.to_local(data.positions)
     fn = unit_or_zero(face_normals(local, data.faces))
     degenerate_faces = int(np.count_nonzero(~np.any(fn != 0.0, axis=1)))
