@@ -666,3 +666,91 @@ def test_overlapping_pairs_find_the_same_pairs_among_long_slivers():
     fan_members = (expected >= 400).sum(axis=1)
     assert {0, 1, 2} <= set(fan_members.tolist())  # small with small, with a sliver, two slivers
     np.testing.assert_array_equal(overlapping_pairs(t, group), expected)
+    # Asked only for the pairs with some of them in: those of the same answer.
+    some = rng.random(len(t)) < 0.2
+    np.testing.assert_array_equal(overlapping_pairs(t, group, some), expected[some[expected].any(axis=1)])
+
+
+def _strip_layout():
+    """A flat 6 x 2 grid of unit squares (24 faces) at z = 0, laid out at 10 texels per unit:
+    (positions, vmap, faces, uv), one chart whose layout vertices are the mesh's."""
+    xs, ys = np.meshgrid(np.arange(7.0), np.arange(3.0), indexing="ij")
+    positions = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    idx = np.arange(xs.size).reshape(7, 3)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return positions, np.arange(len(positions)), faces, positions[:, :2] * 10.0
+
+
+def test_small_charts_join_a_neighbour_with_their_shape_where_nothing_overlaps():
+    """A face hinged on the strip's lower edge (a flap folded up out of its plane) and charted
+    alone, mirrored and far away in the layout (as xatlas leaves them), joins the strip: it
+    takes the strip's two vertices of the shared edge, keeps its true shape at the strip's
+    density, lies across the edge from the strip, and wears the strip's winding. A flap too
+    long for the hole of a ring-shaped chart would cover the ring's far side: it stays a
+    chart of its own. So does a flap that would land at twice the layout's density."""
+    from aobake.mesh.uv import _areas, _pieces, join_small_charts, overlapping_pairs
+
+    positions, vmap, faces, uv = _strip_layout()
+    # The flap on the edge (0,0)-(1,0) (mesh vertices 0 and 3), its tip folded out of the plane.
+    tip = np.array([[0.3, -0.6, 0.8]])
+    positions = np.concatenate([positions, tip])
+    flap3 = np.array([0, len(positions) - 1, 3])  # wound as the strip: the edge runs 3 -> 0 in the strip
+    true = positions[flap3]
+    # Its own chart: three new layout vertices, the true triangle at 10 texels per unit,
+    # mirrored, turned and moved off to the right.
+    e1 = np.linalg.norm(true[2] - true[0])
+    along = np.dot(true[1] - true[0], true[2] - true[0]) / e1
+    height = np.linalg.norm(np.cross(true[1] - true[0], true[2] - true[0])) / e1
+    flat = np.array([[0.0, 0.0], [along, -height], [e1, 0.0]]) * 10.0  # mirrored (y down)
+    flat = flat @ np.array([[0.6, -0.8], [0.8, 0.6]]) + [500.0, 40.0]
+    vmap2 = np.concatenate([vmap, flap3])
+    faces2 = np.concatenate([faces, [len(uv) + np.arange(3)]])
+    uv2 = np.concatenate([uv, flat])
+    vmap3, faces3, uv3, joined = join_small_charts(positions, vmap2, faces2, uv2)
+    assert joined == 1
+    assert len(np.unique(_pieces(faces3, len(uv3)))) == 1  # one chart now
+    np.testing.assert_array_equal(vmap3[faces3], vmap2[faces2])  # every corner on its mesh vertex
+    f = faces3[-1]
+    assert f[0] in faces3[:-1] and f[2] in faces3[:-1]  # the strip's own vertices of the edge
+    t = uv3[f]
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        assert abs(np.linalg.norm(t[i] - t[j]) - 10.0 * np.linalg.norm(true[i] - true[j])) < 1e-9
+    assert t[1, 1] < 0.0  # across the edge (y = 0) from the strip
+    signed = lambda q: (q[1, 0] - q[0, 0]) * (q[2, 1] - q[0, 1]) - (q[2, 0] - q[0, 0]) * (q[1, 1] - q[0, 1])
+    assert np.sign(signed(t)) == np.sign(signed(uv3[faces3[0]]))
+    assert len(overlapping_pairs(uv3[faces3], np.zeros(len(faces3), np.int64))) == 0
+
+    # A ring of eight squares round a square hole, and a flap on the hole's edge twice as
+    # long as the hole is wide: laid flat it would cover the ring's far side.
+    ring_cells = [(i, j) for i in range(3) for j in range(3) if (i, j) != (1, 1)]
+    xs, ys = np.meshgrid(np.arange(4.0), np.arange(4.0), indexing="ij")
+    ring_pos = np.stack([xs.ravel(), ys.ravel(), np.zeros(16)], axis=1)
+    idx = np.arange(16).reshape(4, 4)
+    ring = np.array([f for i, j in ring_cells for f in ([idx[i, j], idx[i + 1, j], idx[i + 1, j + 1]],
+                                                        [idx[i, j], idx[i + 1, j + 1], idx[i, j + 1]])])
+    deep = np.array([[1.5, 3.5, 0.3]])  # from the hole's lower edge (1,1)-(2,1) up past y = 3
+    ring_pos = np.concatenate([ring_pos, deep])
+    flap = np.array([idx[1, 1], idx[2, 1], 16])  # the square below the hole runs 1,1 -> 2,1 -> 2,2: opposite here
+    true = ring_pos[flap]
+    e1 = np.linalg.norm(true[1] - true[0])
+    along = np.dot(true[2] - true[0], true[1] - true[0]) / e1
+    height = np.linalg.norm(np.cross(true[1] - true[0], true[2] - true[0])) / e1
+    flat = np.array([[0.0, 0.0], [e1, 0.0], [along, height]]) * 10.0 + [300.0, 0.0]
+    uv_r = np.concatenate([ring_pos[:16, :2] * 10.0, flat])
+    faces_r = np.concatenate([ring, [16 + np.arange(3)]])
+    vmap_r = np.concatenate([np.arange(16), flap])
+    out = join_small_charts(ring_pos, vmap_r, faces_r, uv_r)
+    assert out[3] == 0 and np.array_equal(out[1], faces_r) and np.array_equal(out[2], uv_r)
+
+    # The flap's own chart laid out at half the density (as xatlas rounds a small chart up,
+    # but the other way): scaled by 2 onto the strip's edge it is at the layout's density,
+    # and joins. With the strip's hinge edge stretched to twice its length in UV, the flap
+    # scaled onto it would be twice as dense as the layout: it stays apart.
+    half = uv2.copy()
+    half[len(uv):] = (half[len(uv):] - half[len(uv)]) * 0.5 + half[len(uv)]
+    assert join_small_charts(positions, vmap2, faces2, half)[3] == 1
+    stretched = uv2.copy()
+    stretched[3] = [20.0, 0.0]  # mesh vertex 3 at (1, 0): the hinge 20 texels long
+    out = join_small_charts(positions, vmap2, faces2, stretched)
+    assert out[3] == 0 and np.array_equal(out[2], stretched)

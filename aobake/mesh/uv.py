@@ -31,6 +31,9 @@ FIRST_TRY = 0.7
 #: SETTLE_SHRINK of its scale.
 SETTLE_ROOM = 0.97
 SETTLE_SHRINK = 0.99
+#: After a settled pack that fits and covers less than LOW_COVERAGE, one try between it and
+#: the smallest scale that spilled, where that is more than this ratio larger.
+SETTLE_BETWEEN = 1.02
 #: After a shrink that fits, one try this much larger (the shrink often overshoots); also
 #: at full resolution when the layout covers less than LOW_COVERAGE.
 GROW = 1.07
@@ -87,7 +90,10 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
     is charted in batches of groups (``_chart_in_batches``), every chart at the direct
     pack's density, and its charts are packed together at that density; where that spills,
     the next scale is the one at which all the charts' texels with their gutters take the
-    room that the first atlas's charts took (``settle``). Faces xatlas leaves uncharted
+    room that the first atlas's charts took (``settle``). Before any re-pack, charts of a
+    few faces are joined to a neighbouring chart where they fit against it
+    (``join_small_charts``): a noisy scan's hundreds of one- and two-face charts each cost a
+    gutter all round. Faces xatlas leaves uncharted
     get charts of their own (``chart_missed_faces``), and so do faces of a chart that
     overlaps itself (``split_overlapping_charts``). Charts are ``gap`` = res/256 texels
     apart (2 to ``padding``; less when the texture is too small for that: the gap used is in
@@ -191,6 +197,15 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
             faces_kept = []
             atlas, spilled = pack(scale, side, gap, faces_kept)
             if not spilled:
+                # Halfway (geometrically) to the smallest scale that spilled, once, where
+                # that is more than SETTLE_BETWEEN larger (the room estimate is cautious) and
+                # the texture is poorly covered, as for GROW.
+                above = min(at for at, g in full_spills if g == gap and at > scale)
+                if above > SETTLE_BETWEEN * scale and _fill(atlas, side) < LOW_COVERAGE:
+                    between = math.sqrt(scale * above)
+                    larger, spilled = pack(between, side, gap)
+                    if not spilled:
+                        return larger, between
                 return atlas, scale
             inside = faces_kept[0]
         return None, scale
@@ -279,6 +294,13 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
         report("checking", 0, 1)
         vmap1, faces1, uv_texels, uncharted = chart_missed_faces(positions, np.asarray(vmap1, np.int64),
                                                                  np.asarray(faces1, np.int64), uv_texels)
+        # The direct pack is kept where it holds every chart and nothing was repaired;
+        # otherwise the charts are re-packed, and small ones joined to their neighbours first.
+        keep_direct = (direct and not uncharted and charts.atlas_count == 1
+                       and max(charts.width, charts.height) <= side)
+        joined = 0
+        if not keep_direct:
+            vmap1, faces1, uv_texels, joined = join_small_charts(positions, vmap1, faces1, uv_texels)
         # xatlas's charts are not always one-to-one: a chart whose boundary winds back over
         # itself covers some texels twice (beetle, beast), at every resolution and padding,
         # since the packer only moves whole charts. Cut such faces out before the pack.
@@ -289,8 +311,7 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
             # Nothing to pack: every face degenerate, or slivers thinner than float32 resolves.
             raise UVError(f"{mesh.source or mesh.name}: no face has an area to unwrap (all are degenerate "
                           "or too thin); repair the mesh, or give it UVs")
-        if (direct and not uncharted and not cut and charts.atlas_count == 1
-                and max(charts.width, charts.height) <= side):
+        if keep_direct and not cut:
             layout = (charts.width, charts.height, faces1, uv1)
         else:
             atlas = None
@@ -311,7 +332,7 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
             if atlas is None:
                 atlas, scale, gap = search(gap)
             spilled_above = [at for at, g in full_spills if g == gap and at > scale]
-            if _fill(atlas, side) < LOW_COVERAGE and min(spilled_above, default=math.inf) > GROW * scale:
+            if min(spilled_above, default=math.inf) > GROW * scale and _fill(atlas, side) < LOW_COVERAGE:
                 # The proxy's wider gutters may leave room: one try larger, only where the
                 # texture is poorly covered, since a full-resolution pack costs the most
                 # (and not where a pack at full resolution spilled below that size).
@@ -432,6 +453,156 @@ def chart_missed_faces(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarra
     return vmap, faces, uv, len(missed)
 
 
+def join_small_charts(positions: np.ndarray, vmap: np.ndarray, faces: np.ndarray,
+                      uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Join charts of at most ``SMALL_CHART`` faces to a neighbouring larger chart where that
+    adds no overlap.
+
+    xatlas leaves many tiny charts on a noisy scan (the relief scan: 369 of one face and 699
+    of two among its 1,897 in blocks), and each costs its gutter all round in the pack,
+    several times its own area. A small chart sharing a mesh edge with a chart of more than
+    ``SMALL_CHART`` faces is moved as it is, turned and scaled (a similarity, so its shape
+    stays; mirrored first where xatlas laid it out the other way round, so it takes the
+    other chart's winding) to lay its copy of that edge on the other chart's, its two vertices
+    welded to the other chart's, and it joins that chart where none of its UV triangles
+    overlaps one of the chart's (``overlapping_pairs``; of two small charts joining the same
+    chart that overlap each other, the first joins), and where the moved chart's texels per
+    unit length are within ``JOIN_SCALE`` of the layout's median, so the density stays even.
+    Each small chart tries its shared edges longest first, one a round, for ``JOIN_ROUNDS``
+    rounds.
+
+    positions : (n, 3) float64 mesh positions.  vmap : (k,) int64 layout vertex -> mesh
+    vertex.  faces : (m, 3) int64 into the layout's vertices.  uv : (k, 2) float64 layout
+    UVs in texels. Returns (vmap, faces, uv, faces in charts that joined); inputs are not
+    modified.
+    """
+    corners3 = vmap[faces]
+    p = positions[corners3]
+    area3 = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    area2 = _areas(uv[faces])
+    laid = (area2 > 0.0) & (area3 > 0.0)
+    if not laid.any():
+        return vmap, faces, uv, 0
+    density = math.sqrt(float(np.median(area2[laid] / area3[laid])))  # texels per unit length
+    # Mesh edges shared by two faces, as half-edges (face * 3 + j: corner j to j + 1).
+    a = corners3.reshape(-1)
+    b = corners3[:, [1, 2, 0]].reshape(-1)
+    key = np.minimum(a, b) * (int(corners3.max(initial=0)) + 1) + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    same = key[order][1:] == key[order][:-1]
+    he_f = np.concatenate([order[:-1][same], order[1:][same]])
+    he_g = np.concatenate([order[1:][same], order[:-1][same]])
+    edge3 = positions[b] - positions[a]
+    tried = np.zeros(len(he_f), bool)
+    uv, faces = uv.copy(), faces.copy()
+    joined_faces = 0
+    for _ in range(JOIN_ROUNDS):
+        chart = _pieces(faces, len(uv))
+        size = np.bincount(chart)
+        t = uv[faces]
+        signed = ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                  - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+        f, g = he_f // 3, he_g // 3
+        ok = (~tried & (size[chart[f]] <= SMALL_CHART) & (size[chart[g]] > SMALL_CHART)
+              & (signed[f] != 0.0) & (signed[g] != 0.0))
+        cand = np.flatnonzero(ok)
+        if not len(cand):
+            break
+        # One edge per small chart this round: its longest untried one (ties: first).
+        source = chart[f[cand]]
+        longest = np.lexsort((-np.einsum("ij,ij->i", edge3[he_f[cand]], edge3[he_f[cand]]), source))
+        first_of = np.ones(len(longest), bool)
+        first_of[1:] = source[longest][1:] != source[longest][:-1]
+        cand = cand[longest[first_of]]
+        tried[cand] = True
+        f, g = he_f[cand] // 3, he_g[cand] // 3
+        jf, jg = he_f[cand] % 3, he_g[cand] % 3
+        # The layout vertices of the edge's two ends in each chart.
+        fs, fe = faces[f, jf], faces[f, (jf + 1) % 3]
+        opposite = corners3[g, (jg + 1) % 3] == corners3[f, jf]
+        gs = faces[g, np.where(opposite, (jg + 1) % 3, jg)]
+        ge = faces[g, np.where(opposite, jg, (jg + 1) % 3)]
+        # The similarity z * x + w (complex) taking the small chart's edge onto the other's;
+        # a chart wound the other way in UV (xatlas may mirror a chart) is mirrored first
+        # (x conjugated), so it takes the winding of the chart it joins.
+        mirror = np.sign(signed[f]) != np.sign(signed[g])
+        cs, ce = uv[fs, 0] + 1j * uv[fs, 1], uv[fe, 0] + 1j * uv[fe, 1]
+        cs, ce = np.where(mirror, np.conj(cs), cs), np.where(mirror, np.conj(ce), ce)
+        us, ue = uv[gs, 0] + 1j * uv[gs, 1], uv[ge, 0] + 1j * uv[ge, 1]
+        span = ce - cs
+        fine = (np.abs(span) > 0) & (np.abs(ue - us) > 0)
+        z = np.where(fine, (ue - us) / np.where(fine, span, 1.0), 1.0)
+        w = us - z * cs
+        source = chart[f]
+        # The moved chart's texels per unit length near the layout's (xatlas rounds small
+        # charts up, so a factor below 1 often brings one back to it).
+        uv_area = np.bincount(chart, _areas(t), minlength=len(size))[source] * np.abs(z) ** 2
+        own = np.sqrt(uv_area / np.maximum(np.bincount(chart, area3, minlength=len(size))[source], 1e-300))
+        fine &= (own <= JOIN_SCALE * density) & (own >= density / JOIN_SCALE)
+        if not fine.any():
+            continue
+        # Every face of each small chart, moved.
+        move = np.full(len(size), -1, np.int64)
+        move[source[fine]] = np.flatnonzero(fine)
+        member = np.flatnonzero(move[chart] >= 0)
+        which = move[chart[member]]
+        x = t[member, :, 0] + 1j * t[member, :, 1]
+        x = np.where(mirror[which, None], np.conj(x), x)
+        x = z[which, None] * x + w[which, None]
+        # The welded corners exactly on the other chart's (the overlap test relies on shared
+        # corners being the same numbers).
+        corner = faces[member]
+        x = np.where(corner == fs[which, None], us[which, None], x)
+        x = np.where(corner == fe[which, None], ue[which, None], x)
+        moved = np.stack([x.real, x.imag], axis=-1)
+        # The far side of the edge, no overlap with the chart joined: tested against its
+        # faces and the other small charts joining it.
+        target = chart[g]
+        # Only the chart's faces near the charts joining it can meet them: those whose boxes
+        # meet the box of everything joining that chart.
+        box_lo = np.full((len(size), 2), np.inf)
+        box_hi = np.full((len(size), 2), -np.inf)
+        np.minimum.at(box_lo, target[which], moved.min(axis=1))
+        np.maximum.at(box_hi, target[which], moved.max(axis=1))
+        near = ((t.min(axis=1) < box_hi[chart]) & (t.max(axis=1) > box_lo[chart])).all(axis=1)
+        host = np.flatnonzero(near & (_areas(t) > 0))
+        tris = np.concatenate([t[host], moved])
+        group = np.concatenate([chart[host], target[which]])
+        owner = np.concatenate([np.full(len(host), -1), which])
+        pairs = overlapping_pairs(tris, group, owner >= 0)
+        lo, hi = owner[pairs[:, 0]], owner[pairs[:, 1]]
+        reject = np.zeros(len(cand), bool)
+        reject[lo[(lo >= 0) & (hi < 0)]] = True  # overlaps the chart it joins
+        reject[hi[(hi >= 0) & (lo < 0)]] = True
+        both = (lo >= 0) & (hi >= 0) & (lo != hi)
+        reject[np.maximum(lo[both], hi[both])] = True  # of two small charts, the first joins
+        fine &= ~reject
+        if not fine.any():
+            continue
+        keep = fine[which]
+        member, moved = member[keep], moved[keep]
+        uv[faces[member].reshape(-1)] = moved.reshape(-1, 2)
+        # The edge's two vertices welded to the other chart's.
+        weld = np.arange(len(uv))
+        weld[fs[fine]] = gs[fine]
+        weld[fe[fine]] = ge[fine]
+        faces = weld[faces]
+        joined_faces += len(member)
+    if joined_faces:
+        # Layout vertices no face uses any more (the welded ones) are dropped.
+        used, inverse = np.unique(faces, return_inverse=True)
+        faces, uv, vmap = inverse.reshape(-1, 3), uv[used], vmap[used]
+    return vmap, faces, uv, joined_faces
+
+
+#: Charts of at most this many faces are joined to a neighbour (``join_small_charts``).
+SMALL_CHART = 8
+#: Rounds of ``join_small_charts``, and how far a joined chart's texels per unit length may
+#: be from the layout's median (a ratio).
+JOIN_ROUNDS = 3
+JOIN_SCALE = 1.25
+
+
 def _charts_of_their_own(vmap: np.ndarray, faces: np.ndarray, uv: np.ndarray, which: np.ndarray,
                          triangles: np.ndarray, right: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Faces ``which`` moved onto three vertices each, with UV triangles ``triangles``
@@ -487,8 +658,9 @@ def split_overlapping_charts(vmap: np.ndarray, faces: np.ndarray,
     return vmap, faces, uv, len(moved)
 
 
-def overlapping_pairs(t: np.ndarray, group: np.ndarray) -> np.ndarray:
-    """(p, 2) int64 pairs i < j of 2-D triangles of the same ``group`` whose interiors overlap.
+def overlapping_pairs(t: np.ndarray, group: np.ndarray, only: np.ndarray | None = None) -> np.ndarray:
+    """(p, 2) int64 pairs i < j of 2-D triangles of the same ``group`` whose interiors overlap
+    (with ``only``, a (m,) bool mask: just the pairs with one of those in them).
 
     t : (m, 3, 2) float64, of nonzero area.  group : (m,) int64.
     Candidates share a cell of a grid about one triangle across; each is decided exactly by
@@ -501,6 +673,8 @@ def overlapping_pairs(t: np.ndarray, group: np.ndarray) -> np.ndarray:
     873 fan faces made 73% of its entries and 31 M candidates).
     """
     m = len(t)
+    if m < 2:
+        return np.zeros((0, 2), np.int64)
     lo, hi = t.min(axis=1), t.max(axis=1)
     extent = (hi - lo).max(axis=1)
     # Cells two triangles across: fewer entries, and few more candidates (ogre's 124k faces:
@@ -509,10 +683,13 @@ def overlapping_pairs(t: np.ndarray, group: np.ndarray) -> np.ndarray:
     if not (cell > 0.0 and np.isfinite(cell)):
         return np.zeros((0, 2), np.int64)
     long = extent > LONG_SLIVER * cell
-    i, j = _cell_candidates(lo, hi, group, np.flatnonzero(~long), cell)
+    i, j = _cell_candidates(lo, hi, group, np.flatnonzero(~long), cell,
+                            None if only is None else np.flatnonzero(only & ~long))
     if long.any():
         slivers = np.flatnonzero(long)
         i2, j2 = _cell_candidates(lo, hi, group, np.arange(m), 2.0 * float(np.median(extent[slivers])), slivers)
+        if only is not None:
+            i2, j2 = i2[only[i2] | only[j2]], j2[only[i2] | only[j2]]
         i, j = np.concatenate([i, i2]), np.concatenate([j, j2])
     meet = np.ones(len(i), bool)
     for axis in range(2):  # one coordinate at a time: row gathers of (m, 2) arrays are slow
@@ -712,16 +889,15 @@ def _blocks(centres: np.ndarray, count: int) -> np.ndarray:
 
 
 def _batches(groups: list) -> list[list[int]]:
-    """The groups (``piece_groups``) in consecutive batches of at most ``BATCH_FACES`` faces
-    (a larger group alone): one batch when the mesh has no more faces than that."""
-    batches, faces = [[]], 0
-    for g, (faces_g, _) in enumerate(groups):
-        if batches[-1] and faces + len(faces_g) > BATCH_FACES:
-            batches.append([])
-            faces = 0
-        batches[-1].append(g)
-        faces += len(faces_g)
-    return batches
+    """The groups (``piece_groups``) in consecutive batches, as many as the mesh has
+    ``BATCH_FACES`` faces (rounded up) and of about equal faces: one batch when it has no
+    more faces than that."""
+    sizes = np.array([len(faces_g) for faces_g, _ in groups])
+    count = max(1, -(-int(sizes.sum()) // BATCH_FACES))
+    # A group goes to the batch its middle face falls in.
+    middle = np.cumsum(sizes) - sizes / 2.0
+    batch = np.minimum((middle * count / max(sizes.sum(), 1)).astype(np.int64), count - 1)
+    return [np.flatnonzero(batch == b).tolist() for b in range(count) if np.any(batch == b)]
 
 
 def _chart_in_batches(positions: np.ndarray, faces: np.ndarray, normals: np.ndarray, groups: list,
@@ -777,7 +953,7 @@ def _chart_sizes(uv: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndar
     count = int(chart.max(initial=-1)) + 1
     area = np.bincount(chart, _areas(uv[faces]), minlength=count)
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    _, first, uses = np.unique(edges, axis=0, return_index=True, return_counts=True)
+    _, first, uses = np.unique(edges[:, 0] * len(uv) + edges[:, 1], return_index=True, return_counts=True)
     once = first[uses == 1]  # an edge of one face only: on its chart's boundary
     length = np.linalg.norm(uv[edges[once, 1]] - uv[edges[once, 0]], axis=1)
     return chart, area, np.bincount(np.tile(chart, 3)[once], length, minlength=count)
