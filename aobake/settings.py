@@ -27,6 +27,12 @@ DETAIL_BLENDS = ("basis", "rnm")
 #: Which UV tiles a bake fills: "auto" (one image, or one per UDIM tile when the faces span
 #: several), "0-1" (the 0-1 square only), "udim" (one image per occupied UDIM tile, always).
 TILE_MODES = ("auto", "0-1", "udim")
+#: Denoisers: the built-in filter, Open Image Denoise, none (``BakeSettings.denoise``).
+DENOISERS = ("fast", "oidn", "off")
+#: Rays per texel when ``samples`` is not given, by denoiser: the raw bake's 64 as before;
+#: the built-in filter's from its measured error per second (docs/benchmarks.md, "The
+#: built-in filter").
+DEFAULT_SAMPLES = {"off": 64, "oidn": 64, "fast": 16}
 FORMATS = ("exr", "png16", "png8", "tga", "tiff16")
 #: The formats with 8-bit channels, which ``dither`` applies to.
 EIGHT_BIT_FORMATS = ("png8", "tga")
@@ -51,8 +57,10 @@ class BakeSettings:
         (``(1024, 1024)`` becomes ``1024``), else as the ``(width, height)`` tuple (a
         ``[width, height]`` list in ``to_dict``, the report and headers); ``width``,
         ``height`` and ``shape`` read it either way.
-    samples : int
-        Rays per texel (>= 1).
+    samples : int or None
+        Rays per texel (>= 1). None (the default): ``DEFAULT_SAMPLES`` of the filter in
+        effect (``denoiser``), 64 for a raw bake and fewer for the built-in filter;
+        ``sample_count`` is the number used.
     maps : tuple of str
         Which of ``MAP_NAMES`` to compute and write (``aobake/maps.py`` declares each).
     max_distance : float or str
@@ -73,14 +81,20 @@ class BakeSettings:
     flip_normals : bool
         Bake the mesh turned inside out: every face's winding and every normal reversed (for
         closed shells wound inward, which the report names; ``mesh/orientation.py``).
-    denoise : bool
-        Filter the AO, bent-normal and indirect maps with Open Image Denoise's lightmap
-        filter, seam-aware (the ``denoise`` extra; ``core/denoise.py``). Texels at chart edges,
-        where the filter removes less noise, get up to ``denoise.EDGE_RAYS`` times ``samples``
-        (at most ``denoise.EDGE_EXTRA`` more rays over the map). The map's error is then
-        measured on a validation sample traced with an independent seed (its RMSE, bias and
-        their intervals in the report), and the per-texel ``error`` map is not written: a
-        denoised texel's error is not known texel by texel.
+    denoise : str, bool or None
+        How the AO, bent-normal and indirect maps are filtered (``core/denoise.py``):
+        ``"fast"``, the built-in filter guided by each texel's surface position, normal and
+        measured noise (``core/atrous.py``); ``"oidn"``, Open Image Denoise's lightmap filter,
+        seam-aware (the ``denoise`` extra); ``"off"``, the raw bake. None (the default) is
+        ``"fast"`` where the built-in filter has something to do: a ray bake of the AO map
+        that is not per-vertex, adaptive or asked for the per-texel ``error`` map, which
+        only a raw bake has; ``"off"`` otherwise (``denoiser`` says which). True and False
+        stand for ``"oidn"`` and ``"off"`` (what they meant before the built-in filter).
+        When filtering, texels at chart edges get up to ``denoise.EDGE_RAYS`` times
+        ``samples`` (at most ``denoise.EDGE_EXTRA`` more rays over the map); the map's error
+        is measured on a validation sample traced with an independent seed (its RMSE, bias
+        and their intervals in the report), and the per-texel ``error`` map is not written:
+        a denoised texel's error is not known texel by texel.
     estimator : str
         How a texel's rays are drawn and its error estimated (docs/accuracy.md, "The
         estimator"): ``"net"`` (the default) draws all of them from one Owen-scrambled Sobol'
@@ -207,7 +221,7 @@ class BakeSettings:
     """
 
     res: int | tuple[int, int] = 2048
-    samples: int = 64
+    samples: int | None = None
     maps: tuple[str, ...] = ("ao", "bent")
     max_distance: float = math.inf
     seed: int = 0
@@ -261,10 +275,11 @@ class BakeSettings:
     tiles: str = "auto"
     uv_set: int | str = 0
     dither: bool = False
-    denoise: bool = False
+    denoise: str | bool | None = None
     thickness_distance: float | str = "10%"
 
     def __post_init__(self) -> None:
+        self._resolve_denoise()
         self._check_numbers()
         self._check_names()
         self._check_maps()
@@ -285,7 +300,7 @@ class BakeSettings:
                     continue
                 value = int(value)
                 object.__setattr__(self, name, value)
-            if value is None and name == "padding":  # None: pad the whole background
+            if value is None and name in ("padding", "samples"):  # padding None: pad the whole background
                 continue
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):
                 object.__setattr__(self, name, int(value))
@@ -306,8 +321,40 @@ class BakeSettings:
         for name in ("cage_front", "cage_rear"):
             if getattr(self, name) is not None:
                 self._distance(name, positive=False)
-        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals", "dither", "denoise"):
+        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals", "dither"):
             object.__setattr__(self, name, bool(getattr(self, name)))
+
+    def _resolve_denoise(self) -> None:
+        """Check ``denoise`` and ``samples`` as given (True/False become "oidn"/"off"). The
+        fields keep what was asked for, None included, so that ``dataclasses.replace`` with
+        other maps or another method decides the default again; ``denoiser`` and
+        ``sample_count`` are what this bake does."""
+        value = self.denoise
+        if isinstance(value, bool):
+            object.__setattr__(self, "denoise", "oidn" if value else "off")
+        elif value is not None and value not in DENOISERS:
+            raise SettingsError(f"denoise: unknown {value!r}; choose from {', '.join(DENOISERS)}")
+
+    @property
+    def denoiser(self) -> str:
+        """The filter this bake runs, one of ``DENOISERS``: ``denoise`` where given, else
+        ``"fast"`` for a ray bake of the AO map that is not per-vertex, adaptive or asked for
+        the per-texel error map (which only a raw bake has), else ``"off"``."""
+        if self.denoise is not None:
+            return self.denoise
+        raw = (self.method != "rays" or self.per_vertex or self.adaptive or "error" in self.maps
+               or "ao" not in self.maps)
+        return "off" if raw else "fast"
+
+    @property
+    def denoised(self) -> bool:
+        """Whether a filter runs (``denoiser`` is not ``"off"``)."""
+        return self.denoiser != "off"
+
+    @property
+    def sample_count(self) -> int:
+        """Rays per texel: ``samples``, else the default of the filter in effect."""
+        return self.samples if self.samples is not None else DEFAULT_SAMPLES[self.denoiser]
 
     def _check_names(self) -> None:
         """Choices among names, paths as strings, the output name template."""
@@ -365,7 +412,10 @@ class BakeSettings:
             for name, bad in (("ground_plane", True), ("self_occlusion", "same-part"), ("per_vertex", True)):
                 if getattr(self, name) == bad:
                     raise SettingsError(f"bounces with {name}: not built yet; bake the bounce without it")
-        if self.denoise:
+        if self.denoiser == "fast" and "ao" not in self.maps:
+            raise SettingsError("denoise fast: the built-in filter is guided by the AO and its measured noise; "
+                                "add ao to maps, or use denoise oidn")
+        if self.denoised:
             why = ("method disks: its maps have no sampling noise to filter (their error is measured on a "
                    "validation sample anyway)" if self.method == "disks" else
                    "per_vertex: the values live on vertices, not in an image" if self.per_vertex else None)
@@ -495,7 +545,7 @@ class BakeSettings:
 
     @property
     def replicate_count(self) -> int:
-        return min(self.replicates, self.samples)
+        return min(self.replicates, self.sample_count)
 
     def to_dict(self) -> dict:
         """The settings as JSON-ready values (for EXR headers and the report)."""
@@ -505,6 +555,8 @@ class BakeSettings:
         d["res"] = self.res if isinstance(self.res, int) else list(self.res)  # [width, height]
         d["max_distance"] = None if self.max_distance == math.inf else self.max_distance
         d["padding"] = "full" if self.padding is None else self.padding
+        # What the bake did, not what was left to the defaults.
+        d["samples"], d["denoise"] = self.sample_count, self.denoiser
         if "thickness" not in self.maps:
             d.pop("thickness_distance")  # a map not baked has no settings in the outputs
         return d

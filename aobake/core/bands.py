@@ -153,7 +153,7 @@ class TileImages:
         #: float32 halves their memory at 16k² (their sums are taken in float64).
         self.spreads: dict[str, np.ndarray] = {}
         self.picker = picker
-        self.surface = SurfaceRecord.empty((h, w)) if settings.denoise else None
+        self.surface = SurfaceRecord.empty((h, w)) if settings.denoised else None
 
     def store(self, texels: TexelSet, values: TexelValues) -> None:
         flat = texels.index

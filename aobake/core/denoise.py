@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aobake.core.atrous import PASSES, SurfaceGuide, filter_tile, gutter_rings, texel_geometry
 from aobake.core.dilate import pad
 from aobake.errors import SettingsError
 from aobake.geometry import MeshData
@@ -52,6 +53,12 @@ EDGE_TEXELS = 2
 #: from the interior instead (13 inside, 40 at the edges; at 421ea3e) gave 1.43x but 0.0076:
 #: the interior lost more than the edges gained.
 EDGE_RAYS = 3
+
+#: The built-in filter's chart-edge texels skip its last (widest) pass: their error is
+#: mostly the blur of what changes along a seam (spot at 1024², 16 rays: two seeds' errors
+#: agree on 66% of the edge's squared error, 51% inside), and the edge's extra rays make up
+#: the noise a narrower kernel leaves. Edges 0.0081 -> 0.0075, the map 0.0052 either way.
+EDGE_PASSES = 1
 
 #: ... but the edges add at most this share to the map's rays: where edge texels are a large
 #: share (small images, many small charts) they get fewer than EDGE_RAYS times. Spot at 128²
@@ -114,15 +121,67 @@ class SurfaceRecord:
 
 
 def denoise_images(images: dict, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray,
-                   *, settings: BakeSettings) -> dict:
-    """Filter the noisy maps of one tile in place, on the baked texels ``mask`` (H, W) bool.
+                   *, settings: BakeSettings, error: np.ndarray | None = None) -> dict:
+    """Filter the noisy maps of one tile in place, on the baked texels ``mask`` (H, W) bool,
+    with the filter ``settings.denoiser`` names.
 
     images : the tile's maps, float32; those whose declaration says ``denoise``
         (``aobake/maps.py``) are filtered: scalars clipped to [0, ``upper``], vectors made unit
         again (a bent cone's aperture then follows from the filtered AO).
     mesh : the low mesh whose UVs made the tile; uv_offset : (2,) the tile's UV offset.
+    error : (H, W) float32 the AO's per-texel standard error (the built-in filter's guide).
     Returns figures for the report.
     """
+    if settings.denoiser == "fast":
+        return _fast(images, mask, surface, mesh, uv_offset, settings, error)
+    return _oidn(images, mask, surface, mesh, uv_offset, settings)
+
+
+def _fast(images, mask, surface, mesh, uv_offset, settings, error) -> dict:
+    """The built-in filter (``core/atrous.py``): every noisy map in one run, weighted by the
+    AO's noise and the surface's geometry."""
+    t = time.perf_counter()
+    guide = surface_guide(mask, surface, mesh, uv_offset, threads=settings.thread_count)
+    guide_s = time.perf_counter() - t
+    baked = guide.baked
+    noisy = [name for name in images if MAPS[name].denoise]
+    if "ao" not in noisy or error is None:
+        raise ValueError("the built-in filter is guided by the AO map and its standard error")
+    ao = images["ao"].reshape(-1)[baked].astype(np.float32)
+    variance = np.square(error.reshape(-1)[baked].astype(np.float32))
+    scalars = [n for n in noisy if n != "ao" and not MAPS[n].vector]
+    vectors = [n for n in noisy if MAPS[n].vector]
+    if len(scalars) > 1 or len(vectors) > 1:
+        raise ValueError(f"the built-in filter takes the AO, one more scalar and one vector map, not {noisy}")
+    scalar = images[scalars[0]].reshape(-1)[baked].astype(np.float32) if scalars else None
+    vector = None
+    if vectors:
+        img = images[vectors[0]]
+        vector = np.ascontiguousarray(img.reshape(-1, img.shape[-1])[baked, :3], np.float32)
+    last_pass = np.where(chart_edge(mask).reshape(-1)[baked], np.int8(PASSES - EDGE_PASSES), np.int8(PASSES))
+    filter_s = filter_tile(guide, ao, variance, scalar=scalar, vector=vector,
+                           vector_on_chart=bool(vectors) and MAPS[vectors[0]].space_of(settings) == "tangent",
+                           samples=settings.sample_count, threads=settings.thread_count, last_pass=last_pass)
+    images["ao"].reshape(-1)[baked] = np.clip(ao, 0.0, MAPS["ao"].upper)
+    if scalars:
+        spec = MAPS[scalars[0]]
+        images[scalars[0]].reshape(-1)[baked] = np.clip(scalar, 0.0, spec.upper if spec.upper is not None else np.inf)
+    if vectors:
+        rows = images[vectors[0]].reshape(-1, images[vectors[0]].shape[-1])
+        length = np.linalg.norm(vector, axis=1, keepdims=True)
+        rows[baked, :3] = np.where(length > 1e-6, vector / np.maximum(length, 1e-12), rows[baked, :3])
+        if rows.shape[1] == 4:
+            from aobake.core.shading import cone_aperture
+
+            rows[baked, 3] = cone_aperture(images["ao"].reshape(-1)[baked])
+    return {"maps": ["ao", *scalars, *vectors], "gutter_texels_across_seams": guide.matched,
+            "gutter_texels_padded": guide.unmatched, "seconds": round(time.perf_counter() - t, 4),
+            "guide_seconds": round(guide_s, 4), "filter_seconds": round(filter_s, 4)}
+
+
+def _oidn(images, mask, surface, mesh, uv_offset, settings) -> dict:
+    """Open Image Denoise's lightmap filter, each map on its own, the gutter filled from
+    across the seams (``SeamFill``)."""
     import pyoidn
 
     t = time.perf_counter()
@@ -191,7 +250,8 @@ class SeamFill:
     """
 
     def __init__(self, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray, *,
-                 threads: int = 0):
+                 threads: int = 0, rings: int = SEAM_RINGS, position: np.ndarray | None = None,
+                 depth: int | None = None):
         from scipy.spatial import cKDTree
 
         h, w = mask.shape
@@ -202,15 +262,21 @@ class SeamFill:
         # Positions about the mesh's centre: a mesh far from the origin keeps its precision.
         centre = mesh.positions.mean(axis=0) if len(mesh.positions) else np.zeros(3)
         corners = mesh.positions[mesh.faces] - centre  # (m, 3, 3)
-        pos = np.einsum("kj,kjd->kd", bary, corners[face])
-        # Each gutter texel within SEAM_RINGS, and the baked texel nearest-texel padding gives it.
+        # position: the baked texels' points about the same centre, where the caller has them.
+        pos = np.einsum("kj,kjd->kd", bary, corners[face]) if position is None else position
+        #: (K,) linear indices of the baked texels, their faces, barycentrics and (K, 3)
+        #: float64 points about the mesh's centre (the fast filter's guide reads them).
+        self.baked, self.face, self.bary, self.position = baked, face, bary, pos
+        # Each gutter texel within ``rings``, and the baked texel nearest-texel padding gives it.
         src_img = {"s": np.where(mask, np.arange(h * w, dtype=np.int64).reshape(h, w), -1)}
-        filled = pad(src_img, mask, SEAM_RINGS)
+        filled = pad(src_img, mask, rings)
         gutter = np.flatnonzero(filled.reshape(-1) & ~mask.reshape(-1))
         source = src_img["s"].reshape(-1)[gutter]
         self.matched = self.unmatched = 0
         self.gutter = gutter[:0]
         self.across = baked[:0]
+        #: (g,) indices into ``baked`` of the texels across the seam.
+        self.across_k = baked[:0]
         if not len(gutter) or not len(baked):
             return
         f = surface.face.reshape(-1)[source].astype(np.int64)
@@ -231,10 +297,18 @@ class SeamFill:
         step = np.hypot(x - source % w, y - source // w)
         # An unbalanced tree builds in a third of the time at 2048² and finds the same nearest
         # texels; the query's threads do not change its answer.
-        tree = cKDTree(pos, balanced_tree=False, compact_nodes=False)
+        # depth: only baked texels within that many rings of the background can be matched
+        # (a smaller tree; a gutter ring's point lands about as deep across the seam).
+        candidates = None
+        if depth is not None:
+            inner = pad({}, ~mask, depth) & mask
+            candidates = np.flatnonzero(inner.reshape(-1)[baked])
+        tree = cKDTree(pos if candidates is None else pos[candidates], balanced_tree=False, compact_nodes=False)
         dist, nearest = tree.query(point, workers=threads or -1)
+        if candidates is not None:
+            nearest = candidates[np.minimum(nearest, len(candidates) - 1)]
         ok &= np.isfinite(dist) & (dist <= SEAM_SLACK * step * texel + texel)
-        self.gutter, self.across = gutter[ok], baked[nearest[ok]]
+        self.gutter, self.across, self.across_k = gutter[ok], baked[nearest[ok]], nearest[ok]
         self.matched, self.unmatched = int(ok.sum()), int((~ok).sum())
 
     def nearest(self, img: np.ndarray) -> np.ndarray:
@@ -249,3 +323,22 @@ class SeamFill:
         flat = out.reshape(h * w, -1)
         flat[self.gutter] = np.asarray(img).reshape(h * w, -1)[self.across]
         return out
+
+
+def surface_guide(mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray, *,
+                  threads: int = 0):
+    """The fast filter's ``atrous.SurfaceGuide`` of one tile: its baked texels' geometry, and
+    for each gutter slot within ``atrous.gutter_rings()`` the texel across the seam."""
+    h, w = mask.shape
+    baked = np.flatnonzero(mask.reshape(-1))
+    centre = mesh.positions.mean(axis=0) if len(mesh.positions) else np.zeros(3)
+    position, normal, texel = texel_geometry(mesh, surface.face.reshape(-1)[baked], surface.bary.reshape(-1, 3)[baked],
+                                             (h, w), uv_offset, centre)
+    rings = gutter_rings()
+    fill = SeamFill(mask, surface, mesh, uv_offset, threads=threads, rings=rings, position=position, depth=2 * rings + 2)
+    ref = np.full(h * w, -1, np.int32)
+    ref[baked] = np.arange(len(baked), dtype=np.int32)
+    ref[fill.gutter] = -2 - fill.across_k.astype(np.int32)
+    guide = SurfaceGuide((h, w), baked, ref, position, normal, texel)
+    guide.matched, guide.unmatched = fill.matched, fill.unmatched
+    return guide

@@ -17,7 +17,7 @@ import click
 
 from aobake.options.config import ConfigCommand, remember
 from aobake.maps import MAP_NAMES, MAPS
-from aobake.settings import MAX_RES, BakeSettings, relative_fraction
+from aobake.settings import DEFAULT_SAMPLES, DENOISERS, MAX_RES, BakeSettings, relative_fraction
 
 
 class TextureSize(click.ParamType):
@@ -150,7 +150,9 @@ def parse_padding(ctx, param, value: str) -> int | None:
               help="Print the effective settings as TOML, with where each came from, and exit.")
 @click.option("--res", type=TextureSize(), default=2048,
               help="Texture size in texels: N for N x N, or WxH (width x height, e.g. 2048x1024); sides 1 to 16384.")
-@click.option("--samples", type=click.IntRange(min=1), default=64, help="Rays per texel.")
+@click.option("--samples", type=click.IntRange(min=1), default=None,
+              help="Rays per texel.  [default: " + ", ".join(f"{n} with --denoise {d}" for d, n in DEFAULT_SAMPLES.items())
+                   + "]", show_default=False)
 @click.option("--maps", default="ao,bent", callback=parse_maps,
               help="Maps to compute and write, a comma list of: " + "; ".join(f"{m.name} ({m.summary})"
                                                                              for m in MAPS.values()) + ".")
@@ -175,10 +177,12 @@ def parse_padding(ctx, param, value: str) -> int | None:
                    "about 1.4x the error at equal rays).")
 @click.option("--replicates", type=click.IntRange(2, 64), default=4,
               help="Independent point sets per texel with --estimator replicates.")
-@click.option("--denoise", is_flag=True,
-              help="Filter the AO, bent and indirect maps with Open Image Denoise (pip install 'aobake[denoise]'), "
-                   "seam-aware, chart edges given up to 3x --samples (at most 25% more rays in all); the error is then "
-                   "measured on a validation sample and the error map is not written.")
+@click.option("--denoise", type=click.Choice(DENOISERS), default=None,
+              help="Filter the AO, bent and indirect maps: fast, the built-in filter guided by each texel's surface "
+                   "position, normal and measured noise; oidn, Open Image Denoise (pip install 'aobake[denoise]'); off, "
+                   "the raw bake (with the per-texel error map). Chart edges get up to 3x --samples (at most 25% more "
+                   "rays in all) and the error is measured on a validation sample.  [default: fast, or off for "
+                   "--maps error, --target-error/--target-rmse, --per-vertex and --method disks]", show_default=False)
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
 @click.option("--padding", default="8", callback=parse_padding, help="Texels of padding around charts, or 'full' to fill the background.")

@@ -41,7 +41,7 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
         settings = BakeSettings(**kwargs)
     elif kwargs:
         settings = dataclasses.replace(settings, **kwargs)
-    if settings.denoise:
+    if settings.denoiser == "oidn":
         require_denoiser()  # before any work: a missing extra is a one-line error, not a lost bake
     timings: dict[str, float] = {}
     t_start = time.perf_counter()

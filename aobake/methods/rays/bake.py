@@ -84,10 +84,10 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     runs: list[RayTile] = []
     pad_s = raster_s = denoise_s = 0.0
     # A denoised map is measured on a validation sample (validation.py); a raw one needs none.
-    validate = settings.denoise and "ao" in settings.maps
+    validate = settings.denoised and "ao" in settings.maps
     # An adaptive bake's rays are known only afterwards: pick for the most it may trace,
     # validate_tiles keeps what the rays it did trace pay for.
-    spp = settings.max_samples if settings.adaptive else settings.samples
+    spp = settings.max_samples if settings.adaptive else settings.sample_count
     pickers = (vl.pickers(data, inp.tiles, settings.shape, settings.seed, spp) if validate
                else [None] * len(inp.tiles))
     for i, tile in enumerate(inp.tiles):
@@ -96,7 +96,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         # bake places its rays by the measured variance instead.
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
-                      edges=settings.denoise and not settings.adaptive)
+                      edges=settings.denoised and not settings.adaptive)
         run = RayTile(occluders, settings, surface, images, maps_from=(high, data, frame.scale))
         run.bake(bands)
         raster_s += bands.raster_s
@@ -107,7 +107,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         # tile's errors are those of a bake of that tile alone.
         run.calibration = calibrate(run.images, settings.estimator)
         run.images.set_error({prefix: run.calibration[prefix + "factor"] for prefix in ESTIMATES})
-        if settings.denoise:
+        if settings.denoised:
             run.denoised = denoise_tile(run.images, data, tile, settings)
             denoise_s += run.denoised["seconds"]
         tile_bake, seconds = run.images.finish(tile.udim, run.adaptive_summary())
@@ -125,7 +125,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     if surface_maps.wanted(settings):
         timings["surface_maps"] = surface_maps_s
     timings["pad"] = pad_s
-    if settings.denoise:
+    if settings.denoised:
         timings["denoise"] = denoise_s
     validation = None
     if validate:
@@ -154,7 +154,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         error["before_denoising"] = standard_error_summary(se)
     trace_s = timings["trace"]
     report = texture_report(inp, "rays", baked, {
-        "samples_per_texel": None if settings.adaptive else settings.samples,
+        "samples_per_texel": None if settings.adaptive else settings.sample_count,
         "estimator": settings.estimator,
         "replicates": settings.replicate_count if settings.estimator == "replicates" else None,
         "sampler": settings.sampler,
@@ -163,7 +163,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         "rays_known_without_tracing": int(sum(r.rays_known for r in runs)),
         "mrays_per_s": round(rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
     }, error=error, warnings=warnings, thread_seconds=thread_seconds)
-    if settings.denoise:
+    if settings.denoised:
         report["denoise"] = denoise_summary([r.denoised for r in runs], settings)
         plans = [r.edge_rays for r in runs if r.edge_rays is not None]
         if plans:
@@ -206,7 +206,7 @@ def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: B
                                      "[lo, hi] = range (0.5 where the range is empty)"}
     if "thickness" in maps:
         se = np.concatenate([b.thickness_error[b.mask] for b in baked])
-        out["thickness_map"] = {"distance": settings.thickness_distance, "samples_per_texel": settings.samples,
+        out["thickness_map"] = {"distance": settings.thickness_distance, "samples_per_texel": settings.sample_count,
                             "seconds": round(sum(r.thickness_s for r in runs), 4),
                             "estimated_rmse": rms(se),
                             "variance_exponent": round(runs[0].calibration["thickness_gamma"], 3)}
@@ -225,19 +225,26 @@ ERROR_MAP_NOTE = ("not written: the filter trades noise for bias, so a denoised 
 def denoise_tile(images: TileImages, mesh, tile, settings: BakeSettings) -> dict:
     """Filter one tile's noisy maps in place (``core/denoise.py``); the maps only a raw bake
     writes (``MapSpec.raw_only``: the error map) are dropped."""
-    figures = denoise_images(images.images, images.mask, images.surface, mesh, tile.offset, settings=settings)
+    figures = denoise_images(images.images, images.mask, images.surface, mesh, tile.offset, settings=settings,
+                             error=images.error)
     for name in [k for k in images.images if MAPS[k].raw_only]:
         images.images.pop(name)
     return figures
 
 
 def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
-    from aobake.core.denoise import oidn_version
+    if settings.denoiser == "oidn":
+        from aobake.core.denoise import oidn_version
 
-    out = {"filter": "Open Image Denoise RTLightmap (quality high)", "oidn": oidn_version(),
-           "maps": figures[0]["maps"] if figures else [],
+        out = {"filter": "Open Image Denoise RTLightmap (quality high)", "oidn": oidn_version()}
+    else:
+        from aobake.core import atrous
+
+        out = {"filter": atrous.DESCRIPTION, "guide_seconds": round(sum(f["guide_seconds"] for f in figures), 4),
+               "filter_seconds": round(sum(f["filter_seconds"] for f in figures), 4)}
+    out.update({"maps": figures[0]["maps"] if figures else [],
            "gutter_texels_across_seams": sum(f["gutter_texels_across_seams"] for f in figures),
-           "gutter_texels_padded": sum(f["gutter_texels_padded"] for f in figures)}
+           "gutter_texels_padded": sum(f["gutter_texels_padded"] for f in figures)})
     if "error" in settings.maps:
         out["error_map"] = ERROR_MAP_NOTE
     return out
@@ -342,13 +349,13 @@ class RayTile:
                 if report is not None:
                     report(texels.count, texels.count)
         elif not s.adaptive:
-            interior = edge = s.samples
+            interior = edge = s.sample_count
             if bands.edges:
                 edge_texels, texels_in_all = bands.edge_share()
-                interior, edge = edge_rays(s.samples, edge_texels, texels_in_all)
+                interior, edge = edge_rays(s.sample_count, edge_texels, texels_in_all)
                 self.edge_rays = {"interior": interior, "chart_edge": edge, "chart_edge_texels": edge_texels}
             for texels, report in bands(0):
-                samples = np.where(bands.on_edge(texels), edge, interior) if bands.edges else s.samples
+                samples = np.where(bands.on_edge(texels), edge, interior) if bands.edges else s.sample_count
                 result = self._bake(texels, report, samples=samples, want_bent=self.want_bent)
                 self.images.store(texels, self._values(texels, result))
         else:
@@ -376,7 +383,7 @@ class RayTile:
             self.surface_maps_s += time.perf_counter() - t
         if self.inside is not None:
             t = time.perf_counter()
-            inner = self._bake(texels, None, samples=self.settings.samples, want_bent=False, want_indirect=False,
+            inner = self._bake(texels, None, samples=self.settings.sample_count, want_bent=False, want_indirect=False,
                                groups=self.inside, shade=False)
             self.thickness_s += time.perf_counter() - t
             maps["thickness"] = inner.ao

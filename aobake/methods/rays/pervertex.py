@@ -521,7 +521,7 @@ def bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_sta
     scene, tracer = occluders.single
     timings["build"] = time.perf_counter() - t
     t = time.perf_counter()
-    vb = bake_vertices(data, scene, tracer, samples=settings.samples, estimator=settings.estimator,
+    vb = bake_vertices(data, scene, tracer, samples=settings.sample_count, estimator=settings.estimator,
                        replicates=settings.replicate_count, seed=settings.seed, threads=settings.thread_count,
                        method=settings.vertex_fit)
     timings["trace"] = vb.timings["trace_s"]
@@ -533,7 +533,7 @@ def bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_sta
         "per_vertex": {"fit": vb.method, "surface_points": int(vb.sample_count),
                        "points_per_unit_area": vb.per_area, "fit_residual_rms": vb.residual_rms,
                        "sample_noise_rms": vb.noise_rms},
-        "samples_per_point": settings.samples,
+        "samples_per_point": settings.sample_count,
         "estimator": settings.estimator,
         "replicates": settings.replicate_count if settings.estimator == "replicates" else None,
         **occluders.tracer_report,

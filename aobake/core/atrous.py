@@ -1,0 +1,327 @@
+"""The built-in denoiser: an edge-aware à-trous filter over the surface, guided by the bake's
+own geometry and measured noise (``--denoise fast``).
+
+Each baked texel is averaged with its neighbours in a 5 x 5 B3-spline kernel whose taps
+spread 1, 2, 4 ... texels apart on successive passes (Dammertz et al. 2010, "Edge-avoiding
+À-Trous wavelet transform"; the weights of Schied et al. 2017, SVGF). A tap's weight is the
+kernel's, times
+
+* **geometry**: ``max(0, n·n')^NORMAL_POWER`` of the two texels' surface normals (a crease,
+  the other side of a thin wall), and zero beyond ``REACH`` of the tap's expected distance
+  in 3-D (another chart packed beside this one);
+* **noise**: ``exp(-|a - a'| / (SIGMA_VALUE * s + eps))`` with ``a`` the AO and ``s`` its
+  standard error at this pass (the bake's per-texel error, blurred over 3 x 3 once, then
+  carried through each pass's weights). A texel whose rays all agreed (``s = 0``, an open
+  sky or a closed cavity) keeps its value; a contact shadow, many standard errors darker
+  than the lit floor beside it, is not averaged into it.
+
+Neighbours are found on the surface, not in the texture: a tap that lands off the chart, in
+the gutter, is the baked texel that lies across the seam there (``SurfaceGuide``: the
+chart's UV -> 3-D map carried past its edge, matched to the nearest baked texel in 3-D), so
+chart edges get as many neighbours as the interior, on both sides of every seam.
+
+The weights are computed once per pass from the AO and shared by every noisy map of the
+tile (bent normals, indirect light), so filtering them all costs about what one map costs.
+Tangent-space vectors change frame across a seam: their taps stay on their own chart.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from aobake._jit import njit
+from aobake.parallel import run_chunks
+
+#: What the report's ``denoise.filter`` says.
+DESCRIPTION = "built-in edge-aware a-trous filter over the surface (position, normal, measured noise)"
+
+#: Passes, with taps 1, 2, 4 ... texels apart: the kernel reaches 2 (2^PASSES - 1) texels.
+PASSES = 3
+
+#: The normal weight is ``max(0, n·n')^(2^SQUARINGS)``: 64 halves a tap at 8.4 degrees.
+SQUARINGS = 6
+
+#: The noise weight is Tukey's biweight ``(1 - x^2)^2``, x = |a - a'| / (SIGMA_VALUE s):
+#: zero beyond SIGMA_VALUE standard errors of AO difference. On spot at 1024², 16 rays, 8, 12,
+#: 16 and 20 gave RMSE 0.0054, 0.0051, 0.0052, 0.0052 (before the floor below was doubled).
+SIGMA_VALUE = 12.0
+
+#: A tap counts only within this many times its expected distance in 3-D (step x offset x the
+#: texel's size), plus one texel: an image neighbour farther away is another part of the
+#: surface (a chart packed beside this one, a proxy that found the wrong side).
+REACH = 2.0
+
+#: Scale of the variance floor FLOOR / (n (n + 1)) of a texel of n rays. Without a floor a
+#: texel whose 16 rays all escaped (variance 0) kept its 1.0 beside darker neighbours: spot's
+#: map came out +0.005 too bright at 8 rays, +0.0004 with the floor at 1, -0.00004 at 2.
+FLOOR = 2.0
+
+#: Texels handled per call of the kernel on a worker thread.
+CHUNK = 1 << 16
+
+#: B3-spline taps.
+_KERNEL = np.array([1.0 / 16, 1.0 / 4, 3.0 / 8, 1.0 / 4, 1.0 / 16], np.float32)
+
+
+def gutter_rings() -> int:
+    """How far off a chart the widest pass reaches, in texels: its gutter needs a texel from
+    across the seam this far out."""
+    return (len(_KERNEL) // 2) * (1 << (PASSES - 1))
+
+
+class SurfaceGuide:
+    """The geometry of one tile's baked texels, for the filter.
+
+    baked : (K,) int64 linear indices of the baked texels, ascending.
+    ref : (H W,) int32: the baked texel each image slot stands for: ``j`` (an index into
+        ``baked``) for a baked slot, ``-2 - j`` for a gutter slot standing for texel j across
+        the seam, -1 for none.
+    position : (K, 3) float32 about the mesh's centre.  normal : (K, 3) float32 unit.
+    texel : (K,) float32 the texel's size in 3-D (sqrt of 3-D area over texel area of its face).
+    """
+
+    def __init__(self, shape, baked, ref, position, normal, texel):
+        self.shape = shape
+        self.baked, self.ref = baked, ref
+        #: (K, 8) float32 rows: position, texel size, normal, 0. One row is what a tap reads,
+        #: one cache line, where five arrays would be five.
+        self.geometry = np.zeros((len(baked), 8), np.float32)
+        self.geometry[:, 0:3] = position
+        self.geometry[:, 3] = texel
+        self.geometry[:, 4:7] = normal
+
+
+#: Columns of the filter's rows: the AO, one more scalar map (indirect light), a vector
+#: map (bent normals), then the AO's variance. Every noisy map aobake bakes fits them.
+AO, SCALAR, VECTOR, VARIANCE = 0, 1, 2, 5
+COLUMNS = 6
+
+
+def filter_tile(guide: SurfaceGuide, ao: np.ndarray, variance: np.ndarray, *, scalar: np.ndarray | None = None,
+                vector: np.ndarray | None = None, vector_on_chart: bool = False, samples: int, threads: int,
+                last_pass: np.ndarray | None = None) -> float:
+    """Filter one tile's noisy values of the baked texels, in place.
+
+    ao : (K,) float32 AO of the baked texels (``guide.baked`` order).  variance : (K,)
+    float32 its per-texel variance (the squared standard error).  scalar : (K,) float32
+    another scalar map (indirect light) or None.  vector : (K, 3) float32 a vector map (bent
+    normals), returned unnormalised, or None; ``vector_on_chart``: its taps stay on their own
+    chart (tangent-space vectors change frame across a seam).  samples : the rays per texel.
+    last_pass : (K,) int8, the passes each texel takes (fewer at chart edges), or None for all.
+    Returns the seconds taken.
+    """
+    t = time.perf_counter()
+    k = len(guide.baked)
+    if k == 0:
+        return 0.0
+    h, w = guide.shape
+    # A texel whose ``samples`` rays all agreed measured no spread, but its AO is known only to
+    # about 1/samples: the variance of a share estimated as 1/(n+1) from n draws stands in,
+    # so that its neighbours can still correct it (where they agree too it stays as it is).
+    var = np.maximum(np.asarray(variance, np.float32), np.float32(FLOOR / (samples * (samples + 1.0))))
+    # One row per texel (a tap reads it at once).
+    values = np.zeros((k, COLUMNS), np.float32)
+    values[:, AO] = ao
+    values[:, VARIANCE] = var
+    if scalar is not None:
+        values[:, SCALAR] = scalar
+    if vector is not None:
+        values[:, VECTOR:VECTOR + 3] = vector
+    sd = np.empty(k, np.float32)
+    chunks = [(lo, min(lo + CHUNK, k)) for lo in range(0, k, CHUNK)]
+    if last_pass is None:
+        last_pass = np.full(k, PASSES, np.int8)
+    workers = threads or _cpu_count()
+
+    def blur(lo, hi):
+        _blur_sd(guide.baked, w, h, guide.ref, guide.geometry, var, sd, lo, hi)
+
+    for _ in run_chunks(blur, chunks, workers):
+        pass
+    out = np.empty_like(values)
+    for p in range(PASSES):
+
+        def work(lo, hi, taps=_taps(1 << p), p=p):
+            _pass(guide.baked, w, h, guide.ref, guide.geometry, values, sd, out, *taps, np.float32(SIGMA_VALUE),
+                  vector_on_chart, last_pass, p, lo, hi)
+
+        for _ in run_chunks(work, chunks, workers):
+            pass
+        values, out = out, values
+        np.sqrt(values[:, VARIANCE], out=sd)
+    ao[:] = values[:, AO]
+    if scalar is not None:
+        scalar[:] = values[:, SCALAR]
+    if vector is not None:
+        vector[:] = values[:, VECTOR:VECTOR + 3]
+    return time.perf_counter() - t
+
+
+def texel_geometry(mesh, face: np.ndarray, bary: np.ndarray, shape: tuple[int, int], uv_offset: np.ndarray,
+                   centre: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each baked texel's point (K, 3) float64 about ``centre``, unit interpolated normal (K, 3)
+    float32 and size in 3-D (K,) float32, from its ``face`` (K,) and ``bary`` (K, 3) on ``mesh``
+    (a ``MeshData``) in a tile of ``shape`` (H, W) at ``uv_offset``."""
+    h, w = shape
+    corners = mesh.positions[mesh.faces]
+    area3 = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    uv = (mesh.uv[mesh.faces] - uv_offset) * np.array([w, h], np.float64)
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    area_t = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    # The texel's size in 3-D: sqrt(3-D area / area in texels) of its face.
+    face_texel = np.sqrt(area3 / np.maximum(area_t, 1e-30)).astype(np.float32)
+    k = len(face)
+    position = np.empty((k, 3), np.float64)
+    normal = np.empty((k, 3), np.float32)
+    texel = np.empty(k, np.float32)
+    _texel_geometry(mesh.faces, mesh.positions, mesh.normals, np.asarray(centre, np.float64), face_texel,
+                    np.asarray(face, np.int64), np.asarray(bary, np.float64), position, normal, texel)
+    return position, normal, texel
+
+
+@njit
+def _texel_geometry(faces, positions, normals, centre, face_texel, face, bary, position, normal, texel):
+    for k in range(len(face)):
+        f = face[k]
+        n0 = n1 = n2 = 0.0
+        for d in range(3):
+            p = 0.0
+            n = 0.0
+            for v in range(3):
+                p += bary[k, v] * (positions[faces[f, v], d] - centre[d])
+                n += bary[k, v] * normals[faces[f, v], d]
+            position[k, d] = p
+            if d == 0:
+                n0 = n
+            elif d == 1:
+                n1 = n
+            else:
+                n2 = n
+        length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        scale = 1.0 / length if length > 1e-12 else 0.0
+        normal[k, 0] = n0 * scale
+        normal[k, 1] = n1 * scale
+        normal[k, 2] = n2 * scale
+        texel[k] = face_texel[f]
+
+
+def _cpu_count() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+@njit
+def _blur_sd(baked, width, height, ref, geo, var, sd, lo, hi):
+    """sd[k] = sqrt of the mean variance over the 3 x 3 baked neighbours of k on its surface
+    (gutter slots standing for texels across the seam included)."""
+    for k in range(lo, hi):
+        i = baked[k]
+        r = i // width
+        c = i - r * width
+        total = 0.0
+        count = 0
+        for dy in range(-1, 2):
+            rr = r + dy
+            if rr < 0 or rr >= height:
+                continue
+            for dx in range(-1, 2):
+                cc = c + dx
+                if cc < 0 or cc >= width:
+                    continue
+                j = ref[rr * width + cc]
+                if j == -1:
+                    continue
+                if j < -1:
+                    j = -2 - j
+                if j != k:
+                    lim = (2.0 * np.sqrt(dx * dx + dy * dy) + 1.0) * max(geo[k, 3], geo[j, 3])
+                    d0 = geo[j, 0] - geo[k, 0]
+                    d1 = geo[j, 1] - geo[k, 1]
+                    d2 = geo[j, 2] - geo[k, 2]
+                    if d0 * d0 + d1 * d1 + d2 * d2 > lim * lim:
+                        continue
+                total += var[j]
+                count += 1
+        sd[k] = np.sqrt(total / count)
+
+
+def _taps(step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One pass's 25 taps: (dx, dy) int64, kernel weight float32, and the reach factor
+    ``REACH * |offset| + 1`` float32 of its distance test."""
+    half = len(_KERNEL) // 2
+    o = np.arange(-half, half + 1)
+    dy, dx = np.meshgrid(o * step, o * step, indexing="ij")
+    weight = np.outer(_KERNEL, _KERNEL).astype(np.float32)
+    reach = (REACH * np.hypot(dx, dy) + 1.0).astype(np.float32)
+    return dx.ravel().astype(np.int64), dy.ravel().astype(np.int64), weight.ravel(), reach.ravel()
+
+
+@njit
+def _pass(baked, width, height, ref, geo, values, sd, out, dxs, dys, weights, reaches, sigma, vector_on_chart,
+          last_pass, p, lo, hi):
+    """À-trous pass ``p`` over the baked texels lo..hi (see the module docstring); a texel
+    whose ``last_pass`` is ``p`` or less keeps its value.
+
+    values, out : (K, COLUMNS) float32 rows.  ref : (H W,) int32, ``j`` for a slot holding
+    baked texel j, ``-2 - j`` for a gutter slot standing for texel j across a seam, -1 none.
+    """
+    taps = len(dxs)
+    for k in range(lo, hi):
+        if last_pass[k] <= p:
+            for ch in range(COLUMNS):
+                out[k, ch] = values[k, ch]
+            continue
+        i = baked[k]
+        r = i // width
+        c = i - r * width
+        # Named accumulators, not an array: they stay in registers (1.4x faster per tap).
+        s_ao = s_sc = s_vx = s_vy = s_vz = np.float32(0.0)
+        w_all = w_chart = s_var = np.float32(0.0)
+        a = values[k, AO]
+        inv = np.float32(1.0) / (sigma * sd[k] + np.float32(1e-6))
+        px, py, pz, tk = geo[k, 0], geo[k, 1], geo[k, 2], geo[k, 3]
+        nx, ny, nz = geo[k, 4], geo[k, 5], geo[k, 6]
+        for t in range(taps):
+            rr = r + dys[t]
+            cc = c + dxs[t]
+            if rr < 0 or rr >= height or cc < 0 or cc >= width:
+                continue
+            j = ref[rr * width + cc]
+            if j == -1:
+                continue
+            across = j < -1
+            if across:
+                j = -2 - j
+            wt = weights[t]
+            if j != k:
+                # Branch-free: the tests below are as likely to pass as to fail on a noisy
+                # map, and a mispredicted branch costs more than the arithmetic it skips.
+                x = min(abs(values[j, AO] - a) * inv, np.float32(1.0))
+                u = np.float32(1.0) - x * x
+                cosn = max(nx * geo[j, 4] + ny * geo[j, 5] + nz * geo[j, 6], np.float32(0.0))
+                for _ in range(SQUARINGS):
+                    cosn *= cosn
+                d0 = geo[j, 0] - px
+                d1 = geo[j, 1] - py
+                d2 = geo[j, 2] - pz
+                lim = reaches[t] * max(tk, geo[j, 3])
+                near = np.float32(1.0) if d0 * d0 + d1 * d1 + d2 * d2 <= lim * lim else np.float32(0.0)
+                wt *= u * u * cosn * near
+            w_all += wt
+            s_var += wt * wt * values[j, VARIANCE]
+            s_ao += wt * values[j, AO]
+            s_sc += wt * values[j, SCALAR]
+            if not (across and vector_on_chart):
+                w_chart += wt
+                s_vx += wt * values[j, VECTOR]
+                s_vy += wt * values[j, VECTOR + 1]
+                s_vz += wt * values[j, VECTOR + 2]
+        out[k, AO] = s_ao / w_all
+        out[k, SCALAR] = s_sc / w_all
+        out[k, VECTOR] = s_vx / w_chart
+        out[k, VECTOR + 1] = s_vy / w_chart
+        out[k, VECTOR + 2] = s_vz / w_chart
+        out[k, VARIANCE] = s_var / (w_all * w_all)
