@@ -365,17 +365,18 @@ def plane_truth(res: int) -> tuple[np.ndarray, float]:
 
 
 def run_aobake(obj: Path, res: int, samples: int, seed: int, threads: int, estimator: str = "net",
-               denoise: bool = False) -> dict:
+               denoise: str = "off") -> dict:
     """One timed ``aobake.bake``: ``ao`` and ``error`` (res, res) float32, ``mask`` (res, res)
     bool, the wall time, the report's timings and error, and other processes' CPU share.
     ``estimator``: "net" (the default: one scrambled sequence per texel) or "replicates"
     (four independently scrambled sequences, aobake's estimator before issue 13). ``denoise``:
-    ``--denoise`` (no error map; the reported RMSE is the validation sample's)."""
+    the filter, "off" for the raw bake (a denoised one writes no error map; its reported RMSE
+    is the validation sample's)."""
     import aobake
 
     cpu0, t0 = cpu_counters(), time.perf_counter()
     result = aobake.bake(str(obj), res=res, samples=samples, seed=seed, threads=threads, estimator=estimator,
-                         maps=("ao",) if denoise else ("ao", "error"), padding=0, max_distance=math.inf,
+                         maps=("ao",) if denoise != "off" else ("ao", "error"), padding=0, max_distance=math.inf,
                          denoise=denoise)
     wall, cpu1 = time.perf_counter() - t0, cpu_counters()
     return {"ao": result.images["ao"], "error": result.images.get("error"), "mask": result.mask,
@@ -504,7 +505,7 @@ def bench_scene(name: str, args, log) -> dict:
     denoised = []
     for n in ([] if plane else args.denoise_samples):
         log(f"{name} {res}² {n} spp, denoised")
-        d = least_disturbed(lambda: run_aobake(obj, res, n, 0, args.threads, denoise=True), args)
+        d = least_disturbed(lambda: run_aobake(obj, res, n, 0, args.threads, denoise=args.denoiser), args)
         denoised.append({"samples": n, "rmse": rmse(d["ao"][mask].astype(np.float64), t, tvar),
                          **{k: d[k] for k in ("wall_s", "cpu_s", "timings_s", "rays_traced", "reported_rmse",
                                               "other_cpu_fraction", "attempts")}})
@@ -656,6 +657,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--samples", type=ints, default=[16, 64, 256, 1024], help="spot samples per texel [16,64,256,1024]")
     p.add_argument("--denoise-samples", type=ints, default=[],
                    help="spot: also bake with aobake --denoise at these samples per texel (time to the goals)")
+    p.add_argument("--denoiser", default="fast", choices=["fast", "oidn"],
+                   help="the filter of the --denoise-samples bakes [fast, the default bake's]")
     p.add_argument("--reference-samples", type=int, default=4096,
                    help="spot's aobake reference; 0 = none, timings only [4096]")
     p.add_argument("--goals", type=lambda s: [float(x) for x in s.split(",")], default=[0.01, 0.005],

@@ -19,6 +19,9 @@ Z_LIMIT = 4.0
 
 def _bake(mesh, **kw):
     kw.setdefault("padding", 0)
+    # The estimator itself against the closed forms: the raw bake (test_denoise.py measures
+    # the filters against the same forms).
+    kw.setdefault("denoise", "off")
     return aobake.bake(mesh, **kw)
 
 

@@ -128,9 +128,11 @@ def test_directx_and_bent_cone_background(tmp_path):
     assert codes.shape == (16, 16, 4) and np.all(codes[background] == (*FLAT8, 255))
 
 
-def test_denoised_bake_keeps_the_flat_background():
-    pytest.importorskip("pyoidn")
-    res = aobake.bake(_quadrant_mesh(), res=32, samples=8, padding=2, denoise=True, maps=("ao", "bent"))
+@pytest.mark.parametrize("denoise", ["fast", "oidn"])
+def test_denoised_bake_keeps_the_flat_background(denoise):
+    if denoise == "oidn":
+        pytest.importorskip("pyoidn")
+    res = aobake.bake(_quadrant_mesh(), res=32, samples=8, padding=2, denoise=denoise, maps=("ao", "bent"))
     assert np.all(res.images["bent"][~res.filled] == [0.0, 0.0, 1.0])
     assert np.allclose(np.linalg.norm(res.images["bent"][res.filled], axis=-1), 1.0, atol=1e-5)
 

@@ -62,7 +62,9 @@ def one_line_error(r, code):
 def test_print_config_needs_no_mesh_and_shows_defaults(prefix, spot_path):
     args = [spot_path if a == "MESH" else a for a in prefix]
     values, sources = effective(*args)
-    assert values["res"] == 2048 and values["samples"] == 64 and values["maps"] == ["ao", "bent"]
+    assert values["res"] == 2048 and values["maps"] == ["ao", "bent"]
+    # Left to the filter in effect (BakeSettings.sample_count, denoiser).
+    assert sources["samples"] == sources["denoise"] == "default (unset)"
     assert values["padding"] == 8 and values["format"] == "exr" and values["bent-cone"] is False
     assert "max-distance" not in values and "config" not in values and "print-config" not in values
     assert set(sources.values()) == {"default", "default (unset)"}

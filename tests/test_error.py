@@ -15,7 +15,7 @@ def sphere_scene():
 
 
 def _sphere_errors(mesh, **kw):
-    res = aobake.bake(mesh, res=48, padding=0, **kw)
+    res = aobake.bake(mesh, res=48, padding=0, denoise="off", **kw)  # the per-texel error is a raw bake's
     pts, rows, cols = texel_points(res, half=4.0)
     truth = sphere_over_plane_ao(np.hypot(pts[:, 0], pts[:, 1]))
     ao = res.images["ao"][rows, cols].astype(np.float64)
@@ -35,7 +35,7 @@ def test_reported_rmse_is_calibrated(sphere_scene, samples, estimator):
 
 
 def test_cup_error_is_calibrated():
-    res = aobake.bake(cup(1.0, 1.0), res=48, samples=64, padding=0)
+    res = aobake.bake(cup(1.0, 1.0), res=48, samples=64, padding=0, denoise="off")
     h, w = res.mask.shape
     rows, cols = np.nonzero(res.mask)
     rho = np.hypot((cols + 0.5) / w * 2 - 1, (1 - (rows + 0.5) / h) * 2 - 1)
@@ -119,7 +119,7 @@ def test_adaptive_is_deterministic_across_threads(sphere_scene):
 def test_naive_stopping_would_be_biased(sphere_scene):
     """The reason for the two-stage design, checked: keeping only texels whose pilot shows
     no spread (those a running-error rule stops first) selects the ones that look open."""
-    pilot = aobake.bake(sphere_scene, res=48, samples=32, padding=0, seed=2)
+    pilot = aobake.bake(sphere_scene, res=48, samples=32, padding=0, seed=2, denoise="off")
     pts, rows, cols = texel_points(pilot, half=4.0)
     truth = sphere_over_plane_ao(np.hypot(pts[:, 0], pts[:, 1]))
     ao = pilot.images["ao"][rows, cols].astype(np.float64)

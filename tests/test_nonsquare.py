@@ -6,6 +6,7 @@ read back with a decoder other than the one that wrote them (libpng and libtiff 
 imagecodecs, the EXR and TGA headers parsed here by hand).
 """
 
+import dataclasses
 import json
 import struct
 import tomllib
@@ -52,7 +53,9 @@ def test_res_forms(given, stored, shape):
     # Settings from an EXR header (aobake light --ao/--bent) come back the same.
     from aobake.lighting.light import settings_from_dict
 
-    assert settings_from_dict(json.loads(json.dumps(s.to_dict()))) == s
+    # ... as what the bake ran with: the rays and filter it chose are written down.
+    assert settings_from_dict(json.loads(json.dumps(s.to_dict()))) == dataclasses.replace(
+        s, samples=s.sample_count, denoise=s.denoiser)
 
 
 @pytest.mark.parametrize("bad", [0, (0, 5), (5, 0), (16385, 4), "2048x", "axb", "0x5", (1, 2, 3), (True, 4),

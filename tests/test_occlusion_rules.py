@@ -261,8 +261,9 @@ def test_same_part_occlusion_keeps_self_occlusion():
 
 @pytest.mark.parametrize("n", [4, 16])
 def test_supersampling_keeps_the_texel_mask(spot_path, n):
-    one = aobake.bake(spot_path, res=64, samples=4, padding=0, maps=("ao",))
-    many = aobake.bake(spot_path, res=64, samples=4, padding=0, maps=("ao",), supersample=n)
+    # Raw bakes: a denoised one gives chart-edge texels more rays.
+    one = aobake.bake(spot_path, res=64, samples=4, padding=0, maps=("ao",), denoise="off")
+    many = aobake.bake(spot_path, res=64, samples=4, padding=0, maps=("ao",), supersample=n, denoise="off")
     assert np.array_equal(one.mask, many.mask)
     rays = many.report["rays_traced"] + many.report["rays_known_without_tracing"]
     assert rays == 4 * many.mask.sum()  # the points share the texel's budget

@@ -88,8 +88,9 @@ def test_tangent_and_object_space_describe_the_same_vectors(spot_path):
     from aobake.core.shading import Surface
     from aobake.core.raster import rasterize
 
-    obj = aobake.bake(spot_path, res=32, samples=8, bent_space="object", padding=0)
-    tan = aobake.bake(spot_path, res=32, samples=8, padding=0)
+    # Raw bakes: the filter takes the tangent-space vectors' taps from their own chart only.
+    obj = aobake.bake(spot_path, res=32, samples=8, bent_space="object", padding=0, denoise="off")
+    tan = aobake.bake(spot_path, res=32, samples=8, padding=0, denoise="off")
     surface = Surface(obj.mesh, obj.settings)
     ts = rasterize(obj.mesh.uv, obj.mesh.faces, (32, 32))
     t = np.einsum("kc,kcd->kd", ts.bary, surface.tangents[ts.face])

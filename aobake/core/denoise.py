@@ -250,11 +250,12 @@ class SeamFill:
     """
 
     def __init__(self, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray, *,
-                 threads: int = 0, rings: int = SEAM_RINGS, position: np.ndarray | None = None,
+                 threads: int = 0, rings: int | None = None, position: np.ndarray | None = None,
                  depth: int | None = None):
         from scipy.spatial import cKDTree
 
         h, w = mask.shape
+        rings = SEAM_RINGS if rings is None else rings
         self.mask, self.shape = mask, (h, w)
         baked = np.flatnonzero(mask.reshape(-1))
         face = surface.face.reshape(-1)[baked].astype(np.int64)

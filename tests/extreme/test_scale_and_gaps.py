@@ -64,7 +64,8 @@ def test_thin_gap_stays_dark(gap, down):
     Away from the edges the opening subtends a solid angle of order the gap, so the AO is
     far below one sample's worth (1/64); a ray offset that jumped the gap would give 1.
     """
-    res = aobake.bake(_gap_scene(gap, down), res=32, samples=64, padding=0)
+    # The rays themselves (the filter would carry the brighter rim inwards at this size).
+    res = aobake.bake(_gap_scene(gap, down), res=32, samples=64, padding=0, denoise="off")
     h, w = res.mask.shape
     rows, cols = np.nonzero(res.mask)
     x, y = (cols + 0.5) / w * 2 - 1, (1 - (rows + 0.5) / h) * 2 - 1
