@@ -78,19 +78,15 @@ class SurfaceGuide:
     ref : (H W,) int32: the baked texel each image slot stands for: ``j`` (an index into
         ``baked``) for a baked slot, ``-2 - j`` for a gutter slot standing for texel j across
         the seam, -1 for none.
-    position : (K, 3) float32 about the mesh's centre.  normal : (K, 3) float32 unit.
-    texel : (K,) float32 the texel's size in 3-D (sqrt of 3-D area over texel area of its face).
+    geometry : (K, 8) float32 rows (``texel_geometry``): the texel's point about the mesh's
+        centre, its size in 3-D (sqrt of its face's 3-D area over its area in texels), its
+        unit interpolated normal, 0. One row is what a tap reads: one cache line, where five
+        arrays would be five.
     """
 
-    def __init__(self, shape, baked, ref, position, normal, texel):
+    def __init__(self, shape, baked, ref, geometry):
         self.shape = shape
-        self.baked, self.ref = baked, ref
-        #: (K, 8) float32 rows: position, texel size, normal, 0. One row is what a tap reads,
-        #: one cache line, where five arrays would be five.
-        self.geometry = np.zeros((len(baked), 8), np.float32)
-        self.geometry[:, 0:3] = position
-        self.geometry[:, 3] = texel
-        self.geometry[:, 4:7] = normal
+        self.baked, self.ref, self.geometry = baked, ref, geometry
 
 
 #: Columns of the filter's rows: the AO, one more scalar map (indirect light), a vector
@@ -160,51 +156,42 @@ def filter_tile(guide: SurfaceGuide, ao: np.ndarray, variance: np.ndarray, *, sc
 
 
 def texel_geometry(mesh, face: np.ndarray, bary: np.ndarray, shape: tuple[int, int], uv_offset: np.ndarray,
-                   centre: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Each baked texel's point (K, 3) float64 about ``centre``, unit interpolated normal (K, 3)
-    float32 and size in 3-D (K,) float32, from its ``face`` (K,) and ``bary`` (K, 3) on ``mesh``
-    (a ``MeshData``) in a tile of ``shape`` (H, W) at ``uv_offset``."""
+                   centre: np.ndarray) -> np.ndarray:
+    """``SurfaceGuide.geometry`` (K, 8) float32 of the baked texels at ``face`` (K,) and
+    ``bary`` (K, 3) on ``mesh`` (a ``MeshData``) in a tile of ``shape`` (H, W) at ``uv_offset``,
+    positions about ``centre``."""
     h, w = shape
     corners = mesh.positions[mesh.faces]
     area3 = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
     uv = (mesh.uv[mesh.faces] - uv_offset) * np.array([w, h], np.float64)
     e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
     area_t = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    # The texel's size in 3-D: sqrt(3-D area / area in texels) of its face.
     face_texel = np.sqrt(area3 / np.maximum(area_t, 1e-30)).astype(np.float32)
-    k = len(face)
-    position = np.empty((k, 3), np.float64)
-    normal = np.empty((k, 3), np.float32)
-    texel = np.empty(k, np.float32)
+    geometry = np.zeros((len(face), 8), np.float32)
     _texel_geometry(mesh.faces, mesh.positions, mesh.normals, np.asarray(centre, np.float64), face_texel,
-                    np.asarray(face, np.int64), np.asarray(bary, np.float64), position, normal, texel)
-    return position, normal, texel
+                    np.asarray(face, np.int64), np.asarray(bary, np.float64), geometry)
+    return geometry
 
 
 @njit
-def _texel_geometry(faces, positions, normals, centre, face_texel, face, bary, position, normal, texel):
+def _texel_geometry(faces, positions, normals, centre, face_texel, face, bary, geometry):
     for k in range(len(face)):
         f = face[k]
-        n0 = n1 = n2 = 0.0
+        length = 0.0
         for d in range(3):
             p = 0.0
             n = 0.0
             for v in range(3):
                 p += bary[k, v] * (positions[faces[f, v], d] - centre[d])
                 n += bary[k, v] * normals[faces[f, v], d]
-            position[k, d] = p
-            if d == 0:
-                n0 = n
-            elif d == 1:
-                n1 = n
-            else:
-                n2 = n
-        length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            geometry[k, d] = p
+            geometry[k, 4 + d] = n
+            length += n * n
+        length = np.sqrt(length)
         scale = 1.0 / length if length > 1e-12 else 0.0
-        normal[k, 0] = n0 * scale
-        normal[k, 1] = n1 * scale
-        normal[k, 2] = n2 * scale
-        texel[k] = face_texel[f]
+        for d in range(3):
+            geometry[k, 4 + d] *= scale
+        geometry[k, 3] = face_texel[f]
 
 
 def _cpu_count() -> int:

@@ -258,18 +258,21 @@ class SeamFill:
         rings = SEAM_RINGS if rings is None else rings
         self.mask, self.shape = mask, (h, w)
         baked = np.flatnonzero(mask.reshape(-1))
-        face = surface.face.reshape(-1)[baked].astype(np.int64)
-        bary = surface.bary.reshape(-1, 3)[baked].astype(np.float64)
         # Positions about the mesh's centre: a mesh far from the origin keeps its precision.
         centre = mesh.positions.mean(axis=0) if len(mesh.positions) else np.zeros(3)
         corners = mesh.positions[mesh.faces] - centre  # (m, 3, 3)
-        # position: the baked texels' points about the same centre, where the caller has them.
-        pos = np.einsum("kj,kjd->kd", bary, corners[face]) if position is None else position
-        #: (K,) linear indices of the baked texels, their faces, barycentrics and (K, 3)
-        #: float64 points about the mesh's centre (the fast filter's guide reads them).
-        self.baked, self.face, self.bary, self.position = baked, face, bary, pos
+        # position: the baked texels' (K, 3) points about the same centre, where the caller
+        # has them (the built-in filter's guide).
+        if position is None:
+            face = surface.face.reshape(-1)[baked].astype(np.int64)
+            bary = surface.bary.reshape(-1, 3)[baked].astype(np.float64)
+            position = np.einsum("kj,kjd->kd", bary, corners[face])
+        pos = position
+        self.baked = baked
         # Each gutter texel within ``rings``, and the baked texel nearest-texel padding gives it.
-        src_img = {"s": np.where(mask, np.arange(h * w, dtype=np.int64).reshape(h, w), -1)}
+        src = np.full(h * w, -1, np.int64)
+        src[baked] = baked
+        src_img = {"s": src.reshape(h, w)}
         filled = pad(src_img, mask, rings)
         gutter = np.flatnonzero(filled.reshape(-1) & ~mask.reshape(-1))
         source = src_img["s"].reshape(-1)[gutter]
@@ -333,13 +336,13 @@ def surface_guide(mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_o
     h, w = mask.shape
     baked = np.flatnonzero(mask.reshape(-1))
     centre = mesh.positions.mean(axis=0) if len(mesh.positions) else np.zeros(3)
-    position, normal, texel = texel_geometry(mesh, surface.face.reshape(-1)[baked], surface.bary.reshape(-1, 3)[baked],
-                                             (h, w), uv_offset, centre)
+    geometry = texel_geometry(mesh, surface.face.reshape(-1)[baked], surface.bary.reshape(-1, 3)[baked], (h, w),
+                              uv_offset, centre)
     rings = gutter_rings()
-    fill = SeamFill(mask, surface, mesh, uv_offset, threads=threads, rings=rings, position=position, depth=2 * rings + 2)
+    fill = SeamFill(mask, surface, mesh, uv_offset, threads=threads, rings=rings, position=geometry[:, :3], depth=2 * rings + 2)
     ref = np.full(h * w, -1, np.int32)
     ref[baked] = np.arange(len(baked), dtype=np.int32)
     ref[fill.gutter] = -2 - fill.across_k.astype(np.int32)
-    guide = SurfaceGuide((h, w), baked, ref, position, normal, texel)
+    guide = SurfaceGuide((h, w), baked, ref, geometry)
     guide.matched, guide.unmatched = fill.matched, fill.unmatched
     return guide

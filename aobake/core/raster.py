@@ -137,6 +137,28 @@ class TexelSet:
             positions = SurfacePoints(positions.start, face_map[positions.face], positions.bary)
         return dataclasses.replace(self, face=face_map[self.face], positions=positions)
 
+    @classmethod
+    def joined(cls, sets: list["TexelSet"]) -> "TexelSet":
+        """The texels of ``sets`` (of one image, in ascending order one after the other) as one
+        set, their surface points with them; the raster's counts are not kept."""
+        first = sets[0]
+        if len(sets) == 1:
+            return first
+        positions = None
+        if first.positions is not None:
+            starts, offset = [np.zeros(1, np.int64)], 0
+            for t in sets:
+                starts.append(t.positions.start[1:] + offset)
+                offset += int(t.positions.start[-1])
+            positions = SurfacePoints(np.concatenate(starts), np.concatenate([t.positions.face for t in sets]),
+                                      np.concatenate([t.positions.bary for t in sets]))
+        extra = {}
+        for name in ("frame_face", "frame_bary", "height"):
+            if getattr(first, name) is not None:
+                extra[name] = np.concatenate([getattr(t, name) for t in sets])
+        return cls(np.concatenate([t.index for t in sets]), np.concatenate([t.face for t in sets]),
+                   np.concatenate([t.bary for t in sets]), first.shape, positions=positions, **extra)
+
     def subset(self, sel: np.ndarray) -> "TexelSet":
         """The texels ``sel`` (ascending indices into this set), their surface points with them."""
         positions = None

@@ -293,14 +293,60 @@ def _spreads(sums: np.ndarray, counts: np.ndarray, sets: int, parts: int) -> tup
     """
     k = len(sums)
     if sets == 1:
-        half = parts // 2
-        coarse_s = np.stack([sums[:, :half].sum(axis=1), sums[:, half:].sum(axis=1)], axis=1)
-        coarse_n = np.stack([counts[:, :half].sum(axis=1), counts[:, half:].sum(axis=1)], axis=1)
-        return _mean_variance(sums, counts), _mean_variance(coarse_s, coarse_n)
+        # Compiled: numpy's nanvar took most of a low-ray bake's per-texel time (spot at
+        # 2048², 16 rays: 1.0 of 1.7 thread-seconds after the trace). Same floats.
+        spread, coarse = np.empty(k), np.empty(k)
+        _net_spreads(np.ascontiguousarray(sums, np.float64), np.ascontiguousarray(counts), spread, coarse)
+        return spread, coarse
     by_set = sums.reshape(k, sets, parts)
     n_by_set = counts.reshape(k, sets, parts)
     return (_mean_variance(by_set.sum(axis=2), n_by_set.sum(axis=2)),
             _mean_variance(by_set[:, :, 0], n_by_set[:, :, 0]))
+
+
+@njit
+def _group_variance(sums, counts, lo, hi, groups):
+    """``_mean_variance`` of one texel whose groups are ``groups`` consecutive runs of
+    columns lo..hi of its row (each group's sum and count the runs' total), computed as numpy
+    computes it (sums in order from 0, nanvar's steps)."""
+    width = (hi - lo) // groups
+    g = 0
+    total_n = 0
+    mean_sum = 0.0
+    for q in range(groups):
+        s = 0.0
+        n = 0
+        for c in range(lo + q * width, lo + (q + 1) * width):
+            s += sums[c]
+            n += counts[c]
+        total_n += n
+        if n > 0:
+            g += 1
+            mean_sum += s / n
+    if g < 2:
+        return 0.25 / max(total_n, 1)
+    avg = mean_sum / g
+    sq = 0.0
+    for q in range(groups):
+        s = 0.0
+        n = 0
+        for c in range(lo + q * width, lo + (q + 1) * width):
+            s += sums[c]
+            n += counts[c]
+        if n > 0:
+            dev = s / n - avg
+            sq += dev * dev
+    return sq / (g - 1) / g
+
+
+@njit
+def _net_spreads(sums, counts, spread, coarse):
+    """(spread, coarse) of ``_spreads`` for one sequence in an even number of blocks: the
+    blocks' variance, and that of its two halves."""
+    parts = sums.shape[1]
+    for k in range(sums.shape[0]):
+        spread[k] = _group_variance(sums[k], counts[k], 0, parts, parts)
+        coarse[k] = _group_variance(sums[k], counts[k], 0, parts, 2)
 
 
 def _mean_variance(sums: np.ndarray, counts: np.ndarray) -> np.ndarray:

@@ -265,10 +265,15 @@ def validate_tiles(baked: list[TileBake], pickers: list, occluders: Occluders, s
     for b, picker in zip(baked, pickers):
         on_edge = chart_edge(b.mask).reshape(-1)
         share = max(1, round(keep * b.texel_count / max(expected, 1)))
-        for texels in vl.trimmed(picker.sets, share, vsettings.seed):
-            sets.append(texels)
-            values.append(b.images["ao"].reshape(-1)[texels.index])
-            edge.append(on_edge[texels.index])
+        kept = vl.trimmed(picker.sets, share, vsettings.seed)
+        if not kept:
+            continue
+        # One set per tile: its rays then fill chunks for every thread (each band's few
+        # texels made one chunk each, traced on one thread: 3.9 against 7.4 Mrays/s).
+        texels = TexelSet.joined(kept)
+        sets.append(texels)
+        values.append(b.images["ao"].reshape(-1)[texels.index])
+        edge.append(on_edge[texels.index])
 
     def cat(xs, dt):
         return np.concatenate(xs) if xs else np.zeros(0, dt)
