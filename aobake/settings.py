@@ -279,7 +279,7 @@ class BakeSettings:
     thickness_distance: float | str = "10%"
 
     def __post_init__(self) -> None:
-        self._resolve_denoise()
+        self._check_denoise()
         self._check_numbers()
         self._check_names()
         self._check_maps()
@@ -300,7 +300,8 @@ class BakeSettings:
                     continue
                 value = int(value)
                 object.__setattr__(self, name, value)
-            if value is None and name in ("padding", "samples"):  # padding None: pad the whole background
+            # None: pad the whole background; the filter's default rays (``sample_count``).
+            if value is None and name in ("padding", "samples"):
                 continue
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):
                 object.__setattr__(self, name, int(value))
@@ -324,11 +325,11 @@ class BakeSettings:
         for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals", "dither"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
-    def _resolve_denoise(self) -> None:
-        """Check ``denoise`` and ``samples`` as given (True/False become "oidn"/"off"). The
-        fields keep what was asked for, None included, so that ``dataclasses.replace`` with
-        other maps or another method decides the default again; ``denoiser`` and
-        ``sample_count`` are what this bake does."""
+    def _check_denoise(self) -> None:
+        """``denoise`` as given (True/False become "oidn"/"off"). It and ``samples`` keep what
+        was asked for, None included, so that ``dataclasses.replace`` with other maps or
+        another method decides the defaults again; ``denoiser`` and ``sample_count`` are what
+        this bake does."""
         value = self.denoise
         if isinstance(value, bool):
             object.__setattr__(self, "denoise", "oidn" if value else "off")

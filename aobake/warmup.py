@@ -21,17 +21,19 @@ import numpy as np
 from aobake import _jit, embree
 
 #: Extra seconds of a run that compiles what the README's first command calls (raster,
-#: tangents, rays with the packet tracer, padding), for the line "compiling kernels once,
-#: about N s". Measured with ``benchmarks/compile_cost.py`` (empty NUMBA_CACHE_DIR, then
-#: again), three runs: cold minus warm 10.9-11.5 s, of which compiling
-#: (``_jit.compile_seconds()``) 10.7-11.0 s, on 2 cores, numba 0.68.1, Python 3.11.7. Other
-#: paths compile other kernels: see ``WARM_UP_SECONDS``.
-FIRST_RUN_COMPILE_SECONDS = 11
+#: tangents, rays with the packet tracer, padding, the built-in filter and the validation
+#: sample's rays), for the line "compiling kernels once, about N s". Measured with
+#: ``benchmarks/compile_cost.py`` (empty NUMBA_CACHE_DIR, then again): after issue 27 made the
+#: filtered bake the default, one run: cold minus warm 22.6 s, of which compiling
+#: (``_jit.compile_seconds()``) 21.5 s in 26 kernels (before it, three runs of the raw bake:
+#: 10.7-11.0 s), on 2 cores, numba 0.68.1, Python 3.11.7. Other paths compile other
+#: kernels: see ``WARM_UP_SECONDS``.
+FIRST_RUN_COMPILE_SECONDS = 22
 
 #: What ``warm_up()`` takes with an empty cache (every kernel, for every argument type the
-#: CLI and the library pass, the packet tracer's included): 51.2 s (32 kernels, 49.8 s of
-#: compiling), measured as above; 1.3 s once warm.
-WARM_UP_SECONDS = 51
+#: CLI and the library pass, the packet tracer's included): 68.2 s of compiling in 46 kernels
+#: after issue 27, one run (51.2 s, 32 kernels, before it); about a second once warm.
+WARM_UP_SECONDS = 68
 
 #: How a module that defines kernels imports the decorators (``from aobake._jit import
 #: njit``; also inside a function, for lazy kernels).
@@ -123,6 +125,7 @@ def warm_up() -> WarmUp:
 
     Takes ``WARM_UP_SECONDS`` with an empty cache, about a second once it is warm.
     """
+    from aobake import geometry
     from aobake.formats.meshes import export_mesh
     from aobake.lighting.envlight import EnvMap
     from aobake.lighting.light import bake_light
@@ -156,12 +159,18 @@ def warm_up() -> WarmUp:
         ]
         sky = np.ones((8, 16, 3))
         sky[4:] = 0.2
-        # A mesh read from a file (the CLI) has read-only arrays, one made in memory (the
-        # library) writable ones: numba compiles the kernels once for each.
-        for source in (mesh, path):
-            for options in runs:
-                bake(source, **small, **options)
-            bake_light(source, EnvMap(sky, up="z"), reference_samples=8, **small)
+        # The geometry passes that only meshes of KERNEL_ROWS faces or more compile (same bits
+        # either way): on, for the warm-up's small scene.
+        rows, geometry.KERNEL_ROWS = geometry.KERNEL_ROWS, 1
+        try:
+            # A mesh read from a file (the CLI) has read-only arrays, one made in memory (the
+            # library) writable ones: numba compiles the kernels once for each.
+            for source in (mesh, path):
+                for options in runs:
+                    bake(source, **small, **options)
+                bake_light(source, EnvMap(sky, up="z"), reference_samples=8, **small)
+        finally:
+            geometry.KERNEL_ROWS = rows
     # Only the tests call these two, but compile_needed asks about every kernel.
     disks.form_factor(1.0, 1.0, 1.0, 1.0)
     disks.compute(disks.make_disks(mesh.positions, mesh.faces, mesh.normals), hierarchical=False)

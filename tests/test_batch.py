@@ -170,6 +170,30 @@ bent-space = "object"
     assert (tree / "out" / "spot_error.exr").exists() and not (tree / "out" / "spot_bent.exr").exists()
 
 
+def test_denoise_per_asset_and_from_the_environment(tree):
+    """The filter follows the manifest like any option: the built-in one by default, a raw
+    bake where an asset or AOBAKE_DENOISE says off; a raw asset gets the raw bake's rays
+    unless the manifest gives its own."""
+    m = write(tree / "m.toml", """[defaults]
+res = 16
+out-dir = "out"
+[[assets]]
+mesh = "a/spot.obj"
+[[assets]]
+mesh = "b/cow.obj"
+denoise = "off"
+""")
+    r = run_cli(m, "--workers", 0)
+    assert r.exit_code == 0, r.output
+    spot = json.loads((tree / "out" / "spot_bake.json").read_text())
+    cow = json.loads((tree / "out" / "cow_bake.json").read_text())
+    assert (spot["settings"]["denoise"], spot["settings"]["samples"]) == ("fast", 16) and "validation" in spot
+    assert (cow["settings"]["denoise"], cow["settings"]["samples"]) == ("off", 64) and "validation" not in cow
+    r = run_cli(m, "--workers", 0, env={"AOBAKE_DENOISE": "off"})
+    assert r.exit_code == 0, r.output
+    assert json.loads((tree / "out" / "spot_bake.json").read_text())["settings"]["denoise"] == "off"
+
+
 def test_cross_setting_error_fails_the_asset(tree):
     m = manifest(tree, '[[assets]]\nmesh = "a/spot.obj"\nfalloff = "linear"\n[[assets]]\nmesh = "b/cow.obj"\n')
     recs = by_asset(batch.run(m, workers=0))

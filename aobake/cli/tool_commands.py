@@ -145,7 +145,8 @@ def _lighting_options(res_default: int):
                      help="Bent-normal map of that bake (its header gives tangent/object space).", show_default=False),
         click.option("--res", type=TextureSize(), default=res_default,
                      help="Bake: texture size in texels, N or WxH (width x height)."),
-        click.option("--samples", type=click.IntRange(min=1), default=64, help="Bake: rays per texel."),
+        click.option("--samples", type=click.IntRange(min=1), default=None, show_default=False,
+                     help="Bake: rays per texel.  [default: as aobake bake's, 16 denoised]"),
         click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance, show_default=False,
                      help="Bake: ignore occluders farther than this: scene units, or N% of the bounding-box "
                           "diagonal.  [default: unlimited]"),

@@ -6,14 +6,15 @@ spread 1, 2, 4 ... texels apart on successive passes (Dammertz et al. 2010, "Edg
 À-Trous wavelet transform"; the weights of Schied et al. 2017, SVGF). A tap's weight is the
 kernel's, times
 
-* **geometry**: ``max(0, n·n')^NORMAL_POWER`` of the two texels' surface normals (a crease,
-  the other side of a thin wall), and zero beyond ``REACH`` of the tap's expected distance
-  in 3-D (another chart packed beside this one);
-* **noise**: ``exp(-|a - a'| / (SIGMA_VALUE * s + eps))`` with ``a`` the AO and ``s`` its
-  standard error at this pass (the bake's per-texel error, blurred over 3 x 3 once, then
-  carried through each pass's weights). A texel whose rays all agreed (``s = 0``, an open
-  sky or a closed cavity) keeps its value; a contact shadow, many standard errors darker
-  than the lit floor beside it, is not averaged into it.
+* **geometry**: ``max(0, n·n')^(2^SQUARINGS)`` of the two texels' interpolated normals (a
+  crease, the other side of a thin wall), and zero beyond ``REACH`` times the tap's expected
+  distance in 3-D (another chart packed beside this one);
+* **noise**: Tukey's biweight ``(1 - x²)²``, ``x = |a - a'| / (SIGMA_VALUE s)``, zero for
+  ``x >= 1``, with ``a`` the AO and ``s`` its standard error at this pass (the bake's
+  per-texel error, floored at ``FLOOR / (n (n + 1))`` and blurred over 3 x 3 once, then
+  carried through each pass's weights as SVGF carries it). A contact shadow many standard
+  errors darker than the lit floor beside it is not averaged into it; a texel among
+  neighbours that all agree with it (an open sky, a closed cavity) keeps its value exactly.
 
 Neighbours are found on the surface, not in the texture: a tap that lands off the chart, in
 the gutter, is the baked texel that lies across the seam there (``SurfaceGuide``: the
@@ -43,9 +44,11 @@ PASSES = 3
 #: The normal weight is ``max(0, n·n')^(2^SQUARINGS)``: 64 halves a tap at 8.4 degrees.
 SQUARINGS = 6
 
-#: The noise weight is Tukey's biweight ``(1 - x^2)^2``, x = |a - a'| / (SIGMA_VALUE s):
-#: zero beyond SIGMA_VALUE standard errors of AO difference. On spot at 1024², 16 rays, 8, 12,
-#: 16 and 20 gave RMSE 0.0054, 0.0051, 0.0052, 0.0052 (before the floor below was doubled).
+#: The noise weight is zero beyond SIGMA_VALUE standard errors of AO difference. 16 rays, RMSE
+#: against 2048 rays: on spot at 1024² 8, 12, 20 gave 0.0054, 0.0051, 0.0052 (no edge rules
+#: yet). A smaller scale keeps more of a hard-surface asset's sharp changes and blurs an organic
+#: one's noise less: with the edge rules, 12, 6, 4 gave spot 0.0048, 0.0052, 0.0062, bob (512²)
+#: 0.0043, 0.0052, 0.0068, the DamagedHelmet (512²) 0.0275, 0.0193, 0.0174.
 SIGMA_VALUE = 12.0
 
 #: A tap counts only within this many times its expected distance in 3-D (step x offset x the
@@ -54,8 +57,9 @@ SIGMA_VALUE = 12.0
 REACH = 2.0
 
 #: Scale of the variance floor FLOOR / (n (n + 1)) of a texel of n rays. Without a floor a
-#: texel whose 16 rays all escaped (variance 0) kept its 1.0 beside darker neighbours: spot's
-#: map came out +0.005 too bright at 8 rays, +0.0004 with the floor at 1, -0.00004 at 2.
+#: texel whose rays all escaped (variance 0) kept its 1.0 beside darker neighbours: spot's map
+#: at 8 rays came out +0.005 too bright with the first weights, +0.0004 with a floor of 1;
+#: with 2 and the final weights the bias at 16 rays is -0.00004.
 FLOOR = 2.0
 
 #: Texels handled per call of the kernel on a worker thread.

@@ -288,6 +288,11 @@ class SeamFill:
         x, y = (gutter % w).astype(np.float64), (gutter // w).astype(np.float64)
         uv = mesh.uv[mesh.faces[f]] - uv_offset  # (g, 3, 2)
         tx, ty = uv[..., 0] * w - 0.5, (1.0 - uv[..., 1]) * h - 0.5
+        # Wrapped UVs (raster.py): move the gutter texel into the copy of the texture its
+        # face lies in, as the raster moves a texel's centre (the DamagedHelmet's v runs
+        # over [-1, 0]: without this no gutter texel of it found the surface across).
+        x = x + w * np.floor((tx.mean(axis=1) - x) / w + 0.5)
+        y = y + h * np.floor((ty.mean(axis=1) - y) / h + 0.5)
         det = (ty[:, 1] - ty[:, 2]) * (tx[:, 0] - tx[:, 2]) + (tx[:, 2] - tx[:, 1]) * (ty[:, 0] - ty[:, 2])
         ok = np.abs(det) > 1e-12
         det = np.where(ok, det, 1.0)
@@ -298,7 +303,7 @@ class SeamFill:
         # The face's texel size in 3-D: sqrt(3-D area / area in texels).
         area3 = 0.5 * np.linalg.norm(np.cross(corners[f, 1] - corners[f, 0], corners[f, 2] - corners[f, 0]), axis=1)
         texel = np.sqrt(area3 / np.maximum(0.5 * np.abs(det), 1e-30))
-        step = np.hypot(x - source % w, y - source // w)
+        step = np.hypot((gutter % w) - source % w, (gutter // w) - source // w)
         # An unbalanced tree builds in a third of the time at 2048² and finds the same nearest
         # texels; the query's threads do not change its answer.
         # depth: only baked texels within that many rings of the background can be matched

@@ -43,7 +43,8 @@ def convergence(mesh, sample_counts=DEFAULT_SAMPLES, *, reference_samples: int |
     sample_counts = sorted(set(int(s) for s in sample_counts))
     reference_samples = reference_samples or 4 * sample_counts[-1]
     data, _ = as_mesh_data(mesh)
-    base = dataclasses.replace(settings, maps=("ao",), padding=0, target_error=None, target_rmse=None)
+    # The raw estimator's convergence: each bake's per-texel error is what it reports.
+    base = dataclasses.replace(settings, maps=("ao",), padding=0, target_error=None, target_rmse=None, denoise="off")
 
     if progress:
         progress(f"reference: {reference_samples} samples per texel")
