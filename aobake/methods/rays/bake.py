@@ -243,8 +243,8 @@ def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
         out = {"filter": atrous.DESCRIPTION, "guide_seconds": round(sum(f["guide_seconds"] for f in figures), 4),
                "filter_seconds": round(sum(f["filter_seconds"] for f in figures), 4)}
     out.update({"maps": figures[0]["maps"] if figures else [],
-           "gutter_texels_across_seams": sum(f["gutter_texels_across_seams"] for f in figures),
-           "gutter_texels_padded": sum(f["gutter_texels_padded"] for f in figures)})
+                "gutter_texels_across_seams": sum(f["gutter_texels_across_seams"] for f in figures),
+                "gutter_texels_padded": sum(f["gutter_texels_padded"] for f in figures)})
     if "error" in settings.maps:
         out["error_map"] = ERROR_MAP_NOTE
     return out
