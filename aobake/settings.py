@@ -33,6 +33,11 @@ DENOISERS = ("fast", "oidn", "off")
 #: the built-in filter's from its measured error per second (docs/benchmarks.md, "The
 #: built-in filter").
 DEFAULT_SAMPLES = {"off": 64, "oidn": 64, "fast": 16}
+#: The most texels per image the built-in filter is chosen for by default. It holds about 66
+#: bytes per texel of the image beyond the raw bake's (spot at 2048²: 653 MB peak against
+#: 375 MB): at 16384² that is about 18 GB more than the raw bake's 7.4 GB, so larger maps
+#: bake raw unless ``denoise`` says otherwise.
+FAST_DEFAULT_MAX_TEXELS = 8192 * 8192
 FORMATS = ("exr", "png16", "png8", "tga", "tiff16")
 #: The formats with 8-bit channels, which ``dither`` applies to.
 EIGHT_BIT_FORMATS = ("png8", "tga")
@@ -88,7 +93,8 @@ class BakeSettings:
         seam-aware (the ``denoise`` extra); ``"off"``, the raw bake. None (the default) is
         ``"fast"`` where the built-in filter has something to do: a ray bake of the AO map
         that is not per-vertex, adaptive or asked for the per-texel ``error`` map, which
-        only a raw bake has; ``"off"`` otherwise (``denoiser`` says which). True and False
+        only a raw bake has, and whose images are at most 8192² texels (the filter's memory:
+        ``FAST_DEFAULT_MAX_TEXELS``); ``"off"`` otherwise (``denoiser`` says which). True and False
         stand for ``"oidn"`` and ``"off"`` (what they meant before the built-in filter).
         When filtering, texels at chart edges get up to ``denoise.EDGE_RAYS`` times
         ``samples`` (at most ``denoise.EDGE_EXTRA`` more rays over the map); the map's error
@@ -340,11 +346,12 @@ class BakeSettings:
     def denoiser(self) -> str:
         """The filter this bake runs, one of ``DENOISERS``: ``denoise`` where given, else
         ``"fast"`` for a ray bake of the AO map that is not per-vertex, adaptive or asked for
-        the per-texel error map (which only a raw bake has), else ``"off"``."""
+        the per-texel error map (which only a raw bake has), of at most
+        ``FAST_DEFAULT_MAX_TEXELS`` texels an image; else ``"off"``."""
         if self.denoise is not None:
             return self.denoise
         raw = (self.method != "rays" or self.per_vertex or self.adaptive or "error" in self.maps
-               or "ao" not in self.maps)
+               or "ao" not in self.maps or self.width * self.height > FAST_DEFAULT_MAX_TEXELS)
         return "off" if raw else "fast"
 
     @property

@@ -37,12 +37,22 @@ def test_the_default_is_the_fast_filter_with_its_own_rays():
     {"target_error": 0.02},             # adaptive bakes place rays by the raw variance
     {"target_rmse": 0.01},
     {"maps": ("bent",)},                # the filter is guided by the AO
+    {"res": 8192 * 2},                  # the filter's memory: FAST_DEFAULT_MAX_TEXELS
+    {"res": (16384, 8192 + 1)},
 ])
 def test_bakes_the_filter_does_not_suit_stay_raw_by_default(kwargs):
     s = BakeSettings(**kwargs)
     assert s.denoiser == "off" and not s.denoised
     if "target_error" not in kwargs and "target_rmse" not in kwargs:
         assert s.sample_count == DEFAULT_SAMPLES["off"]
+
+
+def test_the_largest_map_the_filter_is_chosen_for():
+    from aobake.settings import FAST_DEFAULT_MAX_TEXELS
+
+    assert BakeSettings(res=8192).denoiser == "fast" and 8192 * 8192 == FAST_DEFAULT_MAX_TEXELS
+    assert BakeSettings(res=(16384, 4096)).denoiser == "fast"
+    assert BakeSettings(res=16384, denoise="fast").denoiser == "fast"  # asked for: kept
 
 
 def test_replace_decides_the_default_again():

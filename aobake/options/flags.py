@@ -182,7 +182,7 @@ def parse_padding(ctx, param, value: str) -> int | None:
                    "position, normal and measured noise; oidn, Open Image Denoise (pip install 'aobake[denoise]'); off, "
                    "the raw bake (with the per-texel error map). Chart edges get up to 3x --samples (at most 25% more "
                    "rays in all) and the error is measured on a validation sample.  [default: fast, or off for "
-                   "--maps error, --target-error/--target-rmse, --per-vertex and --method disks]", show_default=False)
+                   "--maps error, --target-error/--target-rmse, --per-vertex, --method disks and maps over 8192x8192]", show_default=False)
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
 @click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores. Does not change the result.")
 @click.option("--padding", default="8", callback=parse_padding, help="Texels of padding around charts, or 'full' to fill the background.")
