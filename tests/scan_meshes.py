@@ -228,27 +228,27 @@ def _relaxed(positions: np.ndarray, faces: np.ndarray, rounds: int = RELAX_ROUND
         mean = np.zeros_like(p)
         np.add.at(mean, edges[:, 0], p[edges[:, 1]])
         step = mean / degree[:, None] - p
-        corner = p[faces]
-        face_normal = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
-        normal = np.zeros_like(p)
-        for c in range(3):
-            np.add.at(normal, faces[:, c], face_normal)
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+        normal = _vertex_normals(p, faces)
         step -= np.einsum("ij,ij->i", step, normal)[:, None] * normal
         p += 0.5 * step
     return p
+
+
+def _vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(n, 3) unit area-weighted vertex normals (zero where a vertex has no face)."""
+    corner = positions[faces]
+    face_normal = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
+    normal = np.zeros_like(positions)
+    for c in range(3):
+        np.add.at(normal, faces[:, c], face_normal)
+    return normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
 
 
 def _scanner_noise(positions: np.ndarray, faces: np.ndarray, depth: float, rng) -> np.ndarray:
     """``positions`` each moved along its vertex normal by a normal deviate times ``depth``:
     a scanner's per-point error, which makes the surface's normals noisy at the scale of
     a triangle (and xatlas's charts small, as on a real scan)."""
-    corner = positions[faces]
-    face_normal = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
-    normal = np.zeros_like(positions)
-    for c in range(3):
-        np.add.at(normal, faces[:, c], face_normal)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    normal = _vertex_normals(positions, faces)
     return positions + (depth * rng.standard_normal(len(positions)))[:, None] * normal
 
 

@@ -101,3 +101,29 @@ def test_error_map_is_honest_in_every_region(sphere_scene, samples):
         ring = (rho >= lo) & (rho < lo + 1)
         ratio = np.sqrt(np.mean(se[ring] ** 2) / np.mean(err[ring] ** 2))
         assert 0.8 < ratio < 1.25, (lo, ratio)
+
+
+
+def test_compiled_net_spreads_are_numpy_s_to_the_bit():
+    """The net estimator's block spreads are compiled (``accumulate._net_spreads``); numpy's
+    nanvar over the blocks and over the two halves (``_mean_variance``) is the oracle, blocks
+    without rays and texels with fewer than two such blocks included."""
+    import warnings
+
+    from aobake.methods.rays.accumulate import _mean_variance
+
+    rng = np.random.default_rng(7)
+    k = 20_000
+    counts = rng.integers(0, 5, (k, NET_BLOCKS)).astype(np.int32)
+    sums = rng.random((k, NET_BLOCKS)) * counts
+    whole = rng.random(sums.shape) < 0.3
+    sums[whole] = np.floor(sums[whole])  # open counts as whole numbers, as unweighted rays give
+    half = NET_BLOCKS // 2
+    coarse_s = np.stack([sums[:, :half].sum(axis=1), sums[:, half:].sum(axis=1)], axis=1)
+    coarse_n = np.stack([counts[:, :half].sum(axis=1), counts[:, half:].sum(axis=1)], axis=1)
+    spread, coarse = _spreads(sums, counts, 1, NET_BLOCKS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # nanvar of texels with one block
+        assert np.array_equal(spread, _mean_variance(sums, counts))
+        assert np.array_equal(coarse, _mean_variance(coarse_s, coarse_n))
+    assert (counts > 0).sum(axis=1).min() < 2  # the worst-case branch is exercised

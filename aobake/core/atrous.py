@@ -41,14 +41,15 @@ DESCRIPTION = "built-in edge-aware a-trous filter over the surface (position, no
 #: Passes, with taps 1, 2, 4 ... texels apart: the kernel reaches 2 (2^PASSES - 1) texels.
 PASSES = 3
 
-#: The normal weight is ``max(0, n·n')^(2^SQUARINGS)``: 64 halves a tap at 8.4 degrees.
+#: The normal weight is ``max(0, n·n')^(2^SQUARINGS)``: 64 halves a tap at 8.4 degrees. A compile-time
+#: constant: numba reads it when ``_pass`` compiles, so the tuning script cannot change it.
 SQUARINGS = 6
 
-#: The noise weight is zero beyond SIGMA_VALUE standard errors of AO difference. 16 rays, RMSE
-#: against 2048 rays: on spot at 1024² 8, 12, 20 gave 0.0054, 0.0051, 0.0052 (no edge rules
-#: yet). A smaller scale keeps more of a hard-surface asset's sharp changes and blurs an organic
-#: one's noise less: with the edge rules, 12, 6, 4 gave spot 0.0048, 0.0052, 0.0062, bob (512²)
-#: 0.0043, 0.0052, 0.0068, the DamagedHelmet (512²) 0.0275, 0.0193, 0.0174.
+#: The noise weight is zero beyond SIGMA_VALUE standard errors of AO difference. A smaller
+#: scale keeps more of a hard-surface asset's sharp changes and averages an organic one's noise
+#: less: 16 rays, RMSE against 2048 rays (benchmarks/bench_filter_tuning.py; docs/accuracy.md,
+#: "Tuning"), 20, 12, 8, 4 gave spot (1024²) 0.0050, 0.0048, 0.0049, 0.0062, bob (512²) 0.0041,
+#: 0.0043, 0.0047, 0.0068, the DamagedHelmet (512²) 0.0426, 0.0275, 0.0217, 0.0174.
 SIGMA_VALUE = 12.0
 
 #: A tap counts only within this many times its expected distance in 3-D (step x offset x the
@@ -57,9 +58,9 @@ SIGMA_VALUE = 12.0
 REACH = 2.0
 
 #: Scale of the variance floor FLOOR / (n (n + 1)) of a texel of n rays. Without a floor a
-#: texel whose rays all escaped (variance 0) kept its 1.0 beside darker neighbours: spot's map
-#: at 8 rays came out +0.005 too bright with the first weights, +0.0004 with a floor of 1;
-#: with 2 and the final weights the bias at 16 rays is -0.00004.
+#: texel whose rays all escaped (variance 0) keeps its 1.0 beside darker neighbours: spot at
+#: 1024² with floors 0, 1, 2 has bias +0.00249, -0.00011, -0.00019 at 8 rays and +0.00104,
+#: +0.00002, -0.00004 at 16 (benchmarks/bench_filter_tuning.py).
 FLOOR = 2.0
 
 #: Texels handled per call of the kernel on a worker thread.

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aobake.core.atrous import PASSES, SurfaceGuide, filter_tile, gutter_rings, texel_geometry
+from aobake.core import atrous
+from aobake.core.atrous import SurfaceGuide, filter_tile, gutter_rings, texel_geometry
 from aobake.core.dilate import pad
 from aobake.errors import SettingsError
 from aobake.geometry import MeshData
@@ -54,10 +55,10 @@ EDGE_TEXELS = 2
 #: the interior lost more than the edges gained.
 EDGE_RAYS = 3
 
-#: The built-in filter's chart-edge texels skip its last (widest) pass: their error is
-#: mostly the blur of what changes along a seam (spot at 1024², 16 rays: two seeds' errors
-#: agree on 66% of the edge's squared error, 51% inside), and the edge's extra rays make up
-#: the noise a narrower kernel leaves. Edges 0.0081 -> 0.0075, the map 0.0052 either way.
+#: The built-in filter's chart-edge texels skip its last (widest) pass: much of their error is
+#: the blur of what changes along a seam, and the edge's extra rays make up the noise a
+#: narrower kernel leaves. Spot at 1024², 16 rays: edges 0.0094 -> 0.0077, the map 0.0050 ->
+#: 0.0048 (benchmarks/bench_filter_tuning.py).
 EDGE_PASSES = 1
 
 #: ... but the edges add at most this share to the map's rays: where edge texels are a large
@@ -158,7 +159,8 @@ def _fast(images, mask, surface, mesh, uv_offset, settings, error) -> dict:
     if vectors:
         img = images[vectors[0]]
         vector = np.ascontiguousarray(img.reshape(-1, img.shape[-1])[baked, :3], np.float32)
-    last_pass = np.where(chart_edge(mask).reshape(-1)[baked], np.int8(PASSES - EDGE_PASSES), np.int8(PASSES))
+    passes = atrous.PASSES
+    last_pass = np.where(chart_edge(mask).reshape(-1)[baked], np.int8(passes - EDGE_PASSES), np.int8(passes))
     filter_s = filter_tile(guide, ao, variance, scalar=scalar, vector=vector,
                            vector_on_chart=bool(vectors) and MAPS[vectors[0]].space_of(settings) == "tangent",
                            samples=settings.sample_count, threads=settings.thread_count, last_pass=last_pass)

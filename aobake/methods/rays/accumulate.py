@@ -305,36 +305,32 @@ def _spreads(sums: np.ndarray, counts: np.ndarray, sets: int, parts: int) -> tup
 
 
 @njit
-def _group_variance(sums, counts, lo, hi, groups):
-    """``_mean_variance`` of one texel whose groups are ``groups`` consecutive runs of
-    columns lo..hi of its row (each group's sum and count the runs' total), computed as numpy
-    computes it (sums in order from 0, nanvar's steps)."""
-    width = (hi - lo) // groups
+def _group_variance(sums, counts, groups, means):
+    """``_mean_variance`` of one texel whose ``groups`` groups are equal runs of consecutive
+    columns of its row (each group's sum and count the runs' total), computed as numpy
+    computes it (sums in order from 0, nanvar's steps). means : (>= groups,) scratch."""
+    width = len(sums) // groups
     g = 0
     total_n = 0
     mean_sum = 0.0
     for q in range(groups):
         s = 0.0
         n = 0
-        for c in range(lo + q * width, lo + (q + 1) * width):
+        for c in range(q * width, (q + 1) * width):
             s += sums[c]
             n += counts[c]
         total_n += n
+        means[q] = s / n if n > 0 else np.nan
         if n > 0:
             g += 1
-            mean_sum += s / n
+            mean_sum += means[q]
     if g < 2:
         return 0.25 / max(total_n, 1)
     avg = mean_sum / g
     sq = 0.0
     for q in range(groups):
-        s = 0.0
-        n = 0
-        for c in range(lo + q * width, lo + (q + 1) * width):
-            s += sums[c]
-            n += counts[c]
-        if n > 0:
-            dev = s / n - avg
+        if not np.isnan(means[q]):
+            dev = means[q] - avg
             sq += dev * dev
     return sq / (g - 1) / g
 
@@ -344,9 +340,10 @@ def _net_spreads(sums, counts, spread, coarse):
     """(spread, coarse) of ``_spreads`` for one sequence in an even number of blocks: the
     blocks' variance, and that of its two halves."""
     parts = sums.shape[1]
+    means = np.empty(parts)
     for k in range(sums.shape[0]):
-        spread[k] = _group_variance(sums[k], counts[k], 0, parts, parts)
-        coarse[k] = _group_variance(sums[k], counts[k], 0, parts, 2)
+        spread[k] = _group_variance(sums[k], counts[k], parts, means)
+        coarse[k] = _group_variance(sums[k], counts[k], 2, means)
 
 
 def _mean_variance(sums: np.ndarray, counts: np.ndarray) -> np.ndarray:
