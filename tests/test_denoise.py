@@ -170,7 +170,7 @@ def test_the_seam_fill_lowers_the_error_at_the_seam(monkeypatch, denoiser):
     seam = near_seam(seamed_plane())
     whole = near_seam(whole_plane())
     monkeypatch.setattr(dn, "SEAM_RINGS", 0)
-    monkeypatch.setattr(dn, "gutter_rings", lambda: 0)
+    monkeypatch.setattr(dn, "gutter_rings", lambda *edges: 0)
     plain = near_seam(seamed_plane())
     if denoiser == "oidn":
         assert _rmse(seam) < 0.8 * _rmse(plain), (_rmse(seam), _rmse(plain))

@@ -163,3 +163,44 @@ def test_the_cli_default_and_its_switches(tmp_path, monkeypatch):
     assert cfg["settings"]["denoise"] == "off" and cfg["settings"]["samples"] == 12
     bad = CliRunner().invoke(main, [*args, "--out-dir", str(tmp_path / "e"), "--denoise", "on"])
     assert bad.exit_code == 2 and "fast" in bad.output and "Traceback" not in bad.output
+
+
+def test_chart_edges_are_those_an_erosion_finds():
+    """``chart_edge`` (one distance transform) against its definition: the baked texels a
+    (2 EDGE_TEXELS + 1)² erosion with nothing beyond the image removes; and ``edge_distance``
+    against the brute-force chessboard distance to the nearest texel not baked."""
+    from scipy import ndimage
+
+    from aobake.core import denoise as dn
+
+    rng = np.random.default_rng(3)
+    size = 2 * dn.EDGE_TEXELS + 1
+    for shape, density in [((23, 31), 0.9), ((40, 17), 0.97), ((9, 9), 1.0), ((12, 5), 0.0), ((30, 30), 0.995)]:
+        mask = ndimage.binary_opening(rng.random(shape) < density) if density < 1 else np.ones(shape, bool)
+        eroded = ndimage.binary_erosion(mask, np.ones((size, size), bool), border_value=0)
+        assert np.array_equal(dn.chart_edge(mask), mask & ~eroded), shape
+        off = np.argwhere(~mask)
+        if len(off):
+            rows, cols = np.indices(shape)
+            brute = np.min(np.maximum(np.abs(rows[..., None] - off[:, 0]), np.abs(cols[..., None] - off[:, 1])), axis=-1)
+            assert np.array_equal(dn.edge_distance(mask), brute), shape
+
+
+def test_the_gutter_the_passes_read_is_all_they_need(monkeypatch):
+    """The guide matches gutter texels across the seams only as far out as the passes read
+    (``atrous.gutter_rings`` with the chart edges' shorter passes), not the widest pass's
+    whole reach. Matching the whole reach (more gutter texels matched) gives the same bytes:
+    no tap reads a gutter texel the narrower guide left out."""
+    from pathlib import Path
+
+    from aobake.core import denoise as dn
+
+    spot = Path(__file__).resolve().parents[1] / "examples" / "spot" / "spot.obj"
+    kw = dict(res=96, samples=8, maps=("ao", "bent"), seed=6, padding=0)
+    cut = aobake.bake(spot, **kw)
+    assert dn.gutter_rings(dn.EDGE_TEXELS, dn.EDGE_PASSES) < atrous.reach()
+    monkeypatch.setattr(dn, "gutter_rings", lambda *edges: atrous.reach())
+    whole = aobake.bake(spot, **kw)
+    assert whole.report["denoise"]["gutter_texels_across_seams"] > cut.report["denoise"]["gutter_texels_across_seams"]
+    assert np.array_equal(cut.images["ao"], whole.images["ao"])
+    assert np.array_equal(cut.images["bent"], whole.images["bent"])

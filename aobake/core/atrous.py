@@ -77,10 +77,28 @@ CHUNK = 1 << 16
 _KERNEL = np.array([1.0 / 16, 1.0 / 4, 3.0 / 8, 1.0 / 4, 1.0 / 16], np.float32)
 
 
-def gutter_rings() -> int:
-    """How far off a chart the widest pass reaches, in texels: its gutter needs a texel from
-    across the seam this far out."""
+def reach() -> int:
+    """How far from a texel the widest pass's taps land, in texels (chessboard)."""
     return (len(_KERNEL) // 2) * (1 << (PASSES - 1))
+
+
+def gutter_rings(edge_texels: int = 0, edge_passes: int = 0) -> int:
+    """How far off a chart the passes read, in texels: its gutter needs a texel from across
+    the seam this far out, and no farther.
+
+    A tap ``L`` texels (chessboard) from a texel ``d`` from the background lands at most
+    ``L - d + 1`` from a baked texel: the last baked texel on the way is at most that far from
+    it. The widest pass's taps reach from ``d = 1`` unless the texels within ``edge_texels``
+    of the background stop ``edge_passes`` short (``filter_tile``'s ``last_pass``): then
+    from ``d = edge_texels + 1`` (the narrower passes from 1). With the built-in filter's
+    edges (2 texels, 1 pass) that is 6 rings, not 8: a quarter fewer gutter texels to match.
+    """
+    half = len(_KERNEL) // 2
+    rings = 0
+    for p in range(PASSES):
+        nearest = edge_texels + 1 if p >= PASSES - edge_passes else 1
+        rings = max(rings, half * (1 << p) - nearest + 1)
+    return rings
 
 
 class SurfaceGuide:
@@ -143,16 +161,19 @@ def filter_tile(guide: SurfaceGuide, ao: np.ndarray, variance: np.ndarray, *, sc
         last_pass = np.full(k, PASSES, np.int8)
     workers = threads or _cpu_count()
 
+    margin = reach()
+    padded = _padded(guide.ref, (h, w), margin)
+
     def blur(lo, hi):
-        _blur_sd(guide.baked, w, h, guide.ref, guide.geometry, var, sd, lo, hi)
+        _blur_sd(guide.baked, w, padded, margin, guide.geometry, var, sd, lo, hi)
 
     for _ in run_chunks(blur, chunks, workers):
         pass
     out = np.empty_like(values)
     for p in range(PASSES):
 
-        def work(lo, hi, taps=_taps(1 << p), p=p):  # noqa: B008 (bound once per pass, on purpose)
-            _pass(guide.baked, w, h, guide.ref, guide.geometry, values, sd, out, *taps, np.float32(SIGMA_VALUE),
+        def work(lo, hi, taps=_taps(1 << p, w + 2 * margin), p=p):  # noqa: B008 (bound once per pass, on purpose)
+            _pass(guide.baked, w, padded, margin, guide.geometry, values, sd, out, *taps, np.float32(SIGMA_VALUE),
                   np.float32(SIGMA_EDGE), PASSES, vector_on_chart, last_pass, p, lo, hi)
 
         for _ in run_chunks(work, chunks, workers):
@@ -167,11 +188,13 @@ def filter_tile(guide: SurfaceGuide, ao: np.ndarray, variance: np.ndarray, *, sc
     return clock() - t
 
 
-def texel_geometry(mesh, face: np.ndarray, bary: np.ndarray, shape: tuple[int, int], uv_offset: np.ndarray,
-                   centre: np.ndarray) -> np.ndarray:
-    """``SurfaceGuide.geometry`` (K, 8) float32 of the baked texels at ``face`` (K,) and
-    ``bary`` (K, 3) on ``mesh`` (a ``MeshData``) in a tile of ``shape`` (H, W) at ``uv_offset``,
-    positions about ``centre``."""
+def texel_geometry(mesh, face: np.ndarray, bary: np.ndarray, baked: np.ndarray, shape: tuple[int, int],
+                   uv_offset: np.ndarray, centre: np.ndarray, *, threads: int = 0) -> np.ndarray:
+    """``SurfaceGuide.geometry`` (K, 8) float32 of the texels ``baked`` (K,) int64 (linear
+    indices) of a tile of ``shape`` (H, W) at ``uv_offset`` on ``mesh`` (a ``MeshData``),
+    whose faces and barycentrics are ``face`` (H W,) int32 and ``bary`` (H W, 3) float32;
+    positions about ``centre``. The rows are gathered in the kernel, on ``threads`` threads:
+    no (K, 3) float64 copy of the barycentrics is made."""
     h, w = shape
     corners = mesh.positions[mesh.faces]
     area3 = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
@@ -179,23 +202,35 @@ def texel_geometry(mesh, face: np.ndarray, bary: np.ndarray, shape: tuple[int, i
     e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
     area_t = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     face_texel = np.sqrt(area3 / np.maximum(area_t, 1e-30)).astype(np.float32)
-    geometry = np.zeros((len(face), 8), np.float32)
-    _texel_geometry(mesh.faces, mesh.positions, mesh.normals, np.asarray(centre, np.float64), face_texel,
-                    np.asarray(face, np.int64), np.asarray(bary, np.float64), geometry)
+    k = len(baked)
+    geometry = np.zeros((k, 8), np.float32)
+    centre = np.asarray(centre, np.float64)
+    face, bary = np.ascontiguousarray(face.reshape(-1)), np.ascontiguousarray(bary.reshape(-1, 3))
+
+    def work(lo, hi):
+        _texel_geometry(mesh.faces, mesh.positions, mesh.normals, centre, face_texel, face, bary, baked, geometry,
+                        lo, hi)
+
+    for _ in run_chunks(work, [(lo, min(lo + CHUNK, k)) for lo in range(0, k, CHUNK)], threads or _cpu_count()):
+        pass
     return geometry
 
 
 @njit
-def _texel_geometry(faces, positions, normals, centre, face_texel, face, bary, geometry):
-    for k in range(len(face)):
-        f = face[k]
+def _texel_geometry(faces, positions, normals, centre, face_texel, face_of, bary_of, baked, geometry, lo, hi):
+    for k in range(lo, hi):
+        i = baked[k]
+        f = face_of[i]
         length = 0.0
         for d in range(3):
             p = 0.0
             n = 0.0
             for v in range(3):
-                p += bary[k, v] * (positions[faces[f, v], d] - centre[d])
-                n += bary[k, v] * normals[faces[f, v], d]
+                # float32 barycentrics times float64 corners: the products are float64, as
+                # when the barycentrics were converted first.
+                b = np.float64(bary_of[i, v])
+                p += b * (positions[faces[f, v], d] - centre[d])
+                n += b * normals[faces[f, v], d]
             geometry[k, d] = p
             geometry[k, 4 + d] = n
             length += n * n
@@ -213,24 +248,20 @@ def _cpu_count() -> int:
 
 
 @njit
-def _blur_sd(baked, width, height, ref, geo, var, sd, lo, hi):
+def _blur_sd(baked, width, padded, margin, geo, var, sd, lo, hi):
     """sd[k] = sqrt of the mean variance over the 3 x 3 baked neighbours of k on its surface
-    (gutter slots standing for texels across the seam included)."""
+    (gutter slots standing for texels across the seam included); ``padded`` as ``_pass``
+    reads it."""
+    stride = width + 2 * margin
     for k in range(lo, hi):
         i = baked[k]
         r = i // width
-        c = i - r * width
+        base = (r + margin) * stride + (i - r * width) + margin
         total = 0.0
         count = 0
         for dy in range(-1, 2):
-            rr = r + dy
-            if rr < 0 or rr >= height:
-                continue
             for dx in range(-1, 2):
-                cc = c + dx
-                if cc < 0 or cc >= width:
-                    continue
-                j = ref[rr * width + cc]
+                j = padded[base + dy * stride + dx]
                 if j == -1:
                     continue
                 if j < -1:
@@ -247,27 +278,40 @@ def _blur_sd(baked, width, height, ref, geo, var, sd, lo, hi):
         sd[k] = np.sqrt(total / count)
 
 
-def _taps(step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One pass's 25 taps: (dx, dy) int64, kernel weight float32, and the reach factor
-    ``REACH * |offset| + 1`` float32 of its distance test."""
+def _taps(step: int, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One pass's 25 taps: their steps in a padded slot array of row length ``stride``
+    int64, kernel weight float32, and the reach factor ``REACH * |offset| + 1`` float32 of
+    the distance test."""
     half = len(_KERNEL) // 2
     o = np.arange(-half, half + 1)
     dy, dx = np.meshgrid(o * step, o * step, indexing="ij")
     weight = np.outer(_KERNEL, _KERNEL).astype(np.float32)
     reach = (REACH * np.hypot(dx, dy) + 1.0).astype(np.float32)
-    return dx.ravel().astype(np.int64), dy.ravel().astype(np.int64), weight.ravel(), reach.ravel()
+    return (dy * stride + dx).ravel().astype(np.int64), weight.ravel(), reach.ravel()
+
+
+def _padded(ref: np.ndarray, shape: tuple[int, int], margin: int) -> np.ndarray:
+    """``ref`` (H W,) int32 inside a border of ``margin`` -1 slots, flattened: a tap never
+    leaves the array, so the passes need no bounds test."""
+    h, w = shape
+    padded = np.full((h + 2 * margin, w + 2 * margin), -1, np.int32)
+    padded[margin:margin + h, margin:margin + w] = ref.reshape(h, w)
+    return padded.reshape(-1)
 
 
 @njit
-def _pass(baked, width, height, ref, geo, values, sd, out, dxs, dys, weights, reaches, sigma, sigma_edge, passes,
+def _pass(baked, width, padded, margin, geo, values, sd, out, offsets, weights, reaches, sigma, sigma_edge, passes,
           vector_on_chart, last_pass, p, lo, hi):
     """À-trous pass ``p`` over the baked texels lo..hi (see the module docstring); a texel
     whose ``last_pass`` is ``p`` or less keeps its value.
 
-    values, out : (K, COLUMNS) float32 rows.  ref : (H W,) int32, ``j`` for a slot holding
-    baked texel j, ``-2 - j`` for a gutter slot standing for texel j across a seam, -1 none.
+    values, out : (K, COLUMNS) float32 rows.  padded : ((H + 2 margin) (W + 2 margin),) int32
+    slots (``_padded``): ``j`` for a slot holding baked texel j, ``-2 - j`` for a gutter slot
+    standing for texel j across a seam, -1 none.  offsets : (25,) int64 each tap's step in it.
     """
-    taps = len(dxs)
+    taps = len(offsets)
+    centre = taps // 2
+    stride = width + 2 * margin
     for k in range(lo, hi):
         if last_pass[k] <= p:
             for ch in range(COLUMNS):
@@ -275,7 +319,7 @@ def _pass(baked, width, height, ref, geo, values, sd, out, dxs, dys, weights, re
             continue
         i = baked[k]
         r = i // width
-        c = i - r * width
+        base = (r + margin) * stride + (i - r * width) + margin
         # Named accumulators, not an array: they stay in registers (1.4x faster per tap).
         s_ao = s_sc = s_vx = s_vy = s_vz = np.float32(0.0)
         w_all = w_chart = s_var = np.float32(0.0)
@@ -285,31 +329,35 @@ def _pass(baked, width, height, ref, geo, values, sd, out, dxs, dys, weights, re
         px, py, pz, tk = geo[k, 0], geo[k, 1], geo[k, 2], geo[k, 3]
         nx, ny, nz = geo[k, 4], geo[k, 5], geo[k, 6]
         for t in range(taps):
-            rr = r + dys[t]
-            cc = c + dxs[t]
-            if rr < 0 or rr >= height or cc < 0 or cc >= width:
-                continue
-            j = ref[rr * width + cc]
-            if j == -1:
-                continue
-            across = j < -1
-            if across:
-                j = -2 - j
-            wt = weights[t]
-            if j != k:
-                # Branch-free: the tests below are as likely to pass as to fail on a noisy
-                # map, and a mispredicted branch costs more than the arithmetic it skips.
-                x = min(abs(values[j, AO] - a) * inv, np.float32(1.0))
-                u = np.float32(1.0) - x * x
-                cosn = max(nx * geo[j, 4] + ny * geo[j, 5] + nz * geo[j, 6], np.float32(0.0))
-                for _ in range(SQUARINGS):
-                    cosn *= cosn
-                d0 = geo[j, 0] - px
-                d1 = geo[j, 1] - py
-                d2 = geo[j, 2] - pz
-                lim = reaches[t] * max(tk, geo[j, 3])
-                near = np.float32(1.0) if d0 * d0 + d1 * d1 + d2 * d2 <= lim * lim else np.float32(0.0)
-                wt *= u * u * cosn * near
+            if t == centre:
+                # The texel itself: its weight is the kernel's (the tests below would give
+                # it n·n rounded, not 1).
+                wt = weights[t]
+                j = k
+                across = False
+            else:
+                # The margin of -1 slots around the image stands for the bounds test.
+                j = padded[base + offsets[t]]
+                if j == -1:
+                    continue
+                across = j < -1
+                if across:
+                    j = -2 - j
+                wt = weights[t]
+                if j != k:
+                    # Branch-free: the tests below are as likely to pass as to fail on a noisy
+                    # map, and a mispredicted branch costs more than the arithmetic it skips.
+                    x = min(abs(values[j, AO] - a) * inv, np.float32(1.0))
+                    u = np.float32(1.0) - x * x
+                    cosn = max(nx * geo[j, 4] + ny * geo[j, 5] + nz * geo[j, 6], np.float32(0.0))
+                    for _ in range(SQUARINGS):
+                        cosn *= cosn
+                    d0 = geo[j, 0] - px
+                    d1 = geo[j, 1] - py
+                    d2 = geo[j, 2] - pz
+                    lim = reaches[t] * max(tk, geo[j, 3])
+                    near = np.float32(1.0) if d0 * d0 + d1 * d1 + d2 * d2 <= lim * lim else np.float32(0.0)
+                    wt *= u * u * cosn * near
             w_all += wt
             s_var += wt * wt * values[j, VARIANCE]
             s_ao += wt * values[j, AO]

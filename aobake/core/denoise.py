@@ -76,13 +76,27 @@ EDGE_PASSES = 1
 EDGE_EXTRA = 0.25
 
 
-def chart_edge(mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: baked texels within ``EDGE_TEXELS`` of a texel that is not baked (or of
-    the image's border)."""
+def edge_distance(mask: np.ndarray) -> np.ndarray:
+    """(H, W) int32: each texel's chessboard distance in texels to the nearest texel of the
+    image that is not baked (0 there); H + W everywhere when every texel is baked."""
     from scipy import ndimage
 
-    size = 2 * EDGE_TEXELS + 1
-    return mask & ~ndimage.binary_erosion(mask, np.ones((size, size), bool), border_value=0)
+    if mask.all():
+        return np.full(mask.shape, sum(mask.shape), np.int32)
+    return ndimage.distance_transform_cdt(mask, metric="chessboard").astype(np.int32, copy=False)
+
+
+def chart_edge(mask: np.ndarray, distance: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool: baked texels within ``EDGE_TEXELS`` of a texel that is not baked (or of
+    the image's border). distance : ``edge_distance(mask)`` where the caller has it.
+
+    One distance transform, where an erosion by a (2 EDGE_TEXELS + 1)² square took twice as
+    long and the guide's own search of the same distances (``pad``) three times."""
+    e = EDGE_TEXELS
+    near = (edge_distance(mask) if distance is None else distance) <= e
+    near[:e] = near[near.shape[0] - e:] = True
+    near[:, :e] = near[:, near.shape[1] - e:] = True
+    return mask & near
 
 
 def edge_rays(samples: int, edge_texels: int, texels: int, denoiser: str) -> tuple[int, int]:
@@ -170,7 +184,8 @@ def _fast(images, mask, surface, mesh, uv_offset, settings, error) -> dict:
         img = images[vectors[0]]
         vector = np.ascontiguousarray(img.reshape(-1, img.shape[-1])[baked, :3], np.float32)
     passes = atrous.PASSES
-    last_pass = np.where(chart_edge(mask).reshape(-1)[baked], np.int8(passes - EDGE_PASSES), np.int8(passes))
+    edge = chart_edge(mask, guide.edge_distance).reshape(-1)[baked]
+    last_pass = np.where(edge, np.int8(passes - EDGE_PASSES), np.int8(passes))
     filter_s = filter_tile(guide, ao, variance, scalar=scalar, vector=vector,
                            vector_on_chart=bool(vectors) and MAPS[vectors[0]].space_of(settings) == "tangent",
                            samples=settings.sample_count, threads=settings.thread_count, last_pass=last_pass)
@@ -263,7 +278,7 @@ class SeamFill:
 
     def __init__(self, mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray, *,
                  threads: int = 0, rings: int | None = None, position: np.ndarray | None = None,
-                 depth: int | None = None):
+                 depth: int | None = None, distance: np.ndarray | None = None):
         from scipy.spatial import cKDTree
 
         h, w = mask.shape
@@ -320,10 +335,11 @@ class SeamFill:
         # texels; the query's threads do not change its answer.
         # depth: only baked texels within that many rings of the background can be matched
         # (a smaller tree; a gutter ring's point lands about as deep across the seam).
+        # distance: ``edge_distance(mask)`` where the caller has it.
         candidates = None
         if depth is not None:
-            inner = pad({}, ~mask, depth) & mask
-            candidates = np.flatnonzero(inner.reshape(-1)[baked])
+            near = (edge_distance(mask) if distance is None else distance) <= depth
+            candidates = np.flatnonzero(near.reshape(-1)[baked])
         tree = cKDTree(pos if candidates is None else pos[candidates], balanced_tree=False, compact_nodes=False)
         dist, nearest = tree.query(point, workers=threads or -1)
         if candidates is not None:
@@ -349,18 +365,23 @@ class SeamFill:
 def surface_guide(mask: np.ndarray, surface: SurfaceRecord, mesh: MeshData, uv_offset: np.ndarray, *,
                   threads: int = 0):
     """The fast filter's ``atrous.SurfaceGuide`` of one tile: its baked texels' geometry, and
-    for each gutter slot within ``atrous.gutter_rings()`` the texel across the seam."""
+    for each gutter slot the passes read (``atrous.gutter_rings``, with this filter's chart
+    edges) the texel across the seam."""
     h, w = mask.shape
     baked = np.flatnonzero(mask.reshape(-1))
     centre = mesh.positions.mean(axis=0) if len(mesh.positions) else np.zeros(3)
-    geometry = texel_geometry(mesh, surface.face.reshape(-1)[baked], surface.bary.reshape(-1, 3)[baked], (h, w),
-                              uv_offset, centre)
-    rings = gutter_rings()
+    geometry = texel_geometry(mesh, surface.face, surface.bary, baked, (h, w), uv_offset, centre, threads=threads)
+    rings = gutter_rings(EDGE_TEXELS, EDGE_PASSES)
+    distance = edge_distance(mask)
+    # depth: the 18 rings the whole reach (8) gave before the rings were cut to what the
+    # passes read, so that every gutter texel still finds the texel it found then.
     fill = SeamFill(mask, surface, mesh, uv_offset, threads=threads, rings=rings, position=geometry[:, :3],
-                    depth=2 * rings + 2)
+                    depth=2 * atrous.reach() + 2, distance=distance)
     ref = np.full(h * w, -1, np.int32)
     ref[baked] = np.arange(len(baked), dtype=np.int32)
     ref[fill.gutter] = -2 - fill.across_k.astype(np.int32)
     guide = SurfaceGuide((h, w), baked, ref, geometry)
     guide.matched, guide.unmatched = fill.matched, fill.unmatched
+    #: (H, W) int32 ``edge_distance(mask)``, for the chart edges.
+    guide.edge_distance = distance
     return guide
