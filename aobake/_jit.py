@@ -60,6 +60,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -524,6 +525,37 @@ def clock() -> float:
     """Seconds from an arbitrary start that stand still while numba compiles or loads kernels
     (``perf_counter()`` less ``compiler_seconds()``): differences are the work's own time."""
     return time.perf_counter() - _COMPILER_TIME.seconds()
+
+
+_OPEN = threading.local()
+
+
+@contextlib.contextmanager
+def timed(timings: dict[str, float], key: str) -> Iterator[None]:
+    """``with timed(timings, "stage"):`` adds the block's seconds on ``clock()`` (numba's
+    compiling and cache loading left out) to ``timings["stage"]`` (0.0 when absent).
+
+    The stages of one dict are disjoint: a block timed into the same dict inside this one
+    (in the same thread) counts in its own key only, so each stage's figure is its own work,
+    measured, never found by subtracting the others, and one dict's stages add up to at most
+    the wall time. A block timed into another dict (a breakdown of this stage, such as the
+    unwrap's) counts in both. A block must not span a ``yield``: a generator's caller would
+    interleave its own blocks with it.
+    """
+    stack: list[list] = _OPEN.__dict__.setdefault("stack", [])
+    frame = [timings, 0.0]  # the dict, and the seconds of the blocks of that dict inside this one
+    stack.append(frame)
+    start = clock()
+    try:
+        yield
+    finally:
+        spent = clock() - start
+        stack.pop()
+        timings[key] = timings.get(key, 0.0) + (spent - frame[1])
+        for outer in reversed(stack):
+            if outer[0] is timings:
+                outer[1] += spent
+                break
 
 
 def on_first_compile(hook) -> None:

@@ -31,7 +31,7 @@ from aobake import _jit, compile_costs, embree
 WARM_UP_SECONDS = 68
 
 #: How a module that defines kernels imports the decorators (``from aobake._jit import
-#: njit``; also inside a function, for lazy kernels). Others import only ``clock``.
+#: njit``; also inside a function, for lazy kernels). Others import only ``clock`` and ``timed``.
 _USES_JIT = re.compile(r"^\s*from aobake\._jit import .*\bnjit", re.MULTILINE)
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scenes import grid_plane, icosphere
 
-from aobake.core.project import pair_key, project
+from aobake.core.project import Cage, Parts, pair_key, project
 from aobake.core.raster import rasterize
 from aobake.errors import InputError
 from aobake.trace import LocalFrame
@@ -118,7 +118,7 @@ def test_cage_pushed_out_by_d_matches_cage_distance_d():
     d = 0.1
     by_distance = project(v, n, f, tf, tb, hv, hf, front=d, rear=0.1)
     cage = v + d * n
-    by_cage = project(v, n, f, tf, tb, hv, hf, front=0.0, rear=0.1, cage_local=cage)
+    by_cage = project(v, n, f, tf, tb, hv, hf, front=0.0, rear=0.1, cage=Cage(cage))
     assert by_distance.hit.all() and by_cage.hit.all()
     np.testing.assert_allclose(by_cage.points(hv, hf), by_distance.points(hv, hf), atol=1e-5)
     np.testing.assert_allclose(by_cage.distance, by_distance.distance, atol=1e-5)
@@ -127,8 +127,8 @@ def test_cage_pushed_out_by_d_matches_cage_distance_d():
     assert np.all((r > 1.0) & (r <= 1.04 + 1e-6))
     # A cage stored with its vertices split per corner (exported without UVs, say) is the same
     # cage: the same triangles in the same order.
-    split = project(v, n, f, tf, tb, hv, hf, front=0.0, rear=0.1, cage_local=cage[f].reshape(-1, 3),
-                    cage_faces=np.arange(3 * len(f)).reshape(-1, 3))
+    split = project(v, n, f, tf, tb, hv, hf, front=0.0, rear=0.1,
+                    cage=Cage(cage[f].reshape(-1, 3), np.arange(3 * len(f)).reshape(-1, 3)))
     np.testing.assert_array_equal(split.face, by_cage.face)
     np.testing.assert_allclose(split.distance, by_cage.distance, atol=1e-12)
 
@@ -164,7 +164,7 @@ def test_with_a_cage_the_search_starts_at_the_cage():
     for height, hit in ((0.3, False), (0.15, True), (-0.3, False), (-0.15, True)):
         high = grid(-1.2, 1.2, -1.2, 1.2, 4, lambda x, y: np.full_like(x, height))
         # FRONT plays no part where there is a cage.
-        p = run(low, high, front=5.0, rear=0.2, cage_local=cage)
+        p = run(low, high, front=5.0, rear=0.2, cage=Cage(cage))
         assert np.all(p.hit == hit), height
         if hit:
             np.testing.assert_allclose(p.distance, height, atol=1e-6)
@@ -207,9 +207,10 @@ def test_match_names_keeps_each_low_part_on_its_own_high_part():
     tb = rng.dirichlet([1.0, 1.0, 1.0], len(tf))
     part = lp[tf]
 
-    kw = dict(front=1.0, rear=0.5, low_part=lp, high_part=hp, low_part_names=low_names,
-              high_part_names=high_names)
-    p = project(lv, ln, lf, tf, tb, hv, hf, match_names=True, **kw)
+    def parts(high_part, match):
+        return Parts(lp, high_part, low_names, high_names, match=match)
+
+    p = project(lv, ln, lf, tf, tb, hv, hf, front=1.0, rear=0.5, parts=parts(hp, True))
     assert p.hit.all()
     hit_part = hp[p.face]
     # Each pair only sees its partner; the unpaired plate sees the unpaired high parts (the
@@ -231,14 +232,14 @@ def test_match_names_keeps_each_low_part_on_its_own_high_part():
     over_b = (part == 0) & (x > -0.5)
     assert over_b.sum() > 300
     few = hp < 3
-    unmatched = project(lv, ln, lf, tf, tb, hv, hf[few], match_names=False, **{**kw, "high_part": hp[few]})
+    unmatched = project(lv, ln, lf, tf, tb, hv, hf[few], front=1.0, rear=0.5, parts=parts(hp[few], False))
     np.testing.assert_array_equal(hp[few][unmatched.face[over_b]], 1)
     np.testing.assert_array_equal(hp[few][unmatched.face[(part == 0) & ~over_b]], 0)
     np.testing.assert_array_equal(hp[few][unmatched.face[part == 1]], 1)
 
     # With no unpaired high part left, the plate's texels miss, and are counted.
     keep = hp < 2
-    p = project(lv, ln, lf, tf, tb, hv, hf[keep], match_names=True, **{**kw, "high_part": hp[keep]})
+    p = project(lv, ln, lf, tf, tb, hv, hf[keep], front=1.0, rear=0.5, parts=parts(hp[keep], True))
     np.testing.assert_array_equal(p.hit, part != 2)
     groups = {g["name"]: g for g in p.counts["groups"]}
     assert groups[""]["misses"] == groups[""]["texels"] == p.misses == int(np.sum(part == 2))
@@ -250,15 +251,15 @@ def test_cage_with_other_topology_is_an_input_error():
     f = f.astype(np.int64)
     hv, hf, _, _ = icosphere(1.05, (0.0, 0.0, 0.0), subdivisions=1)
     tf, tb = _sphere_texels(f, 10)
-    common = dict(front=0.1, rear=0.1, cage_name="robot_cage.obj")
+    name = "robot_cage.obj"
     cage = v * 1.1
-    cases = [dict(cage_local=cage[:-1]),  # a vertex fewer
-             dict(cage_local=cage, cage_faces=f[:-1]),  # a triangle fewer
-             dict(cage_local=cage, cage_faces=np.roll(f, 1, axis=0)),  # triangles re-ordered
-             dict(cage_local=cage, cage_faces=f[:, [1, 0, 2]])]  # corners swapped
+    cases = [Cage(cage[:-1], name=name),  # a vertex fewer
+             Cage(cage, f[:-1], name=name),  # a triangle fewer
+             Cage(cage, np.roll(f, 1, axis=0), name=name),  # triangles re-ordered
+             Cage(cage, f[:, [1, 0, 2]], name=name)]  # corners swapped
     for case in cases:
         with pytest.raises(InputError) as info:
-            project(v, n, f, tf, tb, hv, hf.astype(np.int64), **common, **case)
+            project(v, n, f, tf, tb, hv, hf.astype(np.int64), front=0.1, rear=0.1, cage=case)
         msg = str(info.value)
         assert msg.startswith("robot_cage.obj: ") and "\n" not in msg
 

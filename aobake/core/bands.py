@@ -14,7 +14,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from aobake._jit import clock
+from aobake._jit import timed
 from aobake.core.denoise import EDGE_TEXELS, SurfaceRecord, chart_edge
 from aobake.core.dilate import pad
 from aobake.core.raster import (
@@ -196,27 +196,26 @@ class TileImages:
             if spread is not None and out is not None:
                 out[m] = np.sqrt(spread[m].astype(np.float64) * factors[prefix])
 
-    def finish(self, udim: int | None, adaptive: dict | None = None) -> tuple[TileBake, float]:
+    def finish(self, udim: int | None, timings: dict[str, float], adaptive: dict | None = None) -> TileBake:
         """Pad the charts (texels whose projection missed first take their nearest baked
-        neighbour's values, however far); returns the tile and the seconds padding took.
+        neighbour's values, however far), its seconds added to ``timings["pad"]``; returns the tile.
 
         An object-space vector map is padded over its whole background, whatever ``padding``
         says: it has no flat normal to fall back on (``MapSpec.pads_whole_background``). Its first
         ``padding`` rings are the same either way (the search fills ring by ring), and
         ``filled`` stays the padding's, as for the other maps.
         """
-        t = clock()
-        chart = self.mask
-        if self.missed.any():
-            chart = self.mask | self.missed
-            _fill_from_neighbours(self.images, self.mask, self.missed)
-        filled = pad(self.images, chart, self.settings.padding)
-        whole = {k: v for k, v in self.images.items() if MAPS[k].pads_whole_background(self.settings)}
-        if whole and not filled.all():
-            pad(whole, chart, None)
-        tile = TileBake(udim, self.images, self.mask, filled, self.error, self.texel_count,
+        with timed(timings, "pad"):
+            chart = self.mask
+            if self.missed.any():
+                chart = self.mask | self.missed
+                _fill_from_neighbours(self.images, self.mask, self.missed)
+            filled = pad(self.images, chart, self.settings.padding)
+            whole = {k: v for k, v in self.images.items() if MAPS[k].pads_whole_background(self.settings)}
+            if whole and not filled.all():
+                pad(whole, chart, None)
+        return TileBake(udim, self.images, self.mask, filled, self.error, self.texel_count,
                         self.errors.get("indirect"), adaptive, self.errors.get("thickness"))
-        return tile, clock() - t
 
 
 #: progress(done, total) of one band's work, or None.
@@ -233,10 +232,14 @@ class Bands:
     edges : find each band's chart-edge texels (``denoise.chart_edge`` of the tile's whole
         coverage) for ``on_edge``; each band is then rasterised with ``EDGE_TEXELS`` rows
         either side.
+    timings : the dict the rasterising adds its seconds to, as ``"raster"`` (``_jit.timed``:
+        the bake's own, so that the stage the bands are baked in leaves them out); default a
+        dict of its own.
     """
 
     def __init__(self, mesh: MeshData, tile: RasterTile, settings: BakeSettings, images: TileImages, *,
-                 transform=None, progress=None, passes: int = 1, edges: bool = False):
+                 transform=None, progress=None, passes: int = 1, edges: bool = False,
+                 timings: dict[str, float] | None = None):
         self.mesh, self.tile, self.settings, self.images = mesh, tile, settings, images
         self.edges = edges
         #: (j,) int64 ascending: the chart-edge texels of the band last yielded (``edges``).
@@ -252,7 +255,7 @@ class Bands:
         # Supersampled bands hold that many more points per texel: keep their memory flat.
         rows = max(1, BAND_TEXELS // (w * settings.supersample))
         self.rows = [(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
-        self.raster_s = 0.0
+        self.timings: dict[str, float] = {} if timings is None else timings
 
     def _rasterise(self, r0: int, r1: int) -> TexelSet:
         f = self.settings.supersample_factor
@@ -267,7 +270,10 @@ class Bands:
         """The band's texels and (``edges``) its chart-edge texels' indices."""
         if self._kept is not None:
             return self._kept
-        t = clock()
+        with timed(self.timings, "raster"):
+            return self._rasterised_band(r0, r1)
+
+    def _rasterised_band(self, r0: int, r1: int) -> tuple[TexelSet, np.ndarray]:
         texels = self._rasterise(r0, r1)
         edge = self._edges.get((r0, r1), self.band_edges[:0])
         if self.edges and (r0, r1) not in self._edges:
@@ -281,7 +287,6 @@ class Bands:
                     covered[self._rasterise(lo, hi).index - a0 * w] = True
             edge = np.flatnonzero(chart_edge(covered.reshape(a1 - a0, w))[r0 - a0:r1 - a0]) + r0 * w
             self._edges[(r0, r1)] = edge
-        self.raster_s += clock() - t
         return texels, edge
 
     def edge_share(self) -> tuple[int, int]:

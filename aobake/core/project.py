@@ -65,7 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aobake._jit import clock
+from aobake._jit import timed
 from aobake.core.raster import SurfacePoints, TexelSet
 from aobake.errors import InputError, SettingsError
 from aobake.formats.registry import FOREIGN_MESH_SUFFIXES, MESH_SUFFIXES
@@ -166,11 +166,70 @@ def pair_key(name: str) -> tuple[str, str] | None:
     return None
 
 
+@dataclass(frozen=True)
+class Cage:
+    """The cage mesh of a projection, in the local frame.
+
+    local : (nc, 3) float64 cage vertices.
+    faces : (m, 3) int64 or None (= the low mesh's faces). The cage must be the low mesh with
+        moved vertices: the same faces in the same order; its vertices may be split
+        differently (e.g. exported without UVs) as long as every low vertex moves to one
+        place. Otherwise ``InputError`` naming ``name``.
+    name : what the errors call it (its file).
+    """
+
+    local: np.ndarray
+    faces: np.ndarray | None = None
+    name: str = "cage"
+
+
+@dataclass(frozen=True)
+class Parts:
+    """The parts of the low and high meshes, for the report's groups and ``match``.
+
+    low, high : (m,) and (mh,) int32 or None, the part of each low and high face (indices
+    into ``low_names``, ``high_names``).  match : pair ``*_low``/``*_high`` parts by name
+    (module docstring); otherwise every texel projects onto the whole high mesh.
+    """
+
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+    low_names: tuple | list = ()
+    high_names: tuple | list = ()
+    match: bool = False
+
+
+@dataclass
+class _Lines:
+    """One projection's inputs as every chunk reads them, and its outputs, which each chunk
+    writes at its own texels only.
+
+    low_local (n, 3) float64, low_normals (n, 3) float64, low_faces (m, 3) int64, low_fn
+    (m, 3) float64 unit geometric normals; cage_corners (m, 3, 3) float64 or None;
+    texel_face (k,) int64, texel_bary (k, 3) float64; front, rear in local units; facing:
+    only facing high faces count. face (k,) int64, bary (k, 3) float64, distance (k,)
+    float64, ambiguous (k,) bool as in ``Projection``.
+    """
+
+    low_local: np.ndarray
+    low_normals: np.ndarray
+    low_faces: np.ndarray
+    low_fn: np.ndarray
+    cage_corners: np.ndarray | None
+    texel_face: np.ndarray
+    texel_bary: np.ndarray
+    front: float
+    rear: float
+    facing: bool
+    face: np.ndarray
+    bary: np.ndarray
+    distance: np.ndarray
+    ambiguous: np.ndarray
+
+
 def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_local, high_faces, *,
-            front: float, rear: float, cage_local=None, cage_faces=None, cage_name: str = "cage",
-            low_part=None, high_part=None, low_part_names=(), high_part_names=(),
-            match_names: bool = False, threads: int = 1, tracers: dict | None = None,
-            high_front: np.ndarray | None = None) -> Projection:
+            front: float, rear: float, cage: Cage | None = None, parts: Parts | None = None, threads: int = 1,
+            tracers: dict | None = None, high_front: np.ndarray | None = None) -> Projection:
     """Project every low texel onto the high mesh (see the module docstring).
 
     low_local : (n, 3) float64, low vertices in the local frame.
@@ -182,14 +241,8 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
     high_faces : (mh, 3) int64.
     front, rear : float >= 0, local units: how far in front of / behind the low surface the
         ray looks (with a cage, ``front`` is only used where the cage touches the surface).
-    cage_local : (nc, 3) float64 or None, cage vertices in the local frame.
-    cage_faces : (m, 3) int64 or None (= ``low_faces``). The cage must be the low mesh with
-        moved vertices: the same faces in the same order; its vertices may be split
-        differently (e.g. exported without UVs) as long as every low vertex moves to one
-        place. Otherwise ``InputError`` naming ``cage_name``.
-    low_part : (m,) int32 or None, part of each low face (index into ``low_part_names``).
-    high_part : (mh,) int32 or None, part of each high face (into ``high_part_names``).
-    match_names : pair ``*_low``/``*_high`` parts by name (module docstring).
+    cage : the cage, or None.  parts : the meshes' parts and whether they pair by name (None:
+        one part each, not matched).
     threads : Embree calls in flight at once (each releases the GIL).
     tracers : a dict kept by the caller across calls with the same meshes (bands of one
         bake): the Embree scene of each group is built once and kept in it, by group name.
@@ -197,92 +250,54 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
         only high faces facing the way the low surface does are hit: the
         ``--ignore-backfaces`` rule applied to projection (module docstring).
 
-    Returns a ``Projection`` aligned with the texels.
+    Returns a ``Projection`` aligned with the texels. The stages: the lines (``_lines``),
+    the groups (``_groups``), one chunk of texels of one group after another on ``threads``
+    (``_group_chunks``, ``_project_chunk``), the counts (``_counts``).
     """
+    parts = Parts() if parts is None else parts
+    lines = _lines(low_local, low_normals, low_faces, texel_face, texel_bary, front, rear, cage,
+                   facing=high_front is not None)
+    high_local = np.asarray(high_local, dtype=np.float64)
+    high_faces = np.asarray(high_faces, dtype=np.int64).reshape(-1, 3)
+    groups, texel_group = _groups(lines.low_faces, lines.texel_face, high_faces, parts.low, parts.high,
+                                  parts.low_names, parts.high_names, parts.match)
+    jobs = _group_chunks(groups, texel_group, high_local, high_faces, high_front, tracers)
+    # Each chunk writes only its own texels' slots, so the result does not depend on the
+    # order the chunks finish in.
+    for _ in run_chunks(lambda *job: _project_chunk(lines, *job), jobs, threads):
+        pass
+    hit = lines.face >= 0
+    return Projection(face=lines.face, bary=lines.bary, hit=hit, distance=lines.distance, ambiguous=lines.ambiguous,
+                      counts=_counts(groups, texel_group, hit, lines.ambiguous))
+
+
+def _lines(low_local, low_normals, low_faces, texel_face, texel_bary, front: float, rear: float, cage: Cage | None,
+           facing: bool) -> _Lines:
+    """The inputs checked and converted, the cage's corners, and empty outputs."""
     for label, value in (("front", front), ("rear", rear)):
         if not (math.isfinite(value) and value >= 0.0):
             raise SettingsError(f"cage distance {label} must be a finite number >= 0, got {value!r}")
     low_local = np.asarray(low_local, dtype=np.float64)
     low_faces = np.asarray(low_faces, dtype=np.int64)
-    high_local = np.asarray(high_local, dtype=np.float64)
-    high_faces = np.asarray(high_faces, dtype=np.int64).reshape(-1, 3)
     texel_face = np.asarray(texel_face, dtype=np.int64)
-    texel_bary = np.asarray(texel_bary, dtype=np.float64)
     k = len(texel_face)
-
     cage_corners = None
-    if cage_local is not None:
-        cage_corners = _cage_corners(low_local, low_faces, np.asarray(cage_local, dtype=np.float64),
-                                     None if cage_faces is None else np.asarray(cage_faces, dtype=np.int64),
-                                     cage_name)
-
-    groups, texel_group = _groups(low_faces, texel_face, high_faces, low_part, high_part, low_part_names,
-                                  high_part_names, match_names)
-
+    if cage is not None:
+        cage_corners = _cage_corners(low_local, low_faces, np.asarray(cage.local, dtype=np.float64),
+                                     None if cage.faces is None else np.asarray(cage.faces, dtype=np.int64),
+                                     cage.name)
     # Geometric normals stand in where the interpolated shading normal vanishes.
     low_fn = unit_or_zero(face_normals(low_local, low_faces))
-    face = np.full(k, -1, np.int64)
-    bary = np.zeros((k, 3), np.float64)
-    distance = np.zeros(k, np.float64)
-    ambiguous = np.zeros(k, bool)
-    facing = high_front is not None
+    return _Lines(low_local, low_normals, low_faces, low_fn, cage_corners, texel_face,
+                  np.asarray(texel_bary, dtype=np.float64), front, rear, facing, face=np.full(k, -1, np.int64),
+                  bary=np.zeros((k, 3), np.float64), distance=np.zeros(k, np.float64), ambiguous=np.zeros(k, bool))
 
-    def search(inward, outward, p, u, reach_front, reach_rear, cull):
-        """The nearest hit on either side of each P: (found, signed distance d1, primitive,
-        Embree u, v, ambiguous), one entry per ray; ``cull`` counts only facing high faces."""
-        # One ray out of the low surface and one into it, each starting _STANDOFF on the other
-        # side of P so that high surface at P itself is found by both.
-        d_out, hits_out = _cast(outward, p - _STANDOFF * u, u, reach_front + 2.0 * _STANDOFF, cull)
-        d_in, hits_in = _cast(inward, p + _STANDOFF * u, -u, reach_rear + 2.0 * _STANDOFF, cull)
-        d_out -= _STANDOFF
-        d_in = _STANDOFF - d_in  # negative behind the low surface
-        take_out = np.abs(d_out) <= np.abs(d_in)  # the nearer; a tie goes to the front
-        d1 = np.where(take_out, d_out, d_in)
-        d_other = np.where(take_out, d_in, d_out)
-        found = np.isfinite(d1)
-        # Ambiguous: another distinct surface (more than 2 _STANDOFF away from the chosen
-        # one) no farther from P than twice the chosen one, on the other side ...
-        amb = found & np.isfinite(d_other) & (np.abs(d_other) <= 2.0 * np.abs(d1)) & \
-            (np.abs(d_other - d1) > 2.0 * _STANDOFF)
-        # ... or on the same side, beyond it: a short third ray from 2 _STANDOFF past the chosen
-        # hit (at ``a`` along the chosen ray's direction) to twice its distance from P.
-        sign = np.where(take_out, 1.0, -1.0)
-        a = sign * d1
-        reach = np.where(take_out, reach_front, reach_rear) + _STANDOFF
-        span = np.minimum(2.0 * np.abs(d1), reach) - (a + 2.0 * _STANDOFF)
-        third = found & ~amb & (span > 0.0)
-        for tracer, mine in ((outward, third & take_out), (inward, third & ~take_out)):
-            if mine.any():
-                along = sign[mine, None] * u[mine]
-                t, _ = _cast(tracer, p[mine] + (a[mine] + 2.0 * _STANDOFF)[:, None] * along, along, span[mine], cull)
-                amb[mine] |= np.isfinite(t)
-        prim = np.where(take_out, hits_out.prim, hits_in.prim)
-        hu = np.where(take_out, hits_out.u, hits_in.u).astype(np.float64)
-        hv = np.where(take_out, hits_out.v, hits_in.v).astype(np.float64)
-        return found, d1, prim, hu, hv, amb
 
-    def run(inward, outward, high_index, texels, inset=False):
-        tb = texel_bary[texels]
-        if inset:
-            tb = (1.0 - _INSET) * tb + _INSET / 3.0
-        p, u, reach_front, reach_rear, ok = _rays(low_local, low_normals, low_faces, low_fn, cage_corners,
-                                                  texel_face[texels], tb, front, rear)
-        if not ok.any():
-            return
-        sel, p, u, reach_front, reach_rear = texels[ok], p[ok], u[ok], reach_front[ok], reach_rear[ok]
-        found, d1, prim, hu, hv, amb = search(inward, outward, p, u, reach_front, reach_rear, facing)
-        # Embree's (u, v) weigh vertices 1 and 2; float32 rounding can leave 1 - u - v a hair
-        # below 0, so clamp and renormalise to keep the weights a true convex combination.
-        b = np.clip(np.stack([1.0 - hu - hv, hu, hv], 1)[found], 0.0, 1.0)
-        b /= np.maximum(b.sum(1, keepdims=True), 1e-300)
-        face[sel[found]] = high_index[prim[found]]
-        bary[sel[found]] = b
-        distance[sel[found]] = d1[found]
-        ambiguous[sel] = amb
-        on_edge = ~found & (texel_bary[sel].min(axis=1) < _INSET)
-        if not inset and on_edge.any():
-            run(inward, outward, high_index, sel[on_edge], inset=True)
-
+def _group_chunks(groups: list[dict], texel_group: np.ndarray, high_local: np.ndarray, high_faces: np.ndarray,
+                  high_front: np.ndarray | None, tracers: dict | None) -> list[tuple]:
+    """(inward tracer, outward tracer, high faces (mh_g,) int64, texels (c,) int64) per chunk
+    of at most ``RAYS_PER_CHUNK`` texels of each group; each group's scene built once
+    (kept in ``tracers``, when given)."""
     from aobake.trace import Tracer
 
     jobs = []
@@ -296,23 +311,84 @@ def project(low_local, low_normals, low_faces, texel_face, texel_bary, high_loca
             tracer = Tracer(high_local, high_faces[idx], None if high_front is None else high_front[idx])
             if tracers is not None:
                 tracers[group["name"]] = tracer
-        outward = _facing_out(tracer) if facing else tracer
+        outward = _facing_out(tracer) if high_front is not None else tracer
         for lo in range(0, len(texels), RAYS_PER_CHUNK):
             jobs.append((tracer, outward, group["high_index"], texels[lo: lo + RAYS_PER_CHUNK]))
-    # Each chunk writes only its own texels' slots, so the result does not depend on the
-    # order the chunks finish in.
-    for _ in run_chunks(run, jobs, threads):
-        pass
+    return jobs
 
-    hit = face >= 0
+
+def _project_chunk(lines: _Lines, inward, outward, high_index: np.ndarray, texels: np.ndarray,
+                   inset: bool = False) -> None:
+    """Project ``texels`` (c,) int64 of one group into ``lines``' outputs; a point on an edge
+    of its face whose rays both miss is tried once more moved ``_INSET`` inside (``inset``)."""
+    tb = lines.texel_bary[texels]
+    if inset:
+        tb = (1.0 - _INSET) * tb + _INSET / 3.0
+    p, u, reach_front, reach_rear, ok = _rays(lines.low_local, lines.low_normals, lines.low_faces, lines.low_fn,
+                                              lines.cage_corners, lines.texel_face[texels], tb, lines.front,
+                                              lines.rear)
+    if not ok.any():
+        return
+    sel, p, u, reach_front, reach_rear = texels[ok], p[ok], u[ok], reach_front[ok], reach_rear[ok]
+    found, d1, prim, hu, hv, amb = _nearest_hits(inward, outward, p, u, reach_front, reach_rear, lines.facing)
+    # Embree's (u, v) weigh vertices 1 and 2; float32 rounding can leave 1 - u - v a hair
+    # below 0, so clamp and renormalise to keep the weights a true convex combination.
+    b = np.clip(np.stack([1.0 - hu - hv, hu, hv], 1)[found], 0.0, 1.0)
+    b /= np.maximum(b.sum(1, keepdims=True), 1e-300)
+    lines.face[sel[found]] = high_index[prim[found]]
+    lines.bary[sel[found]] = b
+    lines.distance[sel[found]] = d1[found]
+    lines.ambiguous[sel] = amb
+    on_edge = ~found & (lines.texel_bary[sel].min(axis=1) < _INSET)
+    if not inset and on_edge.any():
+        _project_chunk(lines, inward, outward, high_index, sel[on_edge], inset=True)
+
+
+def _nearest_hits(inward, outward, p, u, reach_front, reach_rear, cull):
+    """The nearest hit on either side of each P: (found, signed distance d1, primitive,
+    Embree u, v, ambiguous), one entry per ray; ``cull`` counts only facing high faces."""
+    # One ray out of the low surface and one into it, each starting _STANDOFF on the other
+    # side of P so that high surface at P itself is found by both.
+    d_out, hits_out = _cast(outward, p - _STANDOFF * u, u, reach_front + 2.0 * _STANDOFF, cull)
+    d_in, hits_in = _cast(inward, p + _STANDOFF * u, -u, reach_rear + 2.0 * _STANDOFF, cull)
+    d_out -= _STANDOFF
+    d_in = _STANDOFF - d_in  # negative behind the low surface
+    take_out = np.abs(d_out) <= np.abs(d_in)  # the nearer; a tie goes to the front
+    d1 = np.where(take_out, d_out, d_in)
+    d_other = np.where(take_out, d_in, d_out)
+    found = np.isfinite(d1)
+    # Ambiguous: another distinct surface (more than 2 _STANDOFF away from the chosen
+    # one) no farther from P than twice the chosen one, on the other side ...
+    amb = found & np.isfinite(d_other) & (np.abs(d_other) <= 2.0 * np.abs(d1)) & \
+        (np.abs(d_other - d1) > 2.0 * _STANDOFF)
+    # ... or on the same side, beyond it: a short third ray from 2 _STANDOFF past the chosen
+    # hit (at ``a`` along the chosen ray's direction) to twice its distance from P.
+    sign = np.where(take_out, 1.0, -1.0)
+    a = sign * d1
+    reach = np.where(take_out, reach_front, reach_rear) + _STANDOFF
+    span = np.minimum(2.0 * np.abs(d1), reach) - (a + 2.0 * _STANDOFF)
+    third = found & ~amb & (span > 0.0)
+    for tracer, mine in ((outward, third & take_out), (inward, third & ~take_out)):
+        if mine.any():
+            along = sign[mine, None] * u[mine]
+            t, _ = _cast(tracer, p[mine] + (a[mine] + 2.0 * _STANDOFF)[:, None] * along, along, span[mine], cull)
+            amb[mine] |= np.isfinite(t)
+    prim = np.where(take_out, hits_out.prim, hits_in.prim)
+    hu = np.where(take_out, hits_out.u, hits_in.u).astype(np.float64)
+    hv = np.where(take_out, hits_out.v, hits_in.v).astype(np.float64)
+    return found, d1, prim, hu, hv, amb
+
+
+def _counts(groups: list[dict], texel_group: np.ndarray, hit: np.ndarray, ambiguous: np.ndarray) -> dict:
+    """``Projection.counts``: the totals and each group's."""
+    k = len(hit)
     summary = []
     for g, group in enumerate(groups):
         in_group = texel_group == g
         summary.append({"name": group["name"], "low_parts": group["low_parts"], "high_parts": group["high_parts"],
                         "texels": int(in_group.sum()), "misses": int((in_group & ~hit).sum())})
-    counts = {"texels": k, "hits": int(hit.sum()), "misses": int(k - hit.sum()), "ambiguous": int(ambiguous.sum()),
-              "groups": summary}
-    return Projection(face=face, bary=bary, hit=hit, distance=distance, ambiguous=ambiguous, counts=counts)
+    return {"texels": k, "hits": int(hit.sum()), "misses": int(k - hit.sum()), "ambiguous": int(ambiguous.sum()),
+            "groups": summary}
 
 
 def _cast(tracer, origins, directions, length, cull):
@@ -454,8 +530,9 @@ class Projector:
     """High-to-low: moves each band's low texels onto the high mesh (``project``, above)."""
 
     def __init__(self, low: MeshData, low_local, high: MeshData, high_local, cage: MeshData | None, frame,
-                 settings: BakeSettings):
-        """low_local, high_local : (n, 3) float64 positions in the shared ``frame``."""
+                 settings: BakeSettings, timings: dict[str, float]):
+        """low_local, high_local : (n, 3) float64 positions in the shared ``frame``.
+        timings : the bake's; the projecting adds its seconds to ``"project"`` (``_jit.timed``)."""
         s = settings
         used = low.positions[used_vertices(low.faces, len(low.positions))]
         diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
@@ -463,10 +540,13 @@ class Projector:
         self.rear = s.cage_rear if s.cage_rear is not None else self.front
         self.low, self.low_local, self.high, self.high_local = low, low_local, high, high_local
         self.cage = cage
-        self.cage_local = frame.to_local(cage.positions) if cage is not None else None
+        self.cage_lines = (None if cage is None else
+                           Cage(frame.to_local(cage.positions), cage.faces, name=s.cage or "cage"))
+        self.parts = Parts(low.part, high.part, low.part_names, high.part_names, match=s.match_names)
         self.scale = frame.scale
         self.settings = settings
-        self.seconds = 0.0
+        self.timings = timings
+        timings.setdefault("project", 0.0)
         self.counts: dict = {}
         self.ambiguous_texels = 0  # texels with an ambiguous point (``Projection.ambiguous``)
         self.tracers: dict = {}  # Embree scenes of the projection groups, built once per bake
@@ -476,20 +556,19 @@ class Projector:
 
     def apply(self, texels: TexelSet) -> tuple[TexelSet, np.ndarray]:
         """(texels on the high mesh, linear indices of the texels that missed)."""
+        with timed(self.timings, "project"):
+            return self._apply(texels)
+
+    def _apply(self, texels: TexelSet) -> tuple[TexelSet, np.ndarray]:
         dc = dataclasses
-        t = clock()
         low, high, s = self.low, self.high, self.settings
         if texels.positions is None:
             face, bary = texels.face, texels.bary
         else:
             face, bary = texels.positions.face, texels.positions.bary
         proj = project(self.low_local, low.normals, low.faces, face, bary, self.high_local, high.faces,
-                       front=self.front * self.scale, rear=self.rear * self.scale, cage_local=self.cage_local,
-                       cage_faces=None if self.cage is None else self.cage.faces,
-                       cage_name=s.cage or "cage", low_part=low.part, high_part=high.part,
-                       low_part_names=low.part_names, high_part_names=high.part_names,
-                       match_names=s.match_names, threads=s.thread_count, tracers=self.tracers,
-                       high_front=self.high_front)
+                       front=self.front * self.scale, rear=self.rear * self.scale, cage=self.cage_lines,
+                       parts=self.parts, threads=s.thread_count, tracers=self.tracers, high_front=self.high_front)
         self._add_counts(proj.counts)
         if texels.positions is None:
             self.ambiguous_texels += int(proj.ambiguous.sum())
@@ -511,7 +590,6 @@ class Projector:
             out = dc.replace(texels, index=texels.index[hit], face=pf[new_start[:-1]], bary=pb[new_start[:-1]],
                              positions=SurfacePoints(new_start, pf, pb), frame_face=texels.face[hit],
                              frame_bary=texels.bary[hit], height=height / self.scale)
-        self.seconds += clock() - t
         return out, texels.index[~hit]
 
     def _add_counts(self, counts: dict) -> None:

@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from aobake._jit import clock, njit
+from aobake._jit import clock, njit, timed
 from aobake.core.bands import (
     BakeInput,
     Bands,
@@ -647,52 +647,44 @@ def bake_disks(inp: BakeInput) -> BakeResult:
     interpolated into every tile's texels. The disks need no Embree; the one scene built is the
     validation sample's (with ``ao`` in the maps), which measures the model's error."""
     data, s, timings = inp.mesh, inp.settings, inp.timings  # options that need rays were refused by BakeSettings
-    t = clock()
-    disks = make_disks(data.positions, data.faces, data.normals)
-    boundary = open_edges(data.positions, data.faces)
-    timings["disks"] = clock() - t
+    with timed(timings, "disks"):
+        disks = make_disks(data.positions, data.faces, data.normals)
+        boundary = open_edges(data.positions, data.faces)
     surface = None
     if "bent" in s.maps and s.bent_space == "tangent":
-        t = clock()
-        frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
-        surface = Surface(data, s, frame.to_local(data.positions))
-        timings["tangents"] = clock() - t
-    t = clock()
-    result = compute(disks, passes=s.disk_passes, threshold=s.disk_threshold, bounces=s.bounces, albedo=s.albedo,
-                     max_distance=s.max_distance, threads=s.thread_count,
-                     progress=lambda done, total: inp.progress("occlusion", done, total))
-    timings["occlusion"] = clock() - t
+        with timed(timings, "tangents"):
+            frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
+            surface = Surface(data, s, frame.to_local(data.positions))
+    with timed(timings, "occlusion"):
+        result = compute(disks, passes=s.disk_passes, threshold=s.disk_threshold, bounces=s.bounces,
+                         albedo=s.albedo, max_distance=s.max_distance, threads=s.thread_count,
+                         progress=lambda done, total: inp.progress("occlusion", done, total))
 
-    t = clock()
-    vd = disks.vertex_disk
-    per_vertex = _VertexValues(data, result.ao[vd], result.bent[vd] if "bent" in s.maps else None,
-                               None if result.indirect is None else result.indirect[vd], surface)
-    baked: list[TileBake] = []
-    overlapped = 0
-    pad_s = 0.0
-    # The model's error is measured on a validation sample, as if 16 rays a texel were the budget.
-    pickers = vl.pickers(data, inp.tiles, s.shape, s.seed, 16) if "ao" in s.maps else [None] * len(inp.tiles)
-    for tile, picker in zip(inp.tiles, pickers):
-        images = TileImages(s.shape, s, picker)
-        bands = Bands(data, tile, s, images)
-        for texels, _ in bands():
-            if texels.count:
-                images.store(texels, per_vertex.at(texels))
-        overlapped += images.overlapped
-        tile_bake, seconds = images.finish(tile.udim)
-        pad_s += seconds
-        baked.append(tile_bake)
-    kept = kept_tiles(baked)
-    pickers = [p for b, p in zip(baked, pickers) if any(b is k for k in kept)]
-    baked = kept
-    timings["texels"] = clock() - t - pad_s
-    timings["pad"] = pad_s
+    # "texels" is the interpolation with its rasterising; the padding inside it is "pad".
+    with timed(timings, "texels"):
+        vd = disks.vertex_disk
+        per_vertex = _VertexValues(data, result.ao[vd], result.bent[vd] if "bent" in s.maps else None,
+                                   None if result.indirect is None else result.indirect[vd], surface)
+        baked: list[TileBake] = []
+        overlapped = 0
+        # The model's error is measured on a validation sample, as if 16 rays a texel were the budget.
+        pickers = vl.pickers(data, inp.tiles, s.shape, s.seed, 16) if "ao" in s.maps else [None] * len(inp.tiles)
+        for tile, picker in zip(inp.tiles, pickers):
+            images = TileImages(s.shape, s, picker)
+            bands = Bands(data, tile, s, images)
+            for texels, _ in bands():
+                if texels.count:
+                    images.store(texels, per_vertex.at(texels))
+            overlapped += images.overlapped
+            baked.append(images.finish(tile.udim, timings))
+        kept = kept_tiles(baked)
+        pickers = [p for b, p in zip(baked, pickers) if any(b is k for k in kept)]
+        baked = kept
     validation = None
     if "ao" in s.maps:
         inp.progress("validate", 0, 0)
-        t = clock()
-        validation = _validate(data, baked, pickers, s)
-        timings["validate"] = clock() - t
+        with timed(timings, "validate"):
+            validation = _validate(data, baked, pickers, s)
     timings["total"] = time.perf_counter() - inp.t_start
 
     warnings = layout_warnings(data, inp.tile_warnings, inp.tiles, overlapped, ("open_edges", boundary))

@@ -87,7 +87,7 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
     """The stages in order; also the mesh's orientation as baked."""
     progress = _stage_callback(progress)
     progress("load", 0, 0)
-    with _timed(timings, "load"):
+    with _jit.timed(timings, "load"):
         data, suffix, high, cage = _load(mesh, settings)
         data, shape = _orient(data, settings)
     # "5%" distances are of the (low) mesh's bounding-box diagonal: scene units from here on.
@@ -103,10 +103,10 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
 
         progress("trace", 0, 0)
         return bake_per_vertex(data, settings, timings, t_start, suffix), shape
-    with _timed(timings, "uv"):
+    with _jit.timed(timings, "uv"):
         data, unwrapped = _ensure_uv(data, settings, progress)
     progress("raster", 0, 0)
-    with _timed(timings, "raster"):
+    with _jit.timed(timings, "raster"):
         if unwrapped:
             # An unwrap is one width x height atlas: never UDIM tiles, whatever rounding puts on v = 1.
             tiles, tile_warnings = [Tile(None, None, np.zeros(2))], {}
@@ -192,17 +192,3 @@ def _reporter(progress):
 def _silent(stage: str, done: int, total: int) -> None:
     pass
 
-
-class _timed:
-    """``with _timed(timings, "stage"):`` sets ``timings["stage"]`` to the block's wall time
-    less the time numba spent compiling there (``_jit.clock``)."""
-
-    def __init__(self, timings: dict, key: str):
-        self.timings, self.key = timings, key
-
-    def __enter__(self):
-        self.t = _jit.clock()
-
-    def __exit__(self, *exc):
-        self.timings[self.key] = _jit.clock() - self.t
-        return False

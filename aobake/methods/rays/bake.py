@@ -7,10 +7,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from aobake._jit import clock
+from aobake._jit import clock, timed
 from aobake.core.bands import (
     ESTIMATES,
     BakeInput,
@@ -48,10 +49,73 @@ from aobake.trace import LocalFrame, Tracer
 
 
 def bake_rays(inp: BakeInput) -> BakeResult:
-    """The rays method after the raster stage: build the scene(s), trace every tile, report."""
-    data, high, cage, settings, timings = inp.mesh, inp.high, inp.cage, inp.settings, inp.timings
+    """The rays method after the raster stage: build the scene(s), trace every tile, report.
+
+    Each stage adds its own seconds to ``inp.timings`` (``_jit.timed``); those run inside
+    another (rasterising and projecting the bands, padding and denoising the tiles) count
+    in their own key only.
+    """
+    settings, timings = inp.settings, inp.timings
     inp.progress("build", 0, 0)
-    t = clock()
+    with timed(timings, "build"):
+        scene = _build(inp)
+    bounce_info = None
+    if settings.bounces:
+        with timed(timings, "bounce_prepass"):
+            bounce_info = prepare_bounce(inp.high if inp.high is not None else inp.mesh, scene.occluders, settings)
+    surface = None
+    if settings.needs_tangents:
+        inp.progress("tangents", 0, 0)
+        with timed(timings, "tangents"):
+            # MikkTSpace works in float32: give it the re-centred, rescaled positions too.
+            surface = Surface(inp.mesh, settings, scene.local)
+
+    inp.progress("trace", 0, 0)
+    # A denoised map is measured on a validation sample (validation.py); a raw one needs none.
+    validate = settings.denoised and "ao" in settings.maps
+    with timed(timings, "trace"):
+        runs = _trace_tiles(inp, scene, surface, validate)
+    # RayTile times its surface maps itself (inside the trace, by hand): they are a stage of
+    # their own, not tracing.
+    surface_maps_s = sum(r.surface_maps_s for r in runs)
+    timings["trace"] -= surface_maps_s
+    if surface_maps.wanted(settings):
+        timings["surface_maps"] = surface_maps_s
+    baked, runs = _finish_tiles(inp, runs)
+    validation = None
+    if validate:
+        inp.progress("validate", 0, 0)
+        with timed(timings, "validate"):
+            # The rays each texel got (an adaptive bake's mean, rays known without tracing counted).
+            spent = sum(r.rays_traced + r.rays_known for r in runs)
+            validation = validate_tiles(baked, [r.images.picker for r in runs], scene.occluders, surface, settings,
+                                        kind="denoised", samples=spent / max(sum(b.texel_count for b in baked), 1),
+                                        bake_rays=spent)
+    timings["total"] = time.perf_counter() - inp.t_start
+    report = _report(inp, scene, runs, baked, validation, surface, bounce_info)
+    return BakeResult.of_tiles(baked, report, settings, inp.mesh, unwrapped=inp.unwrapped, source_suffix=inp.suffix,
+                               timings=timings)
+
+
+@dataclass
+class _Scene:
+    """What the rays are traced against, built once per bake (``_build``).
+
+    frame : the local frame of the low, high and cage meshes.  local : (n, 3) float64 low
+    positions in it.  occluders : the occluding scene(s).  projector : high-to-low, or None.
+    degenerate_faces : low faces with no normal (zero area).
+    """
+
+    frame: LocalFrame
+    local: np.ndarray
+    occluders: Occluders
+    projector: Projector | None
+    degenerate_faces: int
+
+
+def _build(inp: BakeInput) -> _Scene:
+    """The local frame, the occluders and (``--high``) the projector."""
+    data, high, cage, settings = inp.mesh, inp.high, inp.cage, inp.settings
     # Bounds of the vertices faces use: isolated vertices must not stretch the frame. Low,
     # high and cage meshes share one frame, so they meet in the same float32 coordinates.
     frame = LocalFrame.fit_meshes((data, high, cage))
@@ -64,89 +128,63 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     else:
         high_local = frame.to_local(high.positions)
         occluders = Occluders(high, high_local, unit_or_zero(face_normals(high_local, high.faces)), frame, settings)
-        projector = Projector(data, local, high, high_local, cage, frame, settings)
+        projector = Projector(data, local, high, high_local, cage, frame, settings, inp.timings)
         if not settings.match_names and len(occluders.groups) == 1:
             # The projection's one group is every high face, the occluders' scene's own
             # triangles (and front normals): one Embree scene of a dense high mesh, not two.
             projector.tracers[""] = next(iter(occluders.groups.values()))[1]
-    timings["build"] = clock() - t
-    bounce_info = None
-    if settings.bounces:
-        t = clock()
-        bounce_info = prepare_bounce(high if high is not None else data, occluders, settings)
-        timings["bounce_prepass"] = clock() - t
-    surface = None
-    if settings.needs_tangents:
-        inp.progress("tangents", 0, 0)
-        t = clock()
-        # MikkTSpace works in float32: give it the re-centred, rescaled positions too.
-        surface = Surface(data, settings, local)
-        timings["tangents"] = clock() - t
+    return _Scene(frame, local, occluders, projector, degenerate_faces)
 
-    inp.progress("trace", 0, 0)
-    t = clock()
-    runs: list[RayTile] = []
-    pad_s = raster_s = denoise_s = 0.0
-    # A denoised map is measured on a validation sample (validation.py); a raw one needs none.
-    validate = settings.denoised and "ao" in settings.maps
+
+def _trace_tiles(inp: BakeInput, scene: _Scene, surface: Surface | None, validate: bool) -> list[RayTile]:
+    """Every tile traced band by band, its errors calibrated on the whole tile; ``validate``
+    keeps a validation sample's texels as they are traced."""
+    data, settings, projector = inp.mesh, inp.settings, scene.projector
     # An adaptive bake's rays are known only afterwards: pick for the most it may trace,
     # validate_tiles keeps what the rays it did trace pay for.
     spp = settings.max_samples if settings.adaptive else settings.sample_count
     pickers = (vl.pickers(data, inp.tiles, settings.shape, settings.seed, spp) if validate
                else [None] * len(inp.tiles))
+    runs: list[RayTile] = []
     for i, tile in enumerate(inp.tiles):
         images = TileImages(settings.shape, settings, pickers[i])
         # A denoised map traces more rays at chart edges (denoise.edge_rays); an adaptive
         # bake places its rays by the measured variance instead.
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
-                      edges=settings.denoised and not settings.adaptive)
-        run = RayTile(occluders, settings, surface, images, maps_from=(high, data, frame.scale))
+                      edges=settings.denoised and not settings.adaptive, timings=inp.timings)
+        run = RayTile(scene.occluders, settings, surface, images, maps_from=(inp.high, data, scene.frame.scale))
         run.bake(bands)
-        raster_s += bands.raster_s
-        runs.append(run)
-    baked: list[TileBake] = []
-    for tile, run in zip(inp.tiles, runs):
         # The error estimate's convergence rate is measured on the whole image: each UDIM
         # tile's errors are those of a bake of that tile alone.
         run.calibration = calibrate(run.images, settings.estimator)
         run.images.set_error({prefix: run.calibration[prefix + "factor"] for prefix in ESTIMATES})
-        if settings.denoised:
-            inp.progress("denoise", 0, 0)
-            run.denoised = denoise_tile(run.images, data, tile, settings)
-            denoise_s += run.denoised["seconds"]
-        tile_bake, seconds = run.images.finish(tile.udim, run.adaptive_summary())
-        pad_s += seconds
-        baked.append(tile_bake)
-    kept = kept_tiles(baked)
-    runs = [r for b, r in zip(baked, runs) if any(b is k for k in kept)]
-    baked = kept
-    timings["raster"] += raster_s
-    project_s = projector.seconds if projector is not None else 0.0
-    if projector is not None:
-        timings["project"] = project_s
-    surface_maps_s = sum(r.surface_maps_s for r in runs)
-    timings["trace"] = clock() - t - raster_s - project_s - pad_s - denoise_s - surface_maps_s
-    if surface_maps.wanted(settings):
-        timings["surface_maps"] = surface_maps_s
-    timings["pad"] = pad_s
-    if settings.denoised:
-        timings["denoise"] = denoise_s
-    validation = None
-    if validate:
-        inp.progress("validate", 0, 0)
-        t = clock()
-        # The rays each texel got (an adaptive bake's mean, rays known without tracing counted).
-        spent = sum(r.rays_traced + r.rays_known for r in runs)
-        validation = validate_tiles(baked, [r.images.picker for r in runs], occluders, surface, settings,
-                                    kind="denoised", samples=spent / max(sum(b.texel_count for b in baked), 1),
-                                    bake_rays=spent)
-        timings["validate"] = clock() - t
-    timings["total"] = time.perf_counter() - inp.t_start
+        runs.append(run)
+    return runs
 
+
+def _finish_tiles(inp: BakeInput, runs: list[RayTile]) -> tuple[list[TileBake], list[RayTile]]:
+    """Each tile denoised (``denoise``) and padded (``pad``); the tiles kept (``kept_tiles``)
+    and their runs."""
+    baked: list[TileBake] = []
+    for tile, run in zip(inp.tiles, runs):
+        if inp.settings.denoised:
+            inp.progress("denoise", 0, 0)
+            with timed(inp.timings, "denoise"):
+                run.denoised = denoise_tile(run.images, inp.mesh, tile, inp.settings)
+        baked.append(run.images.finish(tile.udim, inp.timings, run.adaptive_summary()))
+    kept = kept_tiles(baked)
+    return kept, [r for b, r in zip(baked, runs) if any(b is k for k in kept)]
+
+
+def _report(inp: BakeInput, scene: _Scene, runs: list[RayTile], baked: list[TileBake], validation: dict | None,
+            surface: Surface | None, bounce_info: dict | None) -> dict:
+    """The rays method's report (``texture_report``'s header and footer around its own)."""
+    data, settings, timings, projector, occluders = inp.mesh, inp.settings, inp.timings, scene.projector, \
+        scene.occluders
     missed = sum(int(b.missed_count) for b in runs)
     warnings = layout_warnings(data, inp.tile_warnings, inp.tiles, sum(r.overlapped for r in runs),
-                               ("degenerate_faces", degenerate_faces), ("projection_misses", missed),
+                               ("degenerate_faces", scene.degenerate_faces), ("projection_misses", missed),
                                ("projection_ambiguous", projector.ambiguous_texels if projector is not None else 0))
     rays_traced = sum(r.rays_traced for r in runs)
     thread_seconds: dict[str, float] = {}
@@ -170,7 +208,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         "mrays_per_s": round(rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
     }, error=error, warnings=warnings, thread_seconds=thread_seconds)
     if settings.denoised:
-        report["denoise"] = denoise_summary([r.denoised for r in runs], settings)
+        report["denoise"] = denoise_summary([r.denoised for r in runs if r.denoised is not None], settings)
         plans = [r.edge_rays for r in runs if r.edge_rays is not None]
         if plans:
             report["denoise"]["rays_per_texel"] = plans[0] if len(plans) == 1 else {"tiles": plans}
@@ -195,8 +233,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     adaptive = [b.adaptive for b in baked if b.adaptive is not None]
     if adaptive:
         report["adaptive"] = adaptive[0] if len(adaptive) == 1 else {"tiles": adaptive}
-    return BakeResult.of_tiles(baked, report, settings, data, unwrapped=inp.unwrapped, source_suffix=inp.suffix,
-                               timings=timings)
+    return report
 
 
 def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: BakeSettings, surface) -> dict:
