@@ -11,6 +11,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -59,6 +60,14 @@ def settings_json(settings: BakeSettings) -> str:
     return json.dumps(settings.to_dict(), sort_keys=True)
 
 
+class VertexMaps(Protocol):
+    """What writing a per-vertex bake reads of it (``methods/rays/pervertex.VertexBake``,
+    a layer below this one): ao (n,) and bent (n, 3), per vertex."""
+
+    ao: np.ndarray
+    bent: np.ndarray
+
+
 @dataclass
 class BakeResult:
     """What a bake produced.
@@ -99,7 +108,7 @@ class BakeResult:
     timings: dict = field(default_factory=dict)
     tiles: list = field(default_factory=list)
     #: ``per_vertex`` bakes: the ``pervertex.VertexBake`` (ao, bent, error per vertex).
-    vertex: object = None
+    vertex: VertexMaps | None = None
 
     @classmethod
     def of_tiles(cls, tiles: list["TileBake"], report: dict, settings: BakeSettings, mesh: MeshData, *,
@@ -185,7 +194,7 @@ class BakeResult:
                 write_image(fmt, path, values, header, half=not s.float32)
                 paths[name + suffix] = path
             if s.pack_target is not None:
-                paths["pack" + suffix] = self._save_pack(out_dir, stem, tile)
+                paths["pack" + suffix] = self._save_pack(out_dir, stem, tile, s.pack_target)
         if self.unwrapped:
             path = out_dir / f"{stem}_unwrapped{unwrapped_suffix(self.source_suffix)}"
             export_mesh(self.mesh, path)
@@ -231,7 +240,8 @@ class BakeResult:
             return images[name]
         raise OutputError(f"--pack and --gltf need the {name} map: include {name} in --maps")
 
-    def _save_pack(self, out_dir: Path, stem: str, tile: "TileBake") -> Path:
+    def _save_pack(self, out_dir: Path, stem: str, tile: "TileBake", target: str) -> Path:
+        """The engine pack ``target`` (``BakeSettings.pack_target``) of one tile."""
         s = self.settings
         extra = {}
         for key, source in (("roughness", s.roughness_map), ("metallic", s.metallic_map)):
@@ -244,15 +254,15 @@ class BakeResult:
                     raise InputError(f"{source}: {key} map is {img.shape[1]}x{img.shape[0]}, the bake is "
                                      f"{self.mask.shape[1]}x{self.mask.shape[0]}; resize it or change --res")
                 extra[key] = img
-        packed = pack(self._ao_for_export(tile.images), s.pack_target, **extra)
+        packed = pack(self._ao_for_export(tile.images), target, **extra)
         packed = np.clip(packed, 0.0, 1.0)
         if s.dither:
             packed = self._dithered(packed, "pack", tile)
         fmt = FILE_FORMATS[FILE_FORMATS[s.file_format].pack]
-        path = out_dir / output_name(s.name_template(tile.udim is not None), tile.udim, stem=stem, map=s.pack_target,
+        path = out_dir / output_name(s.name_template(tile.udim is not None), tile.udim, stem=stem, map=target,
                                      ext=fmt.suffix[1:])
         write_image(fmt, path, packed, {"aobake:version": __version__, "aobake:settings": settings_json(s),
-                                        "aobake:pack": s.pack_target})
+                                        "aobake:pack": target})
         return path
 
     def _save_gltf(self, path: Path) -> Path:

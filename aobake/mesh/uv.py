@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 
+from aobake._jit import timed
 from aobake.errors import UVError
 from aobake.geometry import MeshData
 
@@ -62,7 +64,8 @@ def _areas(t: np.ndarray) -> np.ndarray:
                         - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
 
 
-def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=None) -> MeshData:
+def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=None,
+           timings: dict[str, float] | None = None) -> MeshData:
     """Return a copy of ``mesh`` with a fresh xatlas layout for a ``res`` x ``res`` texture, or
     a ``(width, height)`` one.
 
@@ -112,62 +115,292 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
         Python while it runs, so nothing can report from inside it), "checking" (the
         repairs of what xatlas gave, 0 then 1 of 1), then "packing" with the re-packs made
         and that number plus one while another runs, ending with done == total.
+    timings : a dict the stages add their seconds to (``_jit.timed``): ``"charting"``,
+        ``"checking"``, ``"packing"`` and ``"layout"`` (the UVs put on the mesh), or None.
     """
-    import xatlas
-
-    report = progress if progress is not None else (lambda stage, done, total: None)
+    report = progress if progress is not None else _no_report
     width, height = (res, res) if isinstance(res, int) else res
     side = min(width, height)  # the side of the square xatlas packs into
-    # Chart texels -> square-atlas texels; (1, 1) for a square texture.
+    label = mesh.source or mesh.name
+    gap = _gap(padding, side)
+    seconds: dict[str, float] = {} if timings is None else timings
+    try:
+        with timed(seconds, "charting"):
+            charted = _chart(mesh, width, height, gap, report)
+        with timed(seconds, "checking"):
+            checked = _check(charted, label, report)
+        with timed(seconds, "packing"):
+            layout, gap, packs = _pack(charted, checked, label, width, height, gap, report)
+    except (RuntimeError, ValueError) as exc:
+        raise UVError(f"{label}: xatlas could not unwrap the mesh ({exc})") from exc
+    report("packing", max(packs, 1), max(packs, 1))
+    with timed(seconds, "layout"):
+        return _laid_out(mesh, charted.chart_input, layout, side, padding, gap, checked)
+
+
+def _no_report(stage: str, done: int, total: int) -> None:
+    pass
+
+
+def _gap(padding: int, side: int) -> int:
+    """Texels between charts: in proportion to the texture (2 texels at 512², 4 at 1024², 8
+    at 2048²), at most the bake's padding: thousands of charts of a dense scan cannot each
+    afford 16 texels."""
+    return max(1, min(padding, max(2, side // 256)))
+
+
+def _pack_options(resolution: int, pad: int, texels_per_unit: float, rotate: bool):
+    """xatlas's ``PackOptions``; ``rotate`` False keeps every chart as it is turned (a
+    squeezed chart rotated would shear once stretched back)."""
+    import xatlas
+
+    pack = xatlas.PackOptions()
+    pack.resolution = resolution
+    pack.padding = pad
+    pack.bilinear = True
+    pack.texels_per_unit = texels_per_unit
+    if not rotate:
+        pack.rotate_charts = False
+        pack.rotate_charts_to_axis = False
+    return pack
+
+
+@dataclasses.dataclass
+class _Charted:
+    """The charting's result (``_chart``), in texels of its first layout.
+
+    chart_input : what xatlas charted.  positions : (n, 3) float64 as xatlas saw them
+    (centred, about 1 across).  vmap : (k,) layout vertex -> chart-input vertex.  faces :
+    (m, 3) layout faces.  uv_texels : (k, 2) float64.  side, squeeze (2,) float64 (chart
+    texels -> square-atlas texels; (1, 1) for a square texture), rotate (a square texture):
+    the square xatlas packs into.  area3 : the 3-D area xatlas charted.  direct : the pack
+    made with the charting at the final density (a square texture charted in one call),
+    else None.
+    """
+
+    chart_input: _ChartInput
+    positions: np.ndarray
+    vmap: np.ndarray
+    faces: np.ndarray
+    uv_texels: np.ndarray
+    side: int
+    squeeze: np.ndarray
+    rotate: bool
+    area3: float
+    direct: _DirectPack | None = None
+
+
+@dataclasses.dataclass
+class _DirectPack:
+    """The pack made with the charting: atlas (xatlas's ``Atlas``), uv1 (k, 2) float64 its
+    normalised UVs, atlas_of_face (m,) int64 the atlas each face landed in."""
+
+    atlas: Any
+    uv1: np.ndarray
+    atlas_of_face: np.ndarray
+
+
+def _chart(mesh: MeshData, width: int, height: int, gap: int, report) -> _Charted:
+    """xatlas's charts of the mesh: in one call (a square texture's packed at once at the
+    density that makes them cover ``FIRST_FILL``), or in batches (``_chart_in_batches``)."""
+    import xatlas
+
+    side = min(width, height)
     squeeze = np.array([side / width, side / height])
     rotate = width == height
+    chart_input = _chart_input(mesh)
+    positions, faces, normals = chart_input.positions, chart_input.faces, chart_input.normals
+    # xatlas works in float32 and its tolerances are absolute: a mesh 1e-5 across, or one
+    # 1e5 from the origin, would not chart. The layout does not depend on where the mesh
+    # is or how large it is, so xatlas gets it centred and about 1 across: the box of the
+    # vertices the faces use (an isolated vertex far away must not shrink the rest).
+    used = positions[np.unique(faces)]
+    low, high = used.min(axis=0, initial=np.inf), used.max(axis=0, initial=-np.inf)
+    size = float(np.max(high - low)) if len(used) else 0.0
+    if size > 0.0 and np.isfinite(size):
+        positions = (positions - (low + high) / 2.0) / size
+    # One xatlas mesh per group of connected pieces (a large piece cut into blocks):
+    # xatlas charts its meshes in parallel, its time grows much faster than a mesh's
+    # faces, and no chart can cross from one piece to another anyway.
+    groups = piece_groups(positions, faces)
+    batches = _batches(groups)
+    # A square texture is packed at once at the density that makes the charts cover
+    # FIRST_FILL of it (xatlas's charts keep their surface area). A squeezed layout
+    # keeps only the charts' shapes from this pack, so it is made small and cheap.
+    area3 = float(np.linalg.norm(np.cross(positions[faces[:, 1]] - positions[faces[:, 0]],
+                                          positions[faces[:, 2]] - positions[faces[:, 0]]), axis=1).sum() / 2)
+    density = math.sqrt(FIRST_FILL * side * side / area3) if area3 > 0.0 else 0.0
+    direct = rotate and area3 > 0.0 and len(batches) == 1
+    if len(batches) > 1:
+        # A mesh too large to chart in one call (which holds Python, so nothing could say
+        # how far it got): in batches, progress reported after each, every chart at the
+        # direct pack's density (a smaller one inflates small charts: xatlas rounds them
+        # up towards a texel), to be packed together below.
+        vmap, faces1, uv_texels = _chart_in_batches(
+            positions, faces, normals, groups, batches,
+            _pack_options(0, 1, density if density > 0.0 else 1.0, rotate), report)
+        return _Charted(chart_input, positions, vmap, faces1, uv_texels, side, squeeze, rotate, area3)
+    report("charting", 0, len(faces))
+    charts = xatlas.Atlas()
+    for faces_g, vertices_g in groups:
+        local = np.searchsorted(vertices_g, faces[faces_g])
+        charts.add_mesh(positions[vertices_g].astype(np.float32), local.astype(np.uint32),
+                        normals[vertices_g].astype(np.float32))
+    charts.generate(pack_options=_pack_options(side, gap // 2, density, rotate) if direct
+                    else _pack_options(FIRST_PACK, 1, 0.0, rotate))
+    report("charting", len(faces), len(faces))
+    vmap, faces1, uv1, atlas_of_face = _merge_meshes(charts, groups, len(faces))
+    # Chart UVs in texels of that first layout.
+    uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
+    return _Charted(chart_input, positions, vmap, faces1, uv_texels, side, squeeze, rotate, area3,
+                    _DirectPack(charts, uv1, atlas_of_face) if direct else None)
 
-    def options(resolution: int, pad: int, texels_per_unit: float):
-        pack = xatlas.PackOptions()
-        pack.resolution = resolution
-        pack.padding = pad
-        pack.bilinear = True
-        pack.texels_per_unit = texels_per_unit
-        if not rotate:
-            pack.rotate_charts = False
-            pack.rotate_charts_to_axis = False
-        return pack
 
-    def pack(scale: float, resolution: int, gap: int, kept: list | None = None):
+@dataclasses.dataclass
+class _Checked:
+    """The charts repaired (``_check``): vmap (k,) int64, faces (m, 3) int64, uv_texels
+    (k, 2) float64, area1 (m,) float64 each face's area in texels; keep_direct: the direct
+    pack is kept as it is; uncharted, joined, cut: faces charted alone, small charts joined
+    to a neighbour, faces cut from overlapping charts."""
+
+    vmap: np.ndarray
+    faces: np.ndarray
+    uv_texels: np.ndarray
+    area1: np.ndarray
+    keep_direct: bool
+    uncharted: int
+    joined: int
+    cut: int
+
+
+def _check(charted: _Charted, label: str, report) -> _Checked:
+    """What xatlas gave, repaired: faces left uncharted get charts of their own, small
+    charts join a neighbour (before a re-pack), charts that overlap themselves are cut."""
+    report("checking", 0, 1)
+    positions = charted.positions
+    vmap1, faces1, uv_texels, uncharted = chart_missed_faces(positions, np.asarray(charted.vmap, np.int64),
+                                                             np.asarray(charted.faces, np.int64), charted.uv_texels)
+    # The direct pack is kept where it holds every chart and nothing was repaired;
+    # otherwise the charts are re-packed, and small ones joined to their neighbours first.
+    direct = charted.direct
+    keep_direct = (direct is not None and not uncharted and direct.atlas.atlas_count == 1
+                   and max(direct.atlas.width, direct.atlas.height) <= charted.side)
+    joined = 0
+    if not keep_direct:
+        vmap1, faces1, uv_texels, joined = join_small_charts(positions, vmap1, faces1, uv_texels)
+    # xatlas's charts are not always one-to-one: a chart whose boundary winds back over
+    # itself covers some texels twice (beetle, beast), at every resolution and padding,
+    # since the packer only moves whole charts. Cut such faces out before the pack.
+    vmap1, faces1, uv_texels, cut = split_overlapping_charts(vmap1, faces1, uv_texels)
+    area1 = _areas(uv_texels[faces1])
+    report("checking", 1, 1)
+    if not area1.sum() > 0.0:
+        # Nothing to pack: every face degenerate, or slivers thinner than float32 resolves.
+        raise UVError(f"{label}: no face has an area to unwrap (all are degenerate "
+                      "or too thin); repair the mesh, or give it UVs")
+    return _Checked(vmap1, faces1, uv_texels, area1, keep_direct, uncharted, joined, cut)
+
+
+def _pack(charted: _Charted, checked: _Checked, label: str, width: int, height: int, gap: int,
+          report) -> tuple[tuple, int, int]:
+    """(layout (atlas width, atlas height, (m, 3) indices, (k, 2) UVs of the square atlas),
+    the gap used, the re-packs made): the direct pack where it was kept, else the charts
+    re-packed (``_Packer``)."""
+    side, direct = charted.side, charted.direct
+    if direct is not None and checked.keep_direct and not checked.cut:
+        return (direct.atlas.width, direct.atlas.height, checked.faces, direct.uv1), gap, 0
+    packer = _Packer(label, width, height, charted.squeeze, charted.rotate, checked.uv_texels, checked.faces,
+                     checked.area1, gap, report)
+    area1 = checked.area1
+    atlas = None
+    if direct is not None:
+        # A direct pack that spilled is shrunk by what spilled and packed again at
+        # full resolution: one more pack, most of the time.
+        spilled = float(area1[direct.atlas_of_face > 0].sum() / area1.sum())
+        atlas, scale = packer.fit(_shrink(max(spilled, 0.01)), side, gap, grow=False, tries=2)
+    elif charted.rotate and charted.area3 > 0.0:
+        # Charted in batches, at the direct pack's density: packed together at that
+        # density, as the direct pack would, and if that spills, settled from what
+        # its first atlas kept.
+        faces_kept: list[np.ndarray] = []
+        atlas, spilled = packer.pack(1.0, side, gap, faces_kept)
+        scale = 1.0
+        if spilled:
+            atlas, scale = packer.settle(scale, faces_kept[0], gap, tries=3)
+    if atlas is None:
+        atlas, scale, gap = packer.search(gap)
+    spilled_above = [at for at, g in packer.full_spills if g == gap and at > scale]
+    if min(spilled_above, default=math.inf) > GROW * scale and _fill(atlas, side) < LOW_COVERAGE:
+        # The proxy's wider gutters may leave room: one try larger, only where the
+        # texture is poorly covered, since a full-resolution pack costs the most
+        # (and not where a pack at full resolution spilled below that size).
+        grown, spilled = packer.pack(GROW * scale, side, gap)
+        if not spilled:
+            atlas = grown
+    _, indices, uvs = atlas[0]
+    return (atlas.width, atlas.height, indices, uvs), gap, packer.packs_made
+
+
+class _Packer:
+    """The re-packs of one layout's charts as a UV mesh (``add_uv_mesh``), and the searches
+    for the scale at which they fit one atlas (``unwrap``'s docstring).
+
+    uv_texels : (k, 2) float64 chart UVs in texels of the first layout.  faces : (m, 3)
+    int64.  area1 : (m,) float64 face areas in those texels.  squeeze : (2,) float64.
+    gap : the texels between charts the search starts from.
+    """
+
+    def __init__(self, label: str, width: int, height: int, squeeze: np.ndarray, rotate: bool,
+                 uv_texels: np.ndarray, faces: np.ndarray, area1: np.ndarray, gap: int, report):
+        self.label, self.width, self.height = label, width, height
+        self.side = min(width, height)
+        self.squeeze, self.rotate = squeeze, rotate
+        self.uv_texels, self.faces, self.area1 = uv_texels, faces, area1
+        self.report = report
+        # The search runs on a half-resolution proxy where its gutters stay at least as wide.
+        self.proxy = self.side // 2 if self.side >= 2 * PROXY_MIN else self.side
+        # How far a chart's texels reach beyond its UV shape in a pack (``_footprint``): half of
+        # the 2 * (gap // 2) + 1 texels between charts, and the rounding of its raster.
+        self.reach = gap // 2 + 1.0
+        self.packs_made = 0  # re-packs so far, for the progress report
+        self.full_spills: list[tuple[float, int]] = []  # (scale, gap) of the full-resolution packs that spilled
+        self._sizes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def pack(self, scale: float, resolution: int, gap: int, kept: list | None = None):
         """(atlas, share of the chart area that spilled out of the first atlas) for the
         charts re-packed at ``scale`` resolution texels per first-layout texel; ``kept``, if
         given, gets the (m,) bool faces in the first atlas appended (all of them if none
         spilled)."""
-        report("packing", packs_made[0], packs_made[0] + 1)
+        import xatlas
+
+        self.report("packing", self.packs_made, self.packs_made + 1)
         atlas = xatlas.Atlas()
-        atlas.add_uv_mesh((uv_texels * scale * squeeze).astype(np.float32), np.asarray(faces1, np.uint32))
+        atlas.add_uv_mesh((self.uv_texels * scale * self.squeeze).astype(np.float32),
+                          np.asarray(self.faces, np.uint32))
         # xatlas leaves 2 * padding + 1 texels between charts.
-        atlas.generate(pack_options=options(resolution, gap // 2, 1.0))
-        packs_made[0] += 1
+        atlas.generate(pack_options=_pack_options(resolution, gap // 2, 1.0, self.rotate))
+        self.packs_made += 1
         if atlas.atlas_count == 1 and atlas.width <= resolution and atlas.height <= resolution:
             if kept is not None:
-                kept.append(np.ones(len(faces1), bool))
+                kept.append(np.ones(len(self.faces), bool))
             return atlas, 0.0
         which, _ = atlas.get_mesh_vertex_assignment(0)
         _, indices, _ = atlas[0]
         out = np.asarray(which)[np.asarray(indices, np.int64)].max(axis=1) > 0
         if kept is not None:
             kept.append(~out)
-        if resolution == side:
-            full_spills.append((scale, gap))
-        return atlas, max(float(area1[out].sum() / area1.sum()), 0.01)
+        if resolution == self.side:
+            self.full_spills.append((scale, gap))
+        return atlas, max(float(self.area1[out].sum() / self.area1.sum()), 0.01)
 
-    packs_made = [0]  # re-packs so far, for the progress report
-    full_spills = []  # (scale, gap) of the full-resolution packs that spilled
-
-    def fit(scale: float, resolution: int, gap: int, grow: bool, tries: int = 24):
+    def fit(self, scale: float, resolution: int, gap: int, grow: bool, tries: int = 24):
         """The first atlas at ``scale`` or below that holds every chart, and its scale; (None,
         scale) when ``tries`` packs do not fit. Each try shrinks by the share that spilled
         out of the last (``_shrink``); with ``grow``, one try GROW larger (when that is still
         below the last scale that spilled) is kept if it fits."""
         spilled_at = None
         for _ in range(tries):
-            atlas, spilled = pack(scale, resolution, gap)
+            atlas, spilled = self.pack(scale, resolution, gap)
             if not spilled:
                 break
             spilled_at = scale
@@ -175,18 +408,19 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
         else:
             return None, scale
         if grow and spilled_at is not None and spilled_at > GROW * scale:
-            grown, spilled = pack(GROW * scale, resolution, gap)
+            grown, spilled = self.pack(GROW * scale, resolution, gap)
             if not spilled:
                 return grown, GROW * scale
         return atlas, scale
 
-    def settle(scale: float, inside: np.ndarray, tries: int):
+    def settle(self, scale: float, inside: np.ndarray, gap: int, tries: int):
         """After a full-resolution pack at ``scale`` that kept only faces ``inside`` ((m,)
         bool) in its first atlas: (the first atlas that holds every chart, its scale), or
         (None, scale) after ``tries`` more packs that spill. The texels the kept charts
         take (``_footprint``, gutters counted) are the room the atlas has; the next scale
         makes every chart take that (``_scale_for``), and at least SETTLE_SHRINK less."""
-        chart, chart_area, chart_boundary = sizes()
+        chart, chart_area, chart_boundary = self.sizes()
+        side, reach = self.side, self.reach
         for _ in range(tries):
             kept = np.ones(len(chart_area), bool)
             kept[chart[~inside]] = False
@@ -194,157 +428,56 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
             scale = min(_scale_for(chart_area, chart_boundary, room, reach), SETTLE_SHRINK * scale)
             if not scale > 0.0:
                 break
-            faces_kept = []
-            atlas, spilled = pack(scale, side, gap, faces_kept)
+            faces_kept: list[np.ndarray] = []
+            atlas, spilled = self.pack(scale, side, gap, faces_kept)
             if not spilled:
                 # Halfway (geometrically) to the smallest scale that spilled, once, where
                 # that is more than SETTLE_BETWEEN larger (the room estimate is cautious) and
                 # the texture is poorly covered, as for GROW.
-                above = min(at for at, g in full_spills if g == gap and at > scale)
+                above = min(at for at, g in self.full_spills if g == gap and at > scale)
                 if above > SETTLE_BETWEEN * scale and _fill(atlas, side) < LOW_COVERAGE:
                     between = math.sqrt(scale * above)
-                    larger, spilled = pack(between, side, gap)
+                    larger, spilled = self.pack(between, side, gap)
                     if not spilled:
                         return larger, between
                 return atlas, scale
             inside = faces_kept[0]
         return None, scale
 
-    chart_sizes = []
-
-    def sizes():
+    def sizes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``_chart_sizes`` of the layout to pack, computed once."""
-        if not chart_sizes:
-            chart_sizes.append(_chart_sizes(uv_texels, faces1))
-        return chart_sizes[0]
+        if self._sizes is None:
+            self._sizes = _chart_sizes(self.uv_texels, self.faces)
+        return self._sizes
 
-    def search(gap: int):
+    def search(self, gap: int):
         """(atlas, scale, gap): the scale searched for on the proxy, then one full pack."""
+        side, proxy, squeeze = self.side, self.proxy, self.squeeze
         # From a chart area of FIRST_TRY of the proxy, which spills: the spill sets the shrink.
-        squeezed_area = float(area1.sum()) * squeeze[0] * squeeze[1]
+        squeezed_area = float(self.area1.sum()) * squeeze[0] * squeeze[1]
         scale = math.sqrt(FIRST_TRY * proxy * proxy / max(squeezed_area, 1e-300))
         while True:
             # The proxy's gap rounded up: its gutters at least as wide as the texture's.
-            atlas, scale = fit(scale, proxy, -(-gap * proxy // side), grow=True)
+            atlas, scale = self.fit(scale, proxy, -(-gap * proxy // side), grow=True)
             if atlas is not None:
                 break
             if gap <= 1:
-                raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {width}x{height} "
+                raise UVError(f"{self.label}: could not fit the charts into one {self.width}x{self.height} "
                               "atlas; raise --res")
             # Small textures cannot afford wide gutters: halve the gap.
             gap //= 2
         if proxy != side:
-            atlas, scale = fit(scale * side / proxy, side, gap, grow=False)
+            atlas, scale = self.fit(scale * side / proxy, side, gap, grow=False)
             if atlas is None:
-                raise UVError(f"{mesh.source or mesh.name}: could not fit the charts into one {width}x{height} "
+                raise UVError(f"{self.label}: could not fit the charts into one {self.width}x{self.height} "
                               "atlas; raise --res")
         return atlas, scale, gap
 
-    # Gaps in proportion to the texture (2 texels at 512², 4 at 1024², 8 at 2048²), at most
-    # the bake's padding: thousands of charts of a dense scan cannot each afford 16 texels.
-    gap = max(1, min(padding, max(2, side // 256)))
-    # The search runs on a half-resolution proxy where its gutters stay at least as wide.
-    proxy = side // 2 if side >= 2 * PROXY_MIN else side
-    # How far a chart's texels reach beyond its UV shape in a pack (``_footprint``): half of
-    # the 2 * (gap // 2) + 1 texels between charts, and the rounding of its raster.
-    reach = gap // 2 + 1.0
-    try:
-        chart_input = _chart_input(mesh)
-        positions, faces, normals = chart_input.positions, chart_input.faces, chart_input.normals
-        # xatlas works in float32 and its tolerances are absolute: a mesh 1e-5 across, or one
-        # 1e5 from the origin, would not chart. The layout does not depend on where the mesh
-        # is or how large it is, so xatlas gets it centred and about 1 across: the box of the
-        # vertices the faces use (an isolated vertex far away must not shrink the rest).
-        used = positions[np.unique(faces)]
-        low, high = used.min(axis=0, initial=np.inf), used.max(axis=0, initial=-np.inf)
-        size = float(np.max(high - low)) if len(used) else 0.0
-        if size > 0.0 and np.isfinite(size):
-            positions = (positions - (low + high) / 2.0) / size
-        # One xatlas mesh per group of connected pieces (a large piece cut into blocks):
-        # xatlas charts its meshes in parallel, its time grows much faster than a mesh's
-        # faces, and no chart can cross from one piece to another anyway.
-        groups = piece_groups(positions, faces)
-        batches = _batches(groups)
-        # A square texture is packed at once at the density that makes the charts cover
-        # FIRST_FILL of it (xatlas's charts keep their surface area). A squeezed layout
-        # keeps only the charts' shapes from this pack, so it is made small and cheap.
-        area3 = float(np.linalg.norm(np.cross(positions[faces[:, 1]] - positions[faces[:, 0]],
-                                              positions[faces[:, 2]] - positions[faces[:, 0]]), axis=1).sum() / 2)
-        density = math.sqrt(FIRST_FILL * side * side / area3) if area3 > 0.0 else 0.0
-        direct = rotate and area3 > 0.0 and len(batches) == 1
-        if len(batches) == 1:
-            report("charting", 0, len(faces))
-            charts = xatlas.Atlas()
-            for faces_g, vertices_g in groups:
-                local = np.searchsorted(vertices_g, faces[faces_g])
-                charts.add_mesh(positions[vertices_g].astype(np.float32), local.astype(np.uint32),
-                                normals[vertices_g].astype(np.float32))
-            charts.generate(pack_options=options(side, gap // 2, density) if direct else options(FIRST_PACK, 1, 0.0))
-            report("charting", len(faces), len(faces))
-            vmap1, faces1, uv1, atlas_of_face = _merge_meshes(charts, groups, len(faces))
-            # Chart UVs in texels of that first layout.
-            uv_texels = np.asarray(uv1, dtype=np.float64) * (charts.width, charts.height)
-        else:
-            # A mesh too large to chart in one call (which holds Python, so nothing could say
-            # how far it got): in batches, progress reported after each, every chart at the
-            # direct pack's density (a smaller one inflates small charts: xatlas rounds them
-            # up towards a texel), to be packed together below.
-            vmap1, faces1, uv_texels = _chart_in_batches(positions, faces, normals, groups, batches,
-                                                         options(0, 1, density if density > 0.0 else 1.0), report)
-        report("checking", 0, 1)
-        vmap1, faces1, uv_texels, uncharted = chart_missed_faces(positions, np.asarray(vmap1, np.int64),
-                                                                 np.asarray(faces1, np.int64), uv_texels)
-        # The direct pack is kept where it holds every chart and nothing was repaired;
-        # otherwise the charts are re-packed, and small ones joined to their neighbours first.
-        keep_direct = (direct and not uncharted and charts.atlas_count == 1
-                       and max(charts.width, charts.height) <= side)
-        joined = 0
-        if not keep_direct:
-            vmap1, faces1, uv_texels, joined = join_small_charts(positions, vmap1, faces1, uv_texels)
-        # xatlas's charts are not always one-to-one: a chart whose boundary winds back over
-        # itself covers some texels twice (beetle, beast), at every resolution and padding,
-        # since the packer only moves whole charts. Cut such faces out before the pack.
-        vmap1, faces1, uv_texels, cut = split_overlapping_charts(vmap1, faces1, uv_texels)
-        area1 = _areas(uv_texels[faces1])
-        report("checking", 1, 1)
-        if not area1.sum() > 0.0:
-            # Nothing to pack: every face degenerate, or slivers thinner than float32 resolves.
-            raise UVError(f"{mesh.source or mesh.name}: no face has an area to unwrap (all are degenerate "
-                          "or too thin); repair the mesh, or give it UVs")
-        if keep_direct and not cut:
-            layout = (charts.width, charts.height, faces1, uv1)
-        else:
-            atlas = None
-            if direct:
-                # A direct pack that spilled is shrunk by what spilled and packed again at
-                # full resolution: one more pack, most of the time.
-                spilled = float(area1[atlas_of_face > 0].sum() / area1.sum())
-                atlas, scale = fit(_shrink(max(spilled, 0.01)), side, gap, grow=False, tries=2)
-            elif rotate and area3 > 0.0:
-                # Charted in batches, at the direct pack's density: packed together at that
-                # density, as the direct pack would, and if that spills, settled from what
-                # its first atlas kept.
-                faces_kept = []
-                atlas, spilled = pack(1.0, side, gap, faces_kept)
-                scale = 1.0
-                if spilled:
-                    atlas, scale = settle(scale, faces_kept[0], tries=3)
-            if atlas is None:
-                atlas, scale, gap = search(gap)
-            spilled_above = [at for at, g in full_spills if g == gap and at > scale]
-            if min(spilled_above, default=math.inf) > GROW * scale and _fill(atlas, side) < LOW_COVERAGE:
-                # The proxy's wider gutters may leave room: one try larger, only where the
-                # texture is poorly covered, since a full-resolution pack costs the most
-                # (and not where a pack at full resolution spilled below that size).
-                grown, spilled = pack(GROW * scale, side, gap)
-                if not spilled:
-                    atlas = grown
-            _, indices, uvs = atlas[0]
-            layout = (atlas.width, atlas.height, indices, uvs)
-    except (RuntimeError, ValueError) as exc:
-        raise UVError(f"{mesh.source or mesh.name}: xatlas could not unwrap the mesh ({exc})") from exc
-    report("packing", max(packs_made[0], 1), max(packs_made[0], 1))
 
+def _laid_out(mesh: MeshData, chart_input: _ChartInput, layout: tuple, side: int, padding: int, gap: int,
+              checked: _Checked) -> MeshData:
+    """``mesh`` with the packed ``layout``'s UVs, one output vertex per (layout vertex, mesh
+    vertex) pair, and the unwrap's warnings."""
     # The packed atlas is at most side x side; rescale so one UV unit is exactly the texture
     # (for a non-square one, this also stretches the squeezed charts back).
     atlas_width, atlas_height, indices, uvs = layout
@@ -365,12 +498,12 @@ def unwrap(mesh: MeshData, res: int | tuple[int, int], padding: int, progress=No
         raise UVError(f"{mesh.source or mesh.name}: xatlas gave UVs outside the texture; "
                       "unwrap in a DCC tool and bake with those UVs")
     warnings = dict(mesh.warnings)
-    if gap != max(1, min(padding, max(2, side // 256))):
+    if gap != _gap(padding, side):
         warnings["unwrap_padding"] = gap
-    if uncharted:
-        warnings["unwrap_faces_charted_alone"] = uncharted
-    if cut:
-        warnings["unwrap_faces_cut_from_overlapping_charts"] = cut
+    if checked.uncharted:
+        warnings["unwrap_faces_charted_alone"] = checked.uncharted
+    if checked.cut:
+        warnings["unwrap_faces_cut_from_overlapping_charts"] = checked.cut
     return dataclasses.replace(
         mesh,
         warnings=warnings,
@@ -850,7 +983,7 @@ def piece_groups(positions: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndar
     # Largest unit first into the group with the fewest faces so far (ties: lowest index),
     # among the groups holding no other block of its piece.
     load = np.zeros(count, np.int64)
-    holds = [set() for _ in range(count)]
+    holds: list[set[int]] = [set() for _ in range(count)]
     group_of = np.zeros(len(sizes), np.int64)
     cut = np.bincount(parent, minlength=len(parent)) > 1  # pieces cut into blocks
     for u in units[np.argsort(-sizes[units], kind="stable")]:

@@ -50,9 +50,10 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     if settings.denoiser == "oidn":
         require_denoiser()  # before any work: a missing extra is a one-line error, not a lost bake
     timings: dict[str, float] = {}
+    unwrap_timings: dict[str, float] = {}  # a breakdown of timings["uv"]
     t_start = time.perf_counter()
     before = _jit.compile_seconds(), _jit.compile_count(), _jit.compiler_seconds()
-    result, shape = _bake(mesh, settings, progress, timings, t_start)
+    result, shape = _bake(mesh, settings, progress, timings, t_start, unwrap_timings)
     if settings.relative_distances:
         result.report["relative_distances"] = {
             name: {"given": given, "scene_units": getattr(result.settings, name)}
@@ -60,7 +61,8 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
     if result.unwrapped:
         covered, flat = coverage(result.mesh.uv, result.mesh.faces)
         result.report["unwrap"] = {"coverage": round(covered, 4), "zero_area_uv_faces": flat,
-                                   "seconds": round(timings.get("uv", 0.0), 3), "low_coverage": covered < LOW_COVERAGE}
+                                   "seconds": round(timings.get("uv", 0.0), 3), "low_coverage": covered < LOW_COVERAGE,
+                                   "stage_seconds": {k: round(v, 3) for k, v in unwrap_timings.items()}}
     if settings.flip_normals or shape.warnings():
         result.report["orientation"] = {"flipped_normals": settings.flip_normals, "shells": shape.shells,
                                         "closed_shells": shape.closed, "inside_out_faces": shape.inside_out[1],
@@ -83,8 +85,10 @@ def compile_report(compile_s: float, count: int, compiler_s: float) -> dict:
             "cache": _jit.cache_location().as_dict()}
 
 
-def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float) -> tuple[BakeResult, Orientation]:
-    """The stages in order; also the mesh's orientation as baked."""
+def _bake(mesh, settings: BakeSettings, progress, timings: dict[str, float], t_start: float,
+          unwrap_timings: dict[str, float]) -> tuple[BakeResult, Orientation]:
+    """The stages in order, each adding its seconds to ``timings`` (``_jit.timed``); also the
+    mesh's orientation as baked. An unwrap's own stages go to ``unwrap_timings``."""
     progress = _stage_callback(progress)
     progress("load", 0, 0)
     with _jit.timed(timings, "load"):
@@ -95,26 +99,28 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
     # Before any work: names the files take (an API caller's mesh object has its name only
     # now), and the memory of a bake of this mesh; UDIM tiles multiply it below.
     check_outputs(settings, data.name, unwrapped_suffix=unwrapped_suffix(suffix))
-    sizes = dict(label=data.source or data.name, faces=len(data.faces), vertices=len(data.positions),
+    label = data.source or data.name
+    sizes = dict(faces=len(data.faces), vertices=len(data.positions),
                  high_faces=sum(len(m.faces) for m in (high, cage) if m is not None))
-    budget.check(settings, **sizes)
+    budget.check(settings, label=label, **sizes)
     if settings.per_vertex:
         from aobake.methods.rays.pervertex import bake_per_vertex
 
         progress("trace", 0, 0)
         return bake_per_vertex(data, settings, timings, t_start, suffix), shape
     with _jit.timed(timings, "uv"):
-        data, unwrapped = _ensure_uv(data, settings, progress)
+        data, unwrapped = _ensure_uv(data, settings, progress, unwrap_timings)
     progress("raster", 0, 0)
     with _jit.timed(timings, "raster"):
         if unwrapped:
             # An unwrap is one width x height atlas: never UDIM tiles, whatever rounding puts on v = 1.
-            tiles, tile_warnings = [Tile(None, None, np.zeros(2))], {}
+            uv_tiles: list[Tile] = [Tile(None, None, np.zeros(2))]
+            tile_warnings: dict = {}
         else:
-            tiles, tile_warnings = layout(data.uv, data.faces, settings.name, settings.tiles)
-            if len(tiles) > 1:
-                budget.check(settings, **sizes, images=len(tiles))
-        tiles = raster_tiles(data, tiles, settings)
+            uv_tiles, tile_warnings = layout(data.uv, data.faces, settings.name, settings.tiles)
+            if len(uv_tiles) > 1:
+                budget.check(settings, label=label, **sizes, images=len(uv_tiles))
+        tiles = raster_tiles(data, uv_tiles, settings)
     inp = BakeInput(data, settings, tiles, tile_warnings, high, cage, unwrapped, suffix, timings, t_start, progress)
     if settings.method == "disks":
         # Bunnell's disks: no Embree scene, no rays; the same tiles and outputs.
@@ -149,13 +155,14 @@ def _orient(data: MeshData, settings: BakeSettings) -> tuple[MeshData, Orientati
     return data, shape
 
 
-def _ensure_uv(data: MeshData, settings: BakeSettings, progress) -> tuple[MeshData, bool]:
-    """The mesh's own UVs, or an xatlas unwrap into one width x height atlas (and True)."""
+def _ensure_uv(data: MeshData, settings: BakeSettings, progress, timings: dict[str, float]) -> tuple[MeshData, bool]:
+    """The mesh's own UVs, or an xatlas unwrap into one width x height atlas (and True), its
+    stages timed into ``timings``."""
     if not needs_unwrap(data, settings.unwrap):
         return data, False
     pad = settings.padding if settings.padding is not None else 4
     return unwrap(data, (settings.width, settings.height), max(1, min(pad, 16)),
-                  progress=lambda stage, done, total: progress(f"unwrap {stage}", done, total)), True
+                  progress=lambda stage, done, total: progress(f"unwrap {stage}", done, total), timings=timings), True
 
 
 def _stage_callback(progress):

@@ -8,6 +8,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -228,7 +229,7 @@ def _report(inp: BakeInput, scene: _Scene, runs: list[RayTile], baked: list[Tile
         report["projection"] = projector.summary(missed)
     report.update(surface_map_report(baked, runs, settings, surface))
     if bounce_info is not None:
-        ind = np.concatenate([b.indirect_error[b.mask] for b in baked])
+        ind = np.concatenate([b.indirect_error[b.mask] for b in baked if b.indirect_error is not None])
         report["bounce"] = {**bounce_info, "indirect_estimated_rmse": rms(ind)}
     adaptive = [b.adaptive for b in baked if b.adaptive is not None]
     if adaptive:
@@ -250,7 +251,7 @@ def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: B
                          "encoding": "EXR: the distance itself; 8/16-bit: (height - lo) / (hi - lo) with "
                                      "[lo, hi] = range (0.5 where the range is empty)"}
     if "thickness" in maps:
-        se = np.concatenate([b.thickness_error[b.mask] for b in baked])
+        se = np.concatenate([b.thickness_error[b.mask] for b in baked if b.thickness_error is not None])
         out["thickness_map"] = {"distance": settings.thickness_distance, "samples_per_texel": settings.sample_count,
                             "seconds": round(sum(r.thickness_s for r in runs), 4),
                             "estimated_rmse": rms(se),
@@ -270,6 +271,8 @@ ERROR_MAP_NOTE = ("not written: the filter trades noise for bias, so a denoised 
 def denoise_tile(images: TileImages, mesh, tile, settings: BakeSettings) -> dict:
     """Filter one tile's noisy maps in place (``core/denoise.py``); the maps only a raw bake
     writes (``MapSpec.raw_only``: the error map) are dropped."""
+    if images.surface is None:  # kept only where settings.denoised
+        raise ValueError("denoise_tile: the tile's TileImages kept no surface record (not a denoised bake)")
     figures = denoise_images(images.images, images.mask, images.surface, mesh, tile.offset, settings=settings,
                              error=images.error)
     for name in [k for k in images.images if MAPS[k].raw_only]:
@@ -278,6 +281,8 @@ def denoise_tile(images: TileImages, mesh, tile, settings: BakeSettings) -> dict
 
 
 def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
+    """The report's ``denoise``: the filter and the tiles' figures (``denoise_tile``) summed."""
+    out: dict[str, Any]
     if settings.denoiser == "oidn":
         from aobake.core.denoise import oidn_version
 
