@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from aobake._jit import clock, njit, timed
+from aobake._jit import njit, timed
 from aobake.core.bands import (
     BakeInput,
     Bands,
@@ -538,9 +538,9 @@ def compute(disks: Disks, *, passes: int = 2, threshold: float = DEFAULT_THRESHO
         raise ValueError("passes must be at least 1")
     if combine not in ("average", "last"):
         raise ValueError(f"combine: {combine!r}")
-    t0 = clock()
-    tree = build_tree(disks, leaf_size)
-    t_build = clock() - t0
+    seconds: dict[str, float] = {}
+    with timed(seconds, "tree_s"):
+        tree = build_tree(disks, leaf_size)
     n = disks.count
     max_d = max_distance * disks.scale if math.isfinite(max_distance) else math.inf
     traversals = passes + (1 if bounces else 0)
@@ -577,33 +577,32 @@ def compute(disks: Disks, *, passes: int = 2, threshold: float = DEFAULT_THRESHO
     ones = np.ones(n)
     weights = ones
     ao_passes, bent_passes, interactions = [], [], []
-    t1 = clock()
-    for _ in range(passes):
-        shadow, occ_dir, _, count = run(weights, ones, False)
-        ao = np.clip(1.0 - shadow, 0.0, 1.0)
-        ao_passes.append(ao)
-        bent_passes.append(BENT_UNOCCLUDED * tree.d_nrm - occ_dir)
-        interactions.append(count)
-        weights = ao
-    if combine == "average" and passes >= 2:
-        ao = 0.5 * (ao_passes[-1] + ao_passes[-2])
-        bent_raw = 0.5 * (bent_passes[-1] + bent_passes[-2])
-    else:
-        ao = ao_passes[-1]
-        bent_raw = bent_passes[-1]
-    bent = _unit_bent(bent_raw, tree.d_nrm)
-    t2 = clock()
-    indirect = None
-    if bounces:
-        _, _, front, count = run(ones, ao, True)
-        indirect = albedo * front
-        interactions.append(count)
-    t3 = clock()
+    with timed(seconds, "occlusion_s"):
+        for _ in range(passes):
+            shadow, occ_dir, _, count = run(weights, ones, False)
+            ao = np.clip(1.0 - shadow, 0.0, 1.0)
+            ao_passes.append(ao)
+            bent_passes.append(BENT_UNOCCLUDED * tree.d_nrm - occ_dir)
+            interactions.append(count)
+            weights = ao
+        if combine == "average" and passes >= 2:
+            ao = 0.5 * (ao_passes[-1] + ao_passes[-2])
+            bent_raw = 0.5 * (bent_passes[-1] + bent_passes[-2])
+        else:
+            ao = ao_passes[-1]
+            bent_raw = bent_passes[-1]
+        bent = _unit_bent(bent_raw, tree.d_nrm)
+    with timed(seconds, "bounce_s"):
+        indirect = None
+        if bounces:
+            _, _, front, count = run(ones, ao, True)
+            indirect = albedo * front
+            interactions.append(count)
     inv = np.empty(n, np.int64)
     inv[tree.order] = np.arange(n)
     return DiskResult(ao[inv], bent[inv], None if indirect is None else indirect[inv],
                       [p[inv] for p in ao_passes], interactions, tree.node_count,
-                      {"tree_s": t_build, "occlusion_s": t2 - t1, "bounce_s": t3 - t2})
+                      seconds)
 
 
 def _unit_bent(raw: np.ndarray, normal: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from aobake._jit import clock, njit
+from aobake._jit import njit, timed
 from aobake.core.report import report_footer, report_header, standard_error_summary
 from aobake.core.result import BakeResult
 from aobake.geometry import MeshData, face_normals
@@ -223,36 +223,37 @@ def bake_vertices(data: MeshData, scene, tracer, *, samples, seed: int, threads:
     """
     from aobake.methods.rays.accumulate import bake_texels, calibrated_error
 
-    t0 = clock()
-    if per_area is None:
-        per_area = default_per_area(data.positions, data.faces)
-    face, bary = surface_samples(data.positions, data.faces, per_area, min_per_face, seed)
-    s = len(face)
-    t1 = clock()
-    if s:
-        baked = bake_texels(np.arange(s, dtype=np.int64), face, bary, scene, tracer, samples=samples,
-                            estimator=estimator, replicates=replicates, seed=seed, want_bent=True, threads=threads)
-        ao_s, bent_s = baked.ao.astype(np.float64), baked.bent
-        se_s, _ = calibrated_error(baked.spread, baked.coarse, estimator)
-        traced, known = baked.rays_traced, baked.rays_known
-    else:
-        ao_s, se_s, bent_s = np.zeros(0), np.zeros(0), np.zeros((0, 3))
-        traced = known = 0
-    t2 = clock()
-    system = _System(data.positions, data.faces, face, bary, method=method, smoothness=smoothness,
-                     normals=data.normals)
-    ao, error = system.fit(ao_s, se_s, default=1.0)
-    # Unreached vertices get a zero vector, hence their own normal below.
-    bent, _ = system.fit(np.asarray(bent_s, np.float64), default=np.zeros(3))
-    length = np.linalg.norm(bent, axis=1, keepdims=True)
-    ok = np.isfinite(length) & (length > 1e-9)
-    bent = np.where(ok, bent / np.where(ok, length, 1.0), data.normals)
-    residual, noise = system.residual_rms(ao_s, se_s, ao)
-    t3 = clock()
+    seconds: dict[str, float] = {}
+    with timed(seconds, "points_s"):
+        if per_area is None:
+            per_area = default_per_area(data.positions, data.faces)
+        face, bary = surface_samples(data.positions, data.faces, per_area, min_per_face, seed)
+        s = len(face)
+    with timed(seconds, "trace_s"):
+        if s:
+            baked = bake_texels(np.arange(s, dtype=np.int64), face, bary, scene, tracer, samples=samples,
+                                estimator=estimator, replicates=replicates, seed=seed, want_bent=True,
+                                threads=threads)
+            ao_s, bent_s = baked.ao.astype(np.float64), baked.bent
+            se_s, _ = calibrated_error(baked.spread, baked.coarse, estimator)
+            traced, known = baked.rays_traced, baked.rays_known
+        else:
+            ao_s, se_s, bent_s = np.zeros(0), np.zeros(0), np.zeros((0, 3))
+            traced = known = 0
+    with timed(seconds, "fit_s"):
+        system = _System(data.positions, data.faces, face, bary, method=method, smoothness=smoothness,
+                         normals=data.normals)
+        ao, error = system.fit(ao_s, se_s, default=1.0)
+        # Unreached vertices get a zero vector, hence their own normal below.
+        bent, _ = system.fit(np.asarray(bent_s, np.float64), default=np.zeros(3))
+        length = np.linalg.norm(bent, axis=1, keepdims=True)
+        ok = np.isfinite(length) & (length > 1e-9)
+        bent = np.where(ok, bent / np.where(ok, length, 1.0), data.normals)
+        residual, noise = system.residual_rms(ao_s, se_s, ao)
     return VertexBake(ao=np.clip(ao, 0.0, 1.0).astype(np.float32), bent=bent.astype(np.float32),
                       error=error.astype(np.float32), sample_count=s, rays_traced=int(traced),
                       rays_known=int(known), method=method, per_area=float(per_area), residual_rms=residual,
-                      noise_rms=noise, timings={"points_s": t1 - t0, "trace_s": t2 - t1, "fit_s": t3 - t2})
+                      noise_rms=noise, timings=seconds)
 
 
 class _System:
@@ -516,11 +517,9 @@ def _isqrt_ceil(k: np.ndarray) -> np.ndarray:
 def bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_start: float,
                     suffix: str) -> BakeResult:
     """``per_vertex``: AO and bent normals fitted to the vertices; no UVs, no texels."""
-    t = clock()
-    occluders = Occluders.of_mesh(data, settings)
-    scene, tracer = occluders.single
-    timings["build"] = clock() - t
-    t = clock()
+    with timed(timings, "build"):
+        occluders = Occluders.of_mesh(data, settings)
+        scene, tracer = occluders.single
     vb = bake_vertices(data, scene, tracer, samples=settings.sample_count, estimator=settings.estimator,
                        replicates=settings.replicate_count, seed=settings.seed, threads=settings.thread_count,
                        method=settings.vertex_fit)
