@@ -41,7 +41,7 @@ API (``compile_seconds()``, ``compiled_kernels()``); the wall time spent in numb
 at all (compiling, or loading and saving cached kernels) from its compiler lock
 (``compiler_seconds()``). ``clock()`` is a timer that stops while any thread is in the
 compiler: the bake's stage times and ray rates use it, so a first run's figures are those of
-a warm one.
+a warm one. Every stage time is taken by ``timed()``, on that clock.
 """
 
 from __future__ import annotations
