@@ -54,6 +54,322 @@ VERTEX_FITS = ("least-squares", "area")
 METHODS = ("rays", "disks")
 
 
+# ---------------------------------------------------------------------------------------------
+# Value types: how each kind of setting is written and checked, once. ``BakeSettings`` checks
+# every field through its type; ``options/flags.py`` makes each field's option from the same
+# declaration (its click type, default and help), so flags, config files, ``AOBAKE_*``
+# variables and batch manifests take what the API takes.
+
+
+class Invalid(SettingsError):
+    """A value its type refuses. The message names the value, not the setting: the API puts
+    ``field: `` in front of it (``SettingsError``), the command line click's ``Invalid value
+    for '--flag':`` (``click.BadParameter``)."""
+
+
+@dataclass(frozen=True)
+class Choice:
+    """One of ``choices``. On the command line a ``click.Choice`` of them (its message and its
+    ``[a|b]`` in ``--help``); ``what`` replaces the API's "unknown ...; choose from" message."""
+
+    choices: tuple
+    what: str | None = None
+    metavar = None
+
+    def parse(self, value):
+        if isinstance(value, bool) or value not in self.choices:
+            if self.what:
+                raise Invalid(f"must be {self.what}, got {value!r}")
+            raise Invalid(f"unknown {value!r}; choose from {', '.join(map(str, self.choices))}")
+        return type(self.choices[0])(value)
+
+    def text(self, value):
+        return None if value is None else str(value)
+
+
+@dataclass(frozen=True)
+class Int:
+    """An integer from ``lo`` to ``hi`` (None: no bound), the range the option shows in
+    ``--help`` (a ``click.IntRange``). ``most``: a guard above an open range, checked here
+    but not shown (a ray count past it is a typo, not a bake)."""
+
+    lo: int
+    hi: int | None = None
+    most: int | None = None
+    metavar = None
+
+    def parse(self, value):
+        top = self.hi if self.hi is not None else self.most
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise Invalid(f"must be an integer, got {value!r}")
+        if value < self.lo or (top is not None and value > top):
+            raise Invalid(f"must be between {self.lo} and {top}, got {value}" if top is not None else
+                          f"must be at least {self.lo}, got {value}")
+        return int(value)
+
+    def text(self, value):
+        return value
+
+
+@dataclass(frozen=True)
+class Real:
+    """A real number (not a bool) in the range ``lo``..``hi`` (open ends where said; None:
+    no bound), stored as a float; ``finite`` refuses infinities too. ``what`` says what it
+    must be in the API's message."""
+
+    what: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    finite: bool = False
+    metavar = None
+
+    def parse(self, value):
+        ok = (not isinstance(value, bool) and isinstance(value, (int, float)) and not math.isnan(value)
+              and (not self.finite or math.isfinite(value))
+              and (self.lo is None or (value > self.lo if self.lo_open else value >= self.lo))
+              and (self.hi is None or (value < self.hi if self.hi_open else value <= self.hi)))
+        if not ok:
+            raise Invalid(f"must be {self.what}, got {value!r}")
+        return float(value)
+
+    def text(self, value):
+        return value
+
+
+@dataclass(frozen=True)
+class Flag:
+    """On or off: an ``is_flag`` option."""
+
+    metavar = None
+
+    def parse(self, value):
+        return bool(value)
+
+    def text(self, value):
+        return value
+
+
+@dataclass(frozen=True)
+class FilePath:
+    """A file's path, stored as a string; ``keyword``: a word accepted instead (so the option
+    is a ``click.Path`` without ``path_type``)."""
+
+    keyword: str | None = None
+    metavar = None
+
+    def parse(self, value):
+        return os.fspath(value)
+
+    def text(self, value):
+        return value
+
+
+@dataclass(frozen=True)
+class Template:
+    """An output file name template (``names.check_template``)."""
+
+    metavar = "TEMPLATE"
+
+    def parse(self, value):
+        check_template(str(value))
+        return value
+
+    def text(self, value):
+        return value
+
+
+#: Texels per side of a map.
+MAX_RES = 16384
+
+
+@dataclass(frozen=True)
+class Size:
+    """A map size: ``texture_size``."""
+
+    metavar = "N|WxH"
+
+    def parse(self, value):
+        return texture_size(value)
+
+    read = parse
+
+    def text(self, value):
+        return value if isinstance(value, int) else f"{value[0]}x{value[1]}"
+
+
+@dataclass(frozen=True)
+class Distance:
+    """A distance in scene units (a float), or a share of the bounding-box diagonal written
+    ``"N%"`` (stored as ``"N%"`` with N in its shortest form), from a number or its text.
+    ``positive``: more than 0, infinity allowed (an unlimited reach); else finite and >= 0."""
+
+    positive: bool = True
+    metavar = "D|N%"
+
+    def parse(self, value):
+        """A number, or a string ``"N%"``."""
+        if isinstance(value, str):
+            fraction = relative_fraction(value)
+            if fraction is None:
+                raise Invalid(f"{value!r} is not a distance: give scene units (e.g. 0.5) or a share of the "
+                              "bounding-box diagonal (e.g. 5%)")
+            if math.isfinite(fraction) and (fraction > 0 or not self.positive):
+                return f"{100 * fraction:g}%"
+        elif isinstance(value, (int, float)) and not isinstance(value, bool) and (
+                value > 0 if self.positive else math.isfinite(value) and value >= 0):
+            return float(value)
+        raise self._refused(value)
+
+    def read(self, value):
+        """The text typed after the flag (a number or ``N%``), or a value (``parse``)."""
+        if isinstance(value, str) and relative_fraction(value) is None:
+            try:
+                number = float(value.strip())
+            except ValueError:
+                raise self._refused(value) from None
+            try:
+                return self.parse(number)
+            except Invalid:
+                raise self._refused(value) from None
+        try:
+            return self.parse(value)
+        except Invalid:
+            raise self._refused(value) from None
+
+    def _refused(self, value) -> Invalid:
+        if self.positive:
+            return Invalid(f"{value!r}: give a distance > 0 in scene units (e.g. 0.5) or a share of the "
+                           "bounding-box diagonal (e.g. 5%)")
+        return Invalid(f"{value!r}: give a distance >= 0 in scene units or a share of the bounding-box diagonal "
+                       "such as 2%")
+
+    def text(self, value):
+        return value
+
+
+#: The most texels of padding (``padding``); None or "full" fills the whole background.
+MAX_PADDING = 1 << 16
+
+
+@dataclass(frozen=True)
+class Padding:
+    """Texels of padding, 0 to ``MAX_PADDING``, from a number or its text; None or ``"full"``:
+    the whole background (stored as None)."""
+
+    metavar = None
+
+    def parse(self, value):
+        if value is None or value == "full":
+            return None
+        n = -1
+        if isinstance(value, int) and not isinstance(value, bool):
+            n = value
+        elif isinstance(value, str) and value.strip().isascii() and value.strip().isdigit():
+            n = int(value)
+        if n < 0:
+            raise Invalid(f"{value!r}: give a number of texels (0 or more) or 'full'")
+        if n > MAX_PADDING:
+            raise Invalid(f"{value!r}: at most {MAX_PADDING} texels, or 'full' to fill the whole background")
+        return int(n)
+
+    read = parse
+
+    def text(self, value):
+        return "full" if value is None else str(value)
+
+
+@dataclass(frozen=True)
+class UvSet:
+    """A UV set: its number, 0 to 7 (an int, or its digits), or an FBX UV layer's name."""
+
+    metavar = "N|NAME"
+
+    def parse(self, value):
+        if isinstance(value, str):
+            text = value.strip()
+            if not text:
+                raise Invalid("give a UV set's number (0 is the first) or an FBX UV layer's name")
+            if not (text.isascii() and text.isdigit()):
+                return text
+            value = int(text)
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise Invalid(f"must be a number or a name, got {value!r}")
+        if not 0 <= value <= 7:
+            raise Invalid(f"{value} is not in the range 0<=x<=7")
+        return int(value)
+
+    read = parse
+
+    def text(self, value):
+        return str(value)
+
+
+@dataclass(frozen=True)
+class MapList:
+    """Map names (``MAP_NAMES``), a comma list or a sequence, kept in the order given."""
+
+    metavar = None
+
+    def parse(self, value):
+        names = value.split(",") if isinstance(value, str) else list(value)
+        names = tuple(n.strip() if isinstance(n, str) else n for n in names)
+        names = tuple(n for n in names if n != "")
+        bad = [str(n) for n in names if n not in MAP_NAMES]
+        if bad or not names:
+            raise Invalid(f"{', '.join(bad) or 'nothing'} is not a map; choose a comma list of {', '.join(MAP_NAMES)}")
+        return names
+
+    read = parse
+
+    def text(self, value):
+        return ",".join(value)
+
+
+@dataclass(frozen=True)
+class Memory:
+    """A memory size in bytes (``budget.memory_size``: bytes, or ``8G``, ``512M``...)."""
+
+    metavar = "SIZE"
+
+    def parse(self, value):
+        try:
+            return memory_size(value.strip() if isinstance(value, str) else value)
+        except SettingsError:
+            raise Invalid(f"{value!r}: give a memory size such as 8G or 512M (powers of 1024), or bytes") from None
+
+    read = parse
+
+    def text(self, value):
+        return value
+
+
+@dataclass(frozen=True)
+class Setting:
+    """What a ``BakeSettings`` field is and how it is given, in the field's metadata
+    (``setting``): its value type, its option's help, and:
+
+    default_text : what ``--help`` says for a default that depends on other settings (the
+        option is then unset by default: the field keeps its own default);
+    metavar : the option's metavar, where not its value type's;
+    via : the composite option that sets this field with others (``--ground-plane``,
+        ``--cage-distance``: declared in ``options/flags.py``); the field has no option of
+        its own.
+    """
+
+    value: object
+    help: str = ""
+    default_text: str | None = None
+    metavar: str | None = None
+    via: str | None = None
+
+
+def setting(default, value, help: str = "", **how):
+    """A ``BakeSettings`` field: ``default``, its value type and how its option reads."""
+    return dataclasses.field(default=default, metadata={"setting": Setting(value, help, **how)})
+
+
 @dataclass(frozen=True)
 class BakeSettings:
     """What to bake and how.
@@ -250,125 +566,189 @@ class BakeSettings:
         (its cgroup's and the address-space limit included). Does not change the result.
     """
 
-    res: int | tuple[int, int] = 2048
-    samples: int | None = None
-    maps: tuple[str, ...] = ("ao", "bent")
-    max_distance: float = math.inf
-    seed: int = 0
-    threads: int = 0
-    padding: int | None = 8
-    float32: bool = False
-    unwrap: bool = False
-    flip_normals: bool = False
-    estimator: str = "net"
-    replicates: int = 4
-    target_error: float | None = None
-    target_rmse: float | None = None
-    max_samples: int = 1024
-    sampler: str = "sobol"
-    bent_space: str = "tangent"
-    normal_convention: str | None = None
-    bent_cone: bool = False
-    normal_map: str | None = None
-    detail_normal_map: str | None = None
-    normal_map_convention: str = "opengl"
-    normal_map_encoding: str = "auto"
-    detail_tiling: float = 1.0
-    detail_blend: str = "basis"
-    format: str | None = None
-    pack: str | None = None
-    preset: str | None = None
-    roughness_map: str | None = None
-    metallic_map: str | None = None
-    gltf: str | None = None
-    supersample: int = 1
-    ignore_backfaces: bool = False
-    ground_plane: bool = False
-    ground_height: float | None = None
-    up: str = "y"
-    falloff: str = "none"
-    self_occlusion: str = "all"
-    spread_angle: float = 180.0
-    high: str | None = None
-    cage: str | None = None
-    cage_front: float | None = None
-    cage_rear: float | None = None
-    match_names: bool = False
-    per_vertex: bool = False
-    vertex_fit: str = "least-squares"
-    bounces: int = 0
-    albedo: float = 0.8
-    albedo_map: str | None = None
-    method: str = "rays"
-    disk_passes: int = 2
-    disk_threshold: float = 16.0
-    name: str | None = None
-    tiles: str = "auto"
-    uv_set: int | str = 0
-    dither: bool = False
-    denoise: str | bool | None = None
-    thickness_distance: float | str = "10%"
-    max_memory: int | str | None = None
+    res: int | tuple[int, int] = setting(
+        2048, Size(), "Texture size in texels: N for N x N, or WxH (width x height, e.g. 2048x1024); sides 1 to 16384.")
+    samples: int | None = setting(
+        None, Int(1, most=1 << 20), "Rays per texel.",
+        default_text=", ".join(f"{n} with --denoise {d}" for d, n in DEFAULT_SAMPLES.items()))
+    maps: tuple[str, ...] = setting(
+        ("ao", "bent"), MapList(),
+        "Maps to compute and write, a comma list of: " + "; ".join(f"{m.name} ({m.summary})" for m in MAPS.values()) + ".")
+    max_distance: float | str = setting(
+        math.inf, Distance(), "Ignore occluders farther than this: scene units, or N% of the bounding-box diagonal.",
+        default_text="unlimited")
+    seed: int = setting(0, Int(0, (1 << 63) - 1), "Seed of the sample scrambling.")
+    threads: int = setting(0, Int(0, most=1024), "Tracing threads; 0 = all cores. Does not change the result.")
+    padding: int | None = setting(8, Padding(), "Texels of padding around charts, or 'full' to fill the background.")
+    float32: bool = setting(False, Flag(), "Write full-float EXRs instead of half floats.")
+    unwrap: bool = setting(False, Flag(), "Unwrap with xatlas even if the mesh has UVs.")
+    flip_normals: bool = setting(
+        False, Flag(), "Bake the mesh turned inside out (faces and normals reversed): for closed shells wound "
+                       "inward, which bake black and which the summary names.")
+    estimator: str = setting(
+        "net", Choice(ESTIMATORS),
+        "All of a texel's rays in one scrambled net (error from its blocks, rescaled by the measured convergence "
+        "rate), or --replicates independent sets (a model-free error bar, about 1.4x the error at equal rays).")
+    replicates: int = setting(4, Int(2, 64), "Independent point sets per texel with --estimator replicates.")
+    target_error: float | None = setting(
+        None, Real("a standard error between 0 and 1 (e.g. 0.01)", 0, 1, lo_open=True, hi_open=True),
+        "Adaptive: give each texel rays until its AO standard error is below this (e.g. 0.01); --samples is then "
+        "ignored.")
+    target_rmse: float | None = setting(
+        None, Real("a standard error between 0 and 1 (e.g. 0.01)", 0, 1, lo_open=True, hi_open=True),
+        "Adaptive: share rays among texels to reach this AO map RMSE with the fewest rays.")
+    max_samples: int = setting(1024, Int(1, most=1 << 20), "Adaptive: most rays per texel.")
+    sampler: str = setting(
+        "sobol", Choice(SAMPLERS), "Scrambled Sobol' points, or independent random points (for comparisons).")
+    bent_space: str = setting(
+        "tangent", Choice(BENT_SPACES),
+        "Bent normals in MikkTSpace tangent space (X = +u, Y = bitangent, Z = normal) or object space.")
+    normal_convention: str | None = setting(
+        None, Choice(CONVENTIONS), "Green channel of tangent-space outputs: OpenGL Y+ or DirectX Y-.",
+        default_text="directx with --pack unreal-orm, else the --preset's, else opengl")
+    bent_cone: bool = setting(False, Flag(), "Also store the bent cone aperture (sin^2 a = AO) as alpha / (pi/2).")
+    normal_map: str | None = setting(
+        None, FilePath(), "Tangent-space normal map (PNG, EXR, TGA) tilting each texel's hemisphere.")
+    detail_normal_map: str | None = setting(
+        None, FilePath(), "A second, tiled normal map applied on top of --normal-map.")
+    normal_map_convention: str = setting(
+        "opengl", Choice(CONVENTIONS), "Green channel of the input normal maps.")
+    normal_map_encoding: str = setting(
+        "auto", Choice(NORMAL_ENCODINGS),
+        "How the input normal maps store vectors: unorm (n*0.5+0.5; every PNG/TGA), signed (an EXR holding n), "
+        "or auto (an EXR by its values).")
+    detail_tiling: float = setting(
+        1.0, Real("a positive number", 0, lo_open=True, finite=True), "UV repeat of the detail map.")
+    detail_blend: str = setting(
+        "basis", Choice(DETAIL_BLENDS), "Re-orthonormalised second perturbation, or reoriented normal mapping.")
+    format: str | None = setting(
+        None, Choice(FORMATS),
+        "Map file format; PNG, TGA (8-bit) and TIFF (16-bit) are linear, vectors encoded n*0.5+0.5.",
+        default_text="the --preset's, else exr")
+    pack: str | None = setting(
+        None, Choice(PACK_CHOICES),
+        "Also write AO packed into the channel layout an engine expects; none: no packed texture.",
+        default_text="the --preset's, else none")
+    preset: str | None = setting(
+        None, Choice(PRESET_NAMES),
+        f"Defaults for an engine's import ({', '.join(PRESET_NAMES)}): --normal-convention, --format, --pack and "
+        "--name as docs/engines.md lists them; options given still win.", default_text="none", metavar="ENGINE")
+    roughness_map: str | None = setting(None, FilePath(), "Roughness to merge into --pack (else 1.0).")
+    metallic_map: str | None = setting(None, FilePath(), "Metallic to merge into --pack (else 0.0).")
+    gltf: str | None = setting(
+        None, FilePath(),
+        "Also write this .glb (or one self-contained .gltf) with the AO bound as occlusionTexture: a glTF/GLB "
+        "input's own file, everything in it kept; other inputs' mesh and UVs.")
+    supersample: int = setting(
+        1, Choice(SUPERSAMPLES, "1, 4 or 16 points per texel"),
+        "Surface points per texel (a 2x2 or 4x4 sub-grid), sharing the texel's rays: smooths fine UV detail and "
+        "chart silhouettes.")
+    ignore_backfaces: bool = setting(
+        False, Flag(), "Hits on the back of a face do not occlude (floating geometry, open shells).")
+    ground_plane: bool = setting(False, Flag(), via="--ground-plane")
+    ground_height: float | None = setting(
+        None, Real("a finite height in scene units", finite=True),
+        "The ground plane at this height, negative ones too (implies --ground-plane).", metavar="HEIGHT")
+    up: str = setting("y", Choice(UP_AXES), "Up axis of the ground plane (glTF: y).")
+    falloff: str = setting(
+        "none", Choice(FALLOFFS), "How occlusion fades with hit distance out to --max-distance (which it needs).")
+    self_occlusion: str = setting(
+        "all", Choice(SELF_OCCLUSION),
+        "Whether every part of the file occludes the others, or each part only itself.")
+    spread_angle: float = setting(
+        180.0, Real("a cone angle in degrees, more than 0 and at most 180", 0, 180, lo_open=True),
+        "Apex angle of the cone of rays around the normal; 180 = the whole hemisphere.", metavar="DEG")
+    high: str | None = setting(
+        None, FilePath(), "High-to-low: bake this high-poly mesh's AO and bent normals into MESH's UVs.")
+    cage: str | None = setting(
+        None, FilePath(), "High-to-low: cast the rays from this cage (MESH with moved vertices) towards MESH.")
+    cage_front: float | str | None = setting(None, Distance(positive=False), via="--cage-distance")
+    cage_rear: float | str | None = setting(None, Distance(positive=False), via="--cage-distance")
+    match_names: bool = setting(False, Flag(), "High-to-low: X_low parts project only onto X_high parts.")
+    per_vertex: bool = setting(
+        False, Flag(), "Bake per vertex instead (no UVs needed): <stem>_vertex.ply and .glb with AO as vertex "
+                       "colour plus ao/bent attributes.")
+    vertex_fit: str = setting(
+        "least-squares", Choice(VERTEX_FITS),
+        "Per-vertex: least-squares fit to surface samples (Kavan et al. 2011) or area-weighted mean.")
+    bounces: int = setting(
+        0, Int(0, 1),
+        "1: also bake one bounce of light off the occluders (<stem>_indirect.exr; AO + indirect = total).")
+    albedo: float = setting(
+        0.8, Real("a reflectance between 0 and 1", 0, 1), "Reflectance of the occluders for --bounces.")
+    albedo_map: str | None = setting(
+        None, FilePath(keyword="material"),
+        "Reflectance texture in the occluders' UVs (e.g. the base-colour map) for --bounces, or 'material' for "
+        "the mesh file's own base colour (glTF baseColor, OBJ map_Kd/Kd).")
+    method: str = setting(
+        "rays", Choice(METHODS),
+        "rays: Embree, Monte Carlo. disks: Bunnell's disk-based AO (no rays, no noise, a model error; "
+        "docs/methods.md).")
+    disk_passes: int = setting(
+        2, Int(1, 16),
+        "Disks: shadowing passes; each weights the shadow casters by their accessibility from the last.")
+    disk_threshold: float = setting(
+        16.0, Real("a positive number (distance^2 / area)", 0, lo_open=True, finite=True),
+        "Disks: a tree node stands in for its disks beyond distance^2 = this x its area.")
+    name: str | None = setting(
+        None, Template(), "Output file names from {stem}, {map}, {udim}, {ext}.",
+        default_text="the --preset's, else {stem}_{map}.{ext}, or {stem}_{map}.{udim}.{ext} when the UVs span "
+                     "several UDIM tiles")
+    tiles: str = setting(
+        "auto", Choice(TILE_MODES),
+        "UV tiles to bake: auto (several UDIM tiles when the faces span them), 0-1 (only the 0-1 square; shells "
+        "moved out of it still occlude), udim (one image per tile, always).")
+    uv_set: int | str = setting(
+        0, UvSet(),
+        "UV set to bake into: 0 = the first; N = a glTF's TEXCOORD_N or an FBX's N-th UV layer (e.g. 1 for a "
+        "lightmap layout); NAME = an FBX UV layer's name.")
+    dither: bool = setting(
+        False, Flag(), f"8-bit outputs ({', '.join(EIGHT_BIT_FORMATS)}): dither by one code step so soft gradients "
+                       "do not band.")
+    denoise: str | bool | None = setting(
+        None, Choice(DENOISERS),
+        "Filter the AO, bent and indirect maps: fast, the built-in filter guided by each texel's surface position, "
+        "normal and measured noise; oidn, Open Image Denoise (pip install 'aobake[denoise]'); off, the raw bake "
+        "(with the per-texel error map). Chart edges get up to 3x --samples (at most 25% more rays in all) and the "
+        "error is measured on a validation sample.",
+        default_text="fast, or off for --maps error, --target-error/--target-rmse, --per-vertex, --method disks and "
+                     "maps over 8192x8192")
+    thickness_distance: float | str = setting(
+        "10%", Distance(),
+        "The thickness map's reach: rays into the inside that travel this far unblocked count as thick; scene "
+        "units, or N% of the bounding-box diagonal.")
+    max_memory: int | str | None = setting(
+        None, Memory(),
+        "The most memory the bake may use (e.g. 8G, 512M); a bake estimated to need more is refused before it "
+        "starts.", default_text="the memory the machine has free")
 
     def __post_init__(self) -> None:
         self._check_denoise()
-        self._check_numbers()
-        self._check_names()
+        self._check_values()
         self._check_maps()
         self._check_combinations()
 
-    def _check_numbers(self) -> None:
-        """Each number on its own: integers in range, reals in their domain, stored as int/float."""
-        object.__setattr__(self, "res", texture_size(self.res))
-        for name, lo, hi in (("samples", 1, 1 << 20), ("seed", 0, (1 << 63) - 1),
-                             ("threads", 0, 1024), ("replicates", 1, 64), ("padding", 0, 1 << 16),
-                             ("max_samples", 1, 1 << 20), ("bounces", 0, 1), ("disk_passes", 1, 16), ("uv_set", 0, 7)):
-            value = getattr(self, name)
-            if name == "uv_set" and isinstance(value, str):
-                # A name (FBX UV layers have them), or a number written as text.
-                if not value.strip():
-                    raise SettingsError("uv_set: give a UV set's number (0 is the first) or an FBX UV layer's name")
-                if not value.strip().isdigit():
-                    continue
-                value = int(value)
-                object.__setattr__(self, name, value)
-            # None: pad the whole background; the filter's default rays (``sample_count``).
-            if value is None and name in ("padding", "samples"):
-                continue
-            if isinstance(value, numbers.Integral) and not isinstance(value, bool):
-                object.__setattr__(self, name, int(value))
-            _check_int(name, getattr(self, name), lo, hi)
-        if self.supersample not in SUPERSAMPLES:
-            raise SettingsError(f"supersample: must be 1, 4 or 16 points per texel, got {self.supersample!r}")
-        object.__setattr__(self, "supersample", int(self.supersample))
-        for name in ("target_error", "target_rmse"):
-            self._real(name, lambda e: 0 < e < 1, "a standard error between 0 and 1 (e.g. 0.01)", optional=True)
-        self._real("detail_tiling", lambda t: math.isfinite(t) and t > 0, "a positive number")
-        self._distance("max_distance", positive=True)
-        self._distance("thickness_distance", positive=True)
-        self._real("spread_angle", lambda a: 0 < a <= 180, "a cone angle in degrees, more than 0 and at most 180")
-        if self._real("ground_height", math.isfinite, "a finite height in scene units", optional=True) is not None:
+    def _check_values(self) -> None:
+        """Each field on its own, through its value type (``Setting.value``), stored as that
+        type stores it (ints as int, reals as float, paths as str, distances as float or "N%")."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None and f.default is None:
+                continue  # left to a default decided later (the preset's, the filter's, the mesh's)
+            try:
+                object.__setattr__(self, f.name, f.metadata["setting"].value.parse(value))
+            except Invalid as exc:
+                raise SettingsError(f"{f.name}: {exc}") from None
+        if self.ground_height is not None:
             object.__setattr__(self, "ground_plane", True)
-        self._real("albedo", lambda a: 0 <= a <= 1, "a reflectance between 0 and 1")
-        self._real("disk_threshold", lambda t: math.isfinite(t) and t > 0, "a positive number (distance^2 / area)")
-        for name in ("cage_front", "cage_rear"):
-            if getattr(self, name) is not None:
-                self._distance(name, positive=False)
-        if self.max_memory is not None:
-            object.__setattr__(self, "max_memory", memory_size(self.max_memory))
-        for name in ("ignore_backfaces", "ground_plane", "match_names", "per_vertex", "flip_normals", "dither"):
-            object.__setattr__(self, name, bool(getattr(self, name)))
 
     def _check_denoise(self) -> None:
         """``denoise`` as given (True/False become "oidn"/"off"). It and ``samples`` keep what
         was asked for, None included, so that ``dataclasses.replace`` with other maps or
         another method decides the defaults again; ``denoiser`` and ``sample_count`` are what
         this bake does."""
-        value = self.denoise
-        if isinstance(value, bool):
-            object.__setattr__(self, "denoise", "oidn" if value else "off")
-        elif value is not None and value not in DENOISERS:
-            raise SettingsError(f"denoise: unknown {value!r}; choose from {', '.join(DENOISERS)}")
+        if isinstance(self.denoise, bool):
+            object.__setattr__(self, "denoise", "oidn" if self.denoise else "off")
 
     @property
     def denoiser(self) -> str:
@@ -392,35 +772,9 @@ class BakeSettings:
         """Rays per texel: ``samples``, else the default of the filter in effect."""
         return self.samples if self.samples is not None else DEFAULT_SAMPLES[self.denoiser]
 
-    def _check_names(self) -> None:
-        """Choices among names, paths as strings, the output name template."""
-        for name, allowed in (("sampler", SAMPLERS), ("estimator", ESTIMATORS), ("bent_space", BENT_SPACES),
-                              ("normal_map_convention", CONVENTIONS), ("normal_map_encoding", NORMAL_ENCODINGS),
-                              ("tiles", TILE_MODES),
-                              ("detail_blend", DETAIL_BLENDS), ("up", UP_AXES), ("falloff", FALLOFFS),
-                              ("self_occlusion", SELF_OCCLUSION), ("method", METHODS), ("vertex_fit", VERTEX_FITS)):
-            if getattr(self, name) not in allowed:
-                raise SettingsError(f"{name}: unknown {getattr(self, name)!r}; choose from {', '.join(allowed)}")
-        # None: left to the preset (or the built-in default).
-        for name, allowed in (("normal_convention", CONVENTIONS), ("format", FORMATS), ("pack", PACK_CHOICES),
-                              ("preset", PRESET_NAMES)):
-            if getattr(self, name) is not None and getattr(self, name) not in allowed:
-                raise SettingsError(f"{name}: unknown {getattr(self, name)!r}; choose from {', '.join(allowed)}")
-        for name in ("normal_map", "detail_normal_map", "roughness_map", "metallic_map", "gltf", "albedo_map",
-                     "high", "cage"):
-            value = getattr(self, name)
-            if value is not None:
-                object.__setattr__(self, name, os.fspath(value))
-        if self.name is not None:
-            check_template(str(self.name))
-
     def _check_maps(self) -> None:
-        maps = tuple(self.maps)
-        if not maps:
-            raise SettingsError(f"maps: choose at least one of {', '.join(MAP_NAMES)}")
-        for name in maps:
-            if name not in MAP_NAMES:
-                raise SettingsError(f"maps: unknown map {name!r}; choose from {', '.join(MAP_NAMES)}")
+        """What the maps need, and the map the bounce writes (the names are checked by ``MapList``)."""
+        maps = self.maps
         if self.bounces:
             maps = (*maps, "indirect")  # the bounce is what was asked for: its map is written
         # Keep the canonical order so settings compare and serialise the same way.
@@ -500,23 +854,6 @@ class BakeSettings:
             raise SettingsError("normal_map with a high mesh: the high mesh's own normals carry the detail; "
                                 "bake one or the other")
 
-    def _distance(self, name: str, *, positive: bool) -> None:
-        """A distance in scene units (a real number), or a share of the bounding-box
-        diagonal written ``"N%"`` (stored as ``"N%"`` with N in its shortest form)."""
-        value = getattr(self, name)
-        if isinstance(value, str):
-            fraction = relative_fraction(value)
-            if fraction is None or not math.isfinite(fraction) or (positive and fraction == 0):
-                raise SettingsError(f"{name}: {value!r} is not a distance: give scene units (e.g. 0.5) or a share of "
-                                    "the bounding-box diagonal (e.g. 5%)")
-            object.__setattr__(self, name, f"{100 * fraction:g}%")
-        elif positive:
-            self._real(name, lambda d: d > 0, "a positive number of scene units, a share of the bounding-box "
-                                              "diagonal such as 5%, or inf")
-        else:
-            self._real(name, lambda v: math.isfinite(v) and v >= 0,
-                       "a distance >= 0 in scene units or a share of the bounding-box diagonal such as 2%")
-
     @property
     def relative_distances(self) -> dict[str, str]:
         """The distances given as a share of the bounding-box diagonal: field -> ``"N%"``."""
@@ -537,17 +874,6 @@ class BakeSettings:
             raise SettingsError(f"{', '.join(relative)}: a share of the bounding-box diagonal needs a mesh with extent; "
                                 "give the distance in scene units")
         return dataclasses.replace(self, **{name: relative_fraction(v) * diagonal for name, v in relative.items()})
-
-    def _real(self, name: str, ok, what: str, *, optional: bool = False) -> float | None:
-        """Check that field ``name`` is a real number (not a bool) for which ``ok`` holds, and
-        store it as a float; None passes when ``optional``. Returns the value."""
-        value = getattr(self, name)
-        if value is None and optional:
-            return None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or not ok(value):
-            raise SettingsError(f"{name}: must be {what}, got {value!r}")
-        object.__setattr__(self, name, float(value))
-        return float(value)
 
     @property
     def file_format(self) -> str:
@@ -650,43 +976,44 @@ def relative_fraction(value) -> float | None:
     return float(match.group(1)) / 100.0 if match else None
 
 
-#: Texels per side of a map.
-MAX_RES = 16384
-
-_SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
-
-
 def texture_size(value) -> int | tuple[int, int]:
     """A map size as ``BakeSettings.res`` stores it: an int (square) or ``(width, height)``.
 
     value : an int (square), a ``(width, height)`` pair (tuple, list or array), or a string
-    ``"N"`` / ``"WxH"``.
-    Each side must be an integer from 1 to ``MAX_RES``; a pair of equal sides becomes the int.
+    ``"N"``, ``"WxH"`` or ``"W,H"`` (how a ``[W, H]`` list in a config file or manifest reaches
+    the option, ``config.as_cli_value``).
+    Each side must be an integer from 1 to ``MAX_RES`` (the messages are click's for an
+    ``IntRange``, so the flag reads as the other integer flags do); a pair of equal sides
+    becomes the int. Raises ``Invalid``.
     """
     if isinstance(value, str):
-        match = _SIZE.match(value)
-        if match is None:
-            if re.fullmatch(r"\s*\d+\s*", value):
-                value = int(value)
-            else:
-                raise SettingsError(f"res: {value!r} is not a texture size; give N (square) or WxH, width x "
-                                    "height in texels (e.g. 2048x1024)")
-        else:
-            value = (int(match.group(1)), int(match.group(2)))
-    if not isinstance(value, (str, numbers.Number)) and hasattr(value, "__len__"):  # a pair, list or array
-        value = tuple(value)
-        if len(value) != 2:
-            raise SettingsError(f"res: a (width, height) pair, got {len(value)} values {tuple(value)!r}")
-        for name, side in zip(("res width", "res height"), value):
-            _check_int(name, side, 1, MAX_RES)
-        w, h = int(value[0]), int(value[1])
-        return w if w == h else (w, h)
-    _check_int("res", value, 1, MAX_RES)
-    return int(value)
+        text = value.strip()
+        parts = text.lower().replace(",", "x").split("x")
+        if len(parts) == 1:
+            return _side(text, "")
+        if len(parts) != 2 or not all(p.strip().isascii() and p.strip().isdigit() for p in parts):
+            raise Invalid(f"{text!r} is not a texture size: give N (square) or WxH, width x height in texels "
+                          "(e.g. 2048x1024; in a file also [2048, 1024])")
+        w, h = (_side(p.strip(), f"{text}: {label} ") for label, p in zip(("width", "height"), parts))
+    elif not isinstance(value, numbers.Number) and hasattr(value, "__len__"):  # a pair, list or array
+        pair = tuple(value)
+        if len(pair) != 2:
+            raise Invalid(f"a (width, height) pair, got {len(pair)} values {pair!r}")
+        w, h = (_side(side, f"{label} ") for label, side in zip(("width", "height"), pair))
+    else:
+        return _side(value, "")
+    return w if w == h else (w, h)
 
 
-def _check_int(name: str, value, lo: int, hi: int) -> None:
+def _side(value, prefix: str) -> int:
+    """One side of a map size, 1 to ``MAX_RES``; ``prefix`` names it in the message."""
+    if isinstance(value, str):
+        try:
+            value = int(value)
+        except ValueError:
+            raise Invalid(f"{value!r} is not a valid integer range.") from None
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise SettingsError(f"{name}: must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise SettingsError(f"{name}: must be between {lo} and {hi}, got {value}")
+        raise Invalid(f"{prefix}must be an integer, got {value!r}")
+    if not 1 <= value <= MAX_RES:
+        raise Invalid(f"{prefix}{value} is not in the range 1<=x<={MAX_RES}.")
+    return int(value)

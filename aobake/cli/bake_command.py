@@ -31,12 +31,9 @@ HELP = f"""Bake MESH ({mesh_families()}) into <stem>_ao.exr and <stem>_bent.exr.
 
 
 @main.command(cls=BakeCommand, context_settings={"show_default": True}, params=[MESH, *BAKE_OPTIONS], help=HELP)
-def bake(mesh: Path, max_distance, target_error, target_rmse, fmt, ground, ground_height, cage_distance, out_dir,
-         quiet, **options):
+def bake(mesh: Path, out_dir, quiet, **options):
     try:
-        settings = bake_settings(max_distance=max_distance, target_error=target_error, target_rmse=target_rmse,
-                                 fmt=fmt, ground=ground, ground_height=ground_height, cage_distance=cage_distance,
-                                 **options)
+        settings = bake_settings(**options)
         with output_dir(out_dir if out_dir is not None else mesh.parent) as target:
             if mesh is not None:
                 check_outputs(settings, mesh.stem, target, unwrapped_suffix=unwrapped_suffix(mesh.suffix),

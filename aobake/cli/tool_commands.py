@@ -12,12 +12,7 @@ from aobake.cli.exits import announce_compiling, fail, warn_about_cache
 from aobake.cli.group import main
 from aobake.errors import AobakeError, OutputError
 from aobake.files import output_dir
-from aobake.options.flags import (
-    TextureSize,
-    parse_ground,
-    parse_max_distance,
-    parse_padding,
-)
+from aobake.options.flags import parse_ground, setting_type
 from aobake.settings import BakeSettings
 
 
@@ -33,17 +28,17 @@ def _sample_list(ctx, param, value: str) -> tuple[int, ...]:
 
 @main.command(context_settings={"show_default": True})
 @click.argument("mesh", type=click.Path(dir_okay=True, path_type=Path))
-@click.option("--res", type=TextureSize(), default=256,
+@click.option("--res", type=setting_type("res"), default=256,
               help="Texture size in texels: N for N x N, or WxH (width x height).")
 @click.option("--samples", default="4,8,16,32,64,128,256,512,1024", callback=_sample_list,
               help="Comma list of samples per texel to bake.")
 @click.option("--reference-samples", type=click.IntRange(min=1), default=None,
               help="Samples per texel of the reference bake.  [default: 4 x the largest count]", show_default=False)
-@click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance,
+@click.option("--max-distance", type=setting_type("max_distance"), default=None, metavar="D|N%",
               help="Ignore occluders farther than this: scene units, or N% of the bounding-box diagonal.  "
                    "[default: unlimited]", show_default=False)
-@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling.")
-@click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores.")
+@click.option("--seed", type=setting_type("seed"), default=0, help="Seed of the sample scrambling.")
+@click.option("--threads", type=setting_type("threads"), default=0, help="Tracing threads; 0 = all cores.")
 @click.option("--unwrap", is_flag=True, help="Unwrap with xatlas even if the mesh has UVs.")
 @click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Where to write the CSV, JSON and plot.  [default: beside the mesh]", show_default=False)
@@ -85,11 +80,11 @@ def convergence(mesh: Path, res, samples, reference_samples, max_distance, seed,
 @main.command("compose-normals", context_settings={"show_default": True})
 @click.argument("base", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("detail", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--tiling", type=click.FloatRange(min=0, min_open=True), default=1.0,
+@click.option("--tiling", type=setting_type("detail_tiling"), default=1.0,
               help="UV repeat of DETAIL over BASE.")
-@click.option("--method", type=click.Choice(["basis", "rnm"]), default="basis",
+@click.option("--method", type=setting_type("detail_blend"), default="basis",
               help="Re-orthonormalised second perturbation, or reoriented normal mapping.")
-@click.option("--convention", type=click.Choice(["opengl", "directx"]), default="opengl",
+@click.option("--convention", type=setting_type("normal_map_convention"), default="opengl",
               help="Green channel of all maps.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Combined map: .png (16-bit) or .exr.")
@@ -145,7 +140,7 @@ def _lighting_options(res_default: int):
                      help="Equirectangular environment map of linear radiance: .exr or Radiance .hdr "
                           "(row 0 = zenith, image centre = -Z for --up y, +Y for --up z).  [default: a "
                           "built-in CIE overcast sky over a grey ground]"),
-        click.option("--up", type=click.Choice(["y", "z"]), default="y",
+        click.option("--up", type=setting_type("up"), default="y",
                      help="The mesh's up axis: the environment's zenith (and the ground plane's normal)."),
         click.option("--rotate", type=float, default=0.0, metavar="DEG",
                      help="Turn the environment about the up axis (counter-clockwise seen from above)."),
@@ -154,11 +149,11 @@ def _lighting_options(res_default: int):
                      show_default=False),
         click.option("--bent", "bent_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
                      help="Bent-normal map of that bake (its header gives tangent/object space).", show_default=False),
-        click.option("--res", type=TextureSize(), default=res_default,
+        click.option("--res", type=setting_type("res"), default=res_default,
                      help="Bake: texture size in texels, N or WxH (width x height)."),
-        click.option("--samples", type=click.IntRange(min=1), default=None, show_default=False,
+        click.option("--samples", type=setting_type("samples"), default=None, show_default=False,
                      help="Bake: rays per texel.  [default: as aobake bake's, 16 denoised]"),
-        click.option("--max-distance", default=None, metavar="D|N%", callback=parse_max_distance, show_default=False,
+        click.option("--max-distance", type=setting_type("max_distance"), default=None, metavar="D|N%", show_default=False,
                      help="Bake: ignore occluders farther than this: scene units, or N% of the bounding-box "
                           "diagonal.  [default: unlimited]"),
         click.option("--ground-plane", "ground", is_flag=False, flag_value="auto", default=None, metavar="[HEIGHT]",
@@ -166,8 +161,8 @@ def _lighting_options(res_default: int):
                      help="Bake: an infinite ground plane along --up at HEIGHT (default: the mesh's lowest point)."),
         click.option("--ignore-backfaces", is_flag=True, help="Bake: hits on the back of a face do not occlude."),
         click.option("--unwrap", is_flag=True, help="Bake: unwrap with xatlas even if the mesh has UVs."),
-        click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, help="Seed of the sample scrambling."),
-        click.option("--threads", type=click.IntRange(min=0), default=0, help="Tracing threads; 0 = all cores."),
+        click.option("--seed", type=setting_type("seed"), default=0, help="Seed of the sample scrambling."),
+        click.option("--threads", type=setting_type("threads"), default=0, help="Tracing threads; 0 = all cores."),
     ]
 
     def decorate(f):
@@ -195,7 +190,7 @@ def _lighting_inputs(mesh, env_path, up, rotate, ao_path, bent_path, ground, **b
 
 @main.command(context_settings={"show_default": True})
 @_lighting_options(res_default=1024)
-@click.option("--padding", default="8", callback=parse_padding, help="Texels of padding around charts, or 'full'.")
+@click.option("--padding", type=setting_type("padding"), default="8", help="Texels of padding around charts, or 'full'.")
 @click.option("--reference/--no-reference", default=True,
               help="Also trace the lighting by rays (the ground truth) and report the approximation's error.")
 @click.option("--reference-samples", type=click.IntRange(min=1), default=256, help="Rays per texel of the reference.")
