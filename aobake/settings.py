@@ -1,7 +1,11 @@
 """Bake settings: one frozen dataclass, validated once at the API boundary.
 
-The CLI builds a ``BakeSettings`` from its flags and ``aobake.bake()`` builds one from keyword
-arguments, so both paths share the same checks and the same messages.
+Each field is declared once, with its value type (how it is written and checked), its
+option's help and how ``--help`` states its default (``Setting``, the field's metadata).
+``options/flags.py`` makes the command's options from these declarations, and
+``aobake.bake()`` builds a ``BakeSettings`` from keyword arguments: flags, config files,
+``AOBAKE_*`` variables, batch manifests and the API share one parser per value type, the
+same checks (each field's, then the combinations) and the same messages.
 """
 
 from __future__ import annotations
@@ -428,8 +432,8 @@ class BakeSettings:
         on the map; ``"replicates"`` draws ``replicates`` independently scrambled sequences
         and takes their spread as it is (no model, but about 1.4 times the error at equal rays).
     replicates : int
-        Independently scrambled sequences per texel for ``estimator="replicates"``. Clamped
-        to ``samples``.
+        Independently scrambled sequences per texel (2 to 64) for ``estimator="replicates"``.
+        Clamped to ``samples``.
     target_error : float or None
         Adaptive sampling: give each texel rays until the standard error of its AO is
         expected below this (see ``methods/rays/adaptive.py``); ``samples`` is then ignored.

@@ -158,10 +158,7 @@ class Resolver:
         params.update(self.top)
         out_dir = params.pop("out_dir", None)
         params.pop("quiet", None)
-        try:
-            return bake_settings(**params), out_dir
-        except click.UsageError as exc:
-            raise SettingsError(exc.message) from None
+        return bake_settings(**params), out_dir
 
 
 # ---------------------------------------------------------------------------------------------
