@@ -42,9 +42,9 @@ class Surface:
             self.tangents, self.signs = mikktspace(p, mesh.normals, mesh.uv, mesh.faces)
             self.source = "mikktspace"
         self.corner_normals = mesh.normals[mesh.faces]
-        encoding = settings.normal_map_encoding
-        self.base = read_normal_image(settings.normal_map, encoding) if settings.normal_map else None
-        self.detail = read_normal_image(settings.detail_normal_map, encoding) if settings.detail_normal_map else None
+        self.normal_mapping = maps = settings.normal_mapping
+        self.base = read_normal_image(maps.normal_map, maps.encoding) if maps.normal_map else None
+        self.detail = read_normal_image(maps.detail_normal_map, maps.encoding) if maps.detail_normal_map else None
 
     def frames(self, face: np.ndarray, bary: np.ndarray):
         """(T, B, N), each (k, 3) float64, at the texels' surface points."""
@@ -73,13 +73,13 @@ class Surface:
         from aobake.core.normalmap import detail_rnm, perturb, sample_normal_map
 
         T, B, N = frames
-        s = self.settings
+        maps = self.normal_mapping
         uv = self.uv_at(face, bary)
-        n1 = sample_normal_map(self.base[0], uv, 1.0, s.normal_map_convention, signed=self.base[1])
+        n1 = sample_normal_map(self.base[0], uv, 1.0, maps.convention, signed=self.base[1])
         if self.detail is None:
             return perturb(T, B, N, n1)[2]
-        n2 = sample_normal_map(self.detail[0], uv, s.detail_tiling, s.normal_map_convention, signed=self.detail[1])
-        if s.detail_blend == "rnm":
+        n2 = sample_normal_map(self.detail[0], uv, maps.detail_tiling, maps.convention, signed=self.detail[1])
+        if maps.detail_blend == "rnm":
             n = detail_rnm(n1, n2)
             out = n[:, :1] * T + n[:, 1:2] * B + n[:, 2:3] * N
             return out / np.linalg.norm(out, axis=1, keepdims=True)

@@ -79,6 +79,7 @@ from aobake.core.result import BakeResult, TileBake
 from aobake.core.shading import Surface
 from aobake.methods.rays import validation as vl
 from aobake.parallel import run_chunks
+from aobake.settings import Bounce, DiskModel
 from aobake.trace import (
     LocalFrame,  # the frame only: trace.py imports embreex lazily, in Tracer
 )
@@ -658,8 +659,9 @@ def bake_disks(inp: BakeInput) -> BakeResult:
         surface = Surface(data, s, frame.to_local(data.positions))
         timings["tangents"] = clock() - t
     t = clock()
-    result = compute(disks, passes=s.disk_passes, threshold=s.disk_threshold, bounces=s.bounces, albedo=s.albedo,
-                     max_distance=s.max_distance, threads=s.thread_count,
+    model, bounce = s.disk_model, s.bounce
+    result = compute(disks, passes=model.passes, threshold=model.threshold, bounces=bounce.bounces,
+                     albedo=bounce.albedo, max_distance=s.occlusion.max_distance, threads=s.thread_count,
                      progress=lambda done, total: inp.progress("occlusion", done, total))
     timings["occlusion"] = clock() - t
 
@@ -696,7 +698,7 @@ def bake_disks(inp: BakeInput) -> BakeResult:
     timings["total"] = time.perf_counter() - inp.t_start
 
     warnings = layout_warnings(data, inp.tile_warnings, inp.tiles, overlapped, ("open_edges", boundary))
-    report = _report(inp, disks, result, baked, warnings, validation)
+    report = _report(inp, model, bounce, disks, result, baked, warnings, validation)
     if inp.tiles[0].udim is not None:
         report["udim_tiles"] = [{"udim": b.udim, "texels": int(b.texel_count)} for b in baked]
     return BakeResult.of_tiles(baked, report, s, data, unwrapped=inp.unwrapped, source_suffix=inp.suffix,
@@ -745,29 +747,28 @@ def _validate(data, baked: list, pickers: list, settings) -> dict:
                           bake_rays=16 * texels)
 
 
-def _report(inp: BakeInput, disks: Disks, result: DiskResult, baked: list, warnings: dict,
-            validation: dict | None) -> dict:
-    s = inp.settings
-    bounces = s.bounces
-    per_pass = result.interactions[: s.disk_passes]
+def _report(inp: BakeInput, model: DiskModel, bounce: Bounce, disks: Disks, result: DiskResult, baked: list,
+            warnings: dict, validation: dict | None) -> dict:
+    bounces = bounce.bounces
+    per_pass = result.interactions[: model.passes]
     report = texture_report(inp, "disks", baked, {
         "samples_per_texel": None,
         "rays_traced": 0,
         "disks": {
             "count": disks.count,
-            "passes": s.disk_passes,
-            "combine": "mean of the last two passes" if s.disk_passes >= 2 else "one pass",
-            "threshold": s.disk_threshold,
+            "passes": model.passes,
+            "combine": "mean of the last two passes" if model.passes >= 2 else "one pass",
+            "threshold": model.threshold,
             "tree_nodes": result.tree_nodes,
             "interactions_per_pass": per_pass,
             "interactions_per_disk": round(per_pass[0] / max(disks.count, 1), 1),
-            "bounce_interactions": result.interactions[s.disk_passes] if bounces else 0,
+            "bounce_interactions": result.interactions[model.passes] if bounces else 0,
             # Bunnell's disks shadow from their back faces only: an open surface (boundary
             # edges) lets some directions cross no back face, which then count as open.
             "open_edges": int(warnings.get("open_edges", 0)),
         },
         "bounces": bounces,
-        "albedo": s.albedo if bounces else None,
+        "albedo": bounce.albedo if bounces else None,
     }, error=validation.pop("error") if validation is not None else {
         "kind": "model",
         "monte_carlo_standard_error": None,

@@ -24,7 +24,7 @@ from aobake.mesh.prepare import as_mesh_data, check_finite, drop_duplicate_faces
 from aobake.mesh.udim import Tile, layout
 from aobake.mesh.uv import LOW_COVERAGE, coverage, needs_unwrap, unwrap
 from aobake.names import check_outputs
-from aobake.settings import BakeSettings
+from aobake.settings import BakeSettings, HighToLow
 
 
 def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs) -> BakeResult:
@@ -88,7 +88,7 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
     progress = _stage_callback(progress)
     progress("load", 0, 0)
     with _timed(timings, "load"):
-        data, suffix, high, cage = _load(mesh, settings)
+        data, suffix, high, cage = _load(mesh, settings.uv_set, settings.high_to_low, settings.thread_count)
         data, shape = _orient(data, settings)
     # "5%" distances are of the (low) mesh's bounding-box diagonal: scene units from here on.
     settings = settings.with_model_distances(data.positions[np.unique(data.faces)])
@@ -126,15 +126,16 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict, t_start: float)
     return bake_rays(inp), shape
 
 
-def _load(mesh, settings: BakeSettings) -> tuple[MeshData, str, MeshData | None, MeshData | None]:
+def _load(mesh, uv_set: int | str, projection: HighToLow,
+          threads: int) -> tuple[MeshData, str, MeshData | None, MeshData | None]:
     """(the mesh, its file suffix, the high mesh or None, the cage mesh or None), checked."""
-    data, suffix = as_mesh_data(mesh, settings.uv_set)
-    data = drop_duplicate_faces(check_finite(data), settings.thread_count)
+    data, suffix = as_mesh_data(mesh, uv_set)
+    data = drop_duplicate_faces(check_finite(data), threads)
     high = cage = None
-    if settings.high is not None:
-        high = check_finite(load_mesh(settings.high, threads=settings.thread_count))
-        if settings.cage is not None:
-            cage = check_finite(load_mesh(settings.cage, threads=settings.thread_count))
+    if projection.high is not None:
+        high = check_finite(load_mesh(projection.high, threads=threads))
+        if projection.cage is not None:
+            cage = check_finite(load_mesh(projection.cage, threads=threads))
     return data, suffix, high, cage
 
 
