@@ -379,6 +379,12 @@ def setting(default, value, help: str = "", **how):
 class BakeSettings:
     """What to bake and how.
 
+    Built flat, from the keyword fields below; the stages read each concern as one record,
+    checked when the settings are made: ``sampling``, ``output``, ``normal_mapping``,
+    ``occlusion``, ``bounce``, ``denoising``, ``disk_model``, ``vertex_bake``, ``high_to_low``
+    (``GROUPS``). Each field's value type, option help and default text are its metadata
+    (``Setting``).
+
     res : int or (int, int)
         Texture size in texels, each side 1 to 16384: an int for a square map, or a
         ``(width, height)`` pair, width first as in image editors (and Pillow's

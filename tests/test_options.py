@@ -126,3 +126,44 @@ def test_exclusive_targets_are_refused_by_the_settings_alone(tmp_path):
 
     r = CliRunner().invoke(main, ["bake", str(tmp_path / "any.obj"), "--target-error", "0.1", "--target-rmse", "0.1"])
     assert r.exit_code == 2 and message in r.output and not (tmp_path / "any_ao.exr").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# The settings by concern (BakeSettings.sampling, .occlusion ...)
+
+
+@pytest.mark.parametrize("kwargs, group, message", [
+    ({"target_error": 0.1, "target_rmse": 0.1}, "Sampling", "target_error and target_rmse: choose one"),
+    ({"target_error": 0.1, "maps": ("normal",)}, "Sampling", "they place the AO's rays"),
+    ({"dither": True}, "OutputFiles", "dither: only 8-bit outputs band"),
+    ({"detail_normal_map": "d.png"}, "NormalMapping", "needs a base normal_map"),
+    ({"falloff": "linear"}, "OcclusionRules", "give a max_distance too"),
+    ({"bounces": 1, "ground_plane": True}, "Bounce", "bounces with ground_plane"),
+    ({"denoise": "fast", "maps": ("bent",)}, "Denoising", "guided by the AO"),
+    ({"method": "disks", "spread_angle": 90.0}, "DiskModel", "method disks: not with spread_angle"),
+    ({"per_vertex": True, "pack": "gltf-orm"}, "VertexBake", "per_vertex with pack"),
+    ({"cage_front": 0.1}, "HighToLow", "cage_front: only means something"),
+    ({"high": "h.obj", "normal_map": "n.png"}, "HighToLow", "normal_map with a high mesh"),
+])
+def test_each_concern_checks_its_own_combinations(kwargs, group, message):
+    with pytest.raises(SettingsError, match=message) as info:
+        BakeSettings(**kwargs)
+    frame = info.traceback[-1].frame
+    assert frame.code.name == "of" and frame.f_locals["cls"].__name__ == group
+
+
+def test_the_concerns_follow_the_settings():
+    s = BakeSettings(res=64, samples=None, denoise=None, target_rmse=0.02, high="h.obj", cage_front="2%",
+                     ground_height=-1, method="rays", format=None, preset="unreal")
+    assert s.sampling.samples == s.sample_count == 64 and s.sampling.adaptive  # adaptive bakes are raw: 64 rays
+    assert s.denoising.filter == "off" and not s.denoising.on and s.denoising.asked is None
+    assert s.output.format == s.file_format and s.output.pack == s.pack_target
+    assert s.occlusion.ground_plane and s.occlusion.ground_height == -1.0
+    assert s.high_to_low.cage_front == "2%" and s.high_to_low.cage_rear is None
+    again = dataclasses.replace(s, seed=5, target_rmse=None, samples=8)
+    assert again.sampling.seed == 5 and again.sampling.samples == 8 and not again.sampling.adaptive
+    # Not fields: equality, hashing and the settings written into every output are as before.
+    import pickle
+
+    assert pickle.loads(pickle.dumps(s)) == s and hash(again) == hash(dataclasses.replace(again))
+    assert not {"sampling", "occlusion", "_groups"} & set(s.to_dict())
