@@ -381,7 +381,7 @@ class BakeSettings:
 
     Built flat, from the keyword fields below; the stages read each concern as one record,
     checked when the settings are made: ``sampling``, ``output``, ``normal_mapping``,
-    ``occlusion``, ``bounce``, ``denoising``, ``disk_model``, ``vertex_bake``, ``high_to_low``
+    ``occlusion``, ``indirect_light``, ``denoising``, ``disk_model``, ``vertex_bake``, ``high_to_low``
     (``GROUPS``). Each field's value type, option help and default text are its metadata
     (``Setting``).
 
@@ -821,8 +821,8 @@ class BakeSettings:
         return self.__dict__["_groups"]["occlusion"]
 
     @property
-    def bounce(self) -> Bounce:
-        return self.__dict__["_groups"]["bounce"]
+    def indirect_light(self) -> IndirectLight:
+        return self.__dict__["_groups"]["indirect_light"]
 
     @property
     def denoising(self) -> Denoising:
@@ -833,7 +833,7 @@ class BakeSettings:
         return self.__dict__["_groups"]["disk_model"]
 
     @property
-    def vertex_bake(self) -> VertexBake:
+    def vertex_bake(self) -> PerVertex:
         return self.__dict__["_groups"]["vertex_bake"]
 
     @property
@@ -958,7 +958,7 @@ class BakeSettings:
 # defaults left to other settings decided: ``Sampling.samples`` is ``sample_count``) and
 # checks, in ``of``, the combinations that concern needs or excludes, next to its fields.
 # ``BakeSettings`` builds every record once, in ``GROUPS`` order (which error a settings
-# object with several gets), and hands each out as a read-only property (``settings.sampling``).
+# object with several gets), and hands each out as a read-only property (``BakeSettings.sampling``).
 
 
 @dataclass(frozen=True)
@@ -1071,7 +1071,7 @@ class OcclusionRules:
 
 
 @dataclass(frozen=True)
-class Bounce:
+class IndirectLight:
     """The light reflected once by the occluders (the ``indirect`` map)."""
 
     bounces: int
@@ -1079,7 +1079,7 @@ class Bounce:
     albedo_map: str | None
 
     @classmethod
-    def of(cls, s: BakeSettings) -> Bounce:
+    def of(cls, s: BakeSettings) -> IndirectLight:
         if s.bounces:
             for name, bad in (("ground_plane", True), ("self_occlusion", "same-part"), ("per_vertex", True)):
                 if getattr(s, name) == bad:
@@ -1144,14 +1144,14 @@ class DiskModel:
 
 
 @dataclass(frozen=True)
-class VertexBake:
+class PerVertex:
     """A bake per vertex instead of per texel (``methods/rays/pervertex.py``)."""
 
     on: bool
     fit: str
 
     @classmethod
-    def of(cls, s: BakeSettings) -> VertexBake:
+    def of(cls, s: BakeSettings) -> PerVertex:
         if s.per_vertex:
             other = [m for m in s.maps if m not in ("ao", "bent")]
             if other:
@@ -1201,8 +1201,8 @@ class HighToLow:
 #: property that hands the record out, in the order they are checked.
 GROUPS: dict[str, Callable[[BakeSettings], object]] = {
     "sampling": Sampling.of, "output": OutputFiles.of, "normal_mapping": NormalMapping.of,
-    "occlusion": OcclusionRules.of, "bounce": Bounce.of, "denoising": Denoising.of, "disk_model": DiskModel.of,
-    "vertex_bake": VertexBake.of, "high_to_low": HighToLow.of,
+    "occlusion": OcclusionRules.of, "indirect_light": IndirectLight.of, "denoising": Denoising.of, "disk_model": DiskModel.of,
+    "vertex_bake": PerVertex.of, "high_to_low": HighToLow.of,
 }
 
 

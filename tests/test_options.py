@@ -138,10 +138,10 @@ def test_exclusive_targets_are_refused_by_the_settings_alone(tmp_path):
     ({"dither": True}, "OutputFiles", "dither: only 8-bit outputs band"),
     ({"detail_normal_map": "d.png"}, "NormalMapping", "needs a base normal_map"),
     ({"falloff": "linear"}, "OcclusionRules", "give a max_distance too"),
-    ({"bounces": 1, "ground_plane": True}, "Bounce", "bounces with ground_plane"),
+    ({"bounces": 1, "ground_plane": True}, "IndirectLight", "bounces with ground_plane"),
     ({"denoise": "fast", "maps": ("bent",)}, "Denoising", "guided by the AO"),
     ({"method": "disks", "spread_angle": 90.0}, "DiskModel", "method disks: not with spread_angle"),
-    ({"per_vertex": True, "pack": "gltf-orm"}, "VertexBake", "per_vertex with pack"),
+    ({"per_vertex": True, "pack": "gltf-orm"}, "PerVertex", "per_vertex with pack"),
     ({"cage_front": 0.1}, "HighToLow", "cage_front: only means something"),
     ({"high": "h.obj", "normal_map": "n.png"}, "HighToLow", "normal_map with a high mesh"),
 ])

@@ -79,7 +79,7 @@ from aobake.core.result import BakeResult, TileBake
 from aobake.core.shading import Surface
 from aobake.methods.rays import validation as vl
 from aobake.parallel import run_chunks
-from aobake.settings import Bounce, DiskModel
+from aobake.settings import DiskModel, IndirectLight
 from aobake.trace import (
     LocalFrame,  # the frame only: trace.py imports embreex lazily, in Tracer
 )
@@ -659,7 +659,7 @@ def bake_disks(inp: BakeInput) -> BakeResult:
         surface = Surface(data, s, frame.to_local(data.positions))
         timings["tangents"] = clock() - t
     t = clock()
-    model, bounce = s.disk_model, s.bounce
+    model, bounce = s.disk_model, s.indirect_light
     result = compute(disks, passes=model.passes, threshold=model.threshold, bounces=bounce.bounces,
                      albedo=bounce.albedo, max_distance=s.occlusion.max_distance, threads=s.thread_count,
                      progress=lambda done, total: inp.progress("occlusion", done, total))
@@ -747,7 +747,7 @@ def _validate(data, baked: list, pickers: list, settings) -> dict:
                           bake_rays=16 * texels)
 
 
-def _report(inp: BakeInput, model: DiskModel, bounce: Bounce, disks: Disks, result: DiskResult, baked: list,
+def _report(inp: BakeInput, model: DiskModel, bounce: IndirectLight, disks: Disks, result: DiskResult, baked: list,
             warnings: dict, validation: dict | None) -> dict:
     bounces = bounce.bounces
     per_pass = result.interactions[: model.passes]
