@@ -3,7 +3,7 @@
 The stages read a map's facts from here and nowhere else: the images a tile allocates and
 their background (``core/bands.py``), which maps the denoiser filters (``core/denoise.py``),
 how 8- and 16-bit files store them (``core/encode.py``), the dither salt and the file
-headers (``core/result.py``), the settings' checks (``settings.py``) and ``--maps``'s help.
+headers (``core/result.py``), the settings' checks (``aobake/settings/__init__.py``) and ``--maps``'s help.
 A new map is one entry here plus its computation.
 
 The map file formats (``--format``) are declared here too (``FILE_FORMATS``: suffix, bits,

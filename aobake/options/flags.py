@@ -1,11 +1,12 @@
 """The bake options, made from the settings.
 
 Every ``BakeSettings`` field declares its value type, its option's help and how its default
-reads (``settings.Setting``, in the field's metadata); each field's click option is made from
+reads (``settings/values.Setting``, in the field's metadata); each field's click option is made from
 that here (``field_option``): a ``click.Choice`` of its choices, an ``IntRange`` or
-``FloatRange`` of its bounds, a flag, a path, or ``SettingType`` for a value its type parses
-itself (a size, a distance, padding, a UV set, maps, a memory size), through the same parser
-``BakeSettings`` runs. Only what is no field is declared here: the configuration options,
+``FloatRange`` of its bounds (click's checks and messages, on the tuple and bounds
+``BakeSettings`` checks against), a flag, a path, or ``SettingType`` for a value its type
+parses itself (a size, a distance, padding, a UV set, maps, a memory size), through the
+parser ``BakeSettings`` runs. Only what is no field is declared here: the configuration options,
 ``--ground-plane`` and ``--cage-distance`` (which set two fields each), ``--out-dir`` and
 ``--quiet``. The ``aobake`` bake command and ``aobake batch`` take these options as flags,
 ``options/config.py`` reads the same parameters from TOML files and ``AOBAKE_*`` variables,
@@ -22,17 +23,8 @@ from pathlib import Path
 import click
 
 from aobake.options.config import ConfigCommand, remember
-from aobake.settings import (
-    BakeSettings,
-    Choice,
-    FilePath,
-    Flag,
-    Int,
-    Invalid,
-    Real,
-    Setting,
-    Template,
-)
+from aobake.settings import BakeSettings
+from aobake.settings.values import Choice, FilePath, Flag, Int, Invalid, Real, Setting, Template
 
 #: The fields of ``BakeSettings`` by name, each with its declaration (``Setting``).
 FIELDS: dict[str, tuple[dataclasses.Field, Setting]] = {

@@ -1,28 +1,56 @@
 """Bake settings: one frozen dataclass, validated once at the API boundary.
 
 Each field is declared once, with its value type (how it is written and checked), its
-option's help and how ``--help`` states its default (``Setting``, the field's metadata).
-``options/flags.py`` makes the command's options from these declarations, and
-``aobake.bake()`` builds a ``BakeSettings`` from keyword arguments: flags, config files,
-``AOBAKE_*`` variables, batch manifests and the API share one parser per value type, the
-same checks (each field's, then the combinations) and the same messages.
+option's help and how ``--help`` states its default (``Setting``, the field's metadata;
+the types in ``settings/values.py``). ``options/flags.py`` makes the command's options from
+these declarations, and ``aobake.bake()`` builds a ``BakeSettings`` from keyword arguments:
+flags, config files, ``AOBAKE_*`` variables, batch manifests and the API share one parser per
+value type, the same checks (each field's, then each concern's combinations, in
+``settings/concerns.py``) and the same messages.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 import os
-import re
 from dataclasses import dataclass
-from typing import Any, Callable, cast
+from typing import Any, cast
 
-from aobake.budget import memory_size
 from aobake.errors import SettingsError
-from aobake.maps import FILE_FORMATS, MAP_NAMES, MAPS, needs_ao_rays
-from aobake.names import check_template
+from aobake.maps import FILE_FORMATS, MAP_NAMES, MAPS
 from aobake.presets import PRESET_NAMES, PRESETS
+from aobake.settings.concerns import (
+    EIGHT_BIT_FORMATS,
+    GROUPS,
+    Denoising,
+    DiskModel,
+    HighToLow,
+    IndirectLight,
+    NormalMapping,
+    OcclusionRules,
+    OutputFiles,
+    PerVertex,
+    Sampling,
+)
+from aobake.settings.values import (
+    Choice,
+    Distance,
+    FilePath,
+    Flag,
+    Int,
+    Invalid,
+    MapList,
+    Memory,
+    Padding,
+    Real,
+    Size,
+    Template,
+    UvSet,
+    relative_fraction,
+    setting,
+)
+from aobake.settings.values import texture_size as texture_size  # the map size parser, also here
 
 SAMPLERS = ("sobol", "random")
 ESTIMATORS = ("net", "replicates")
@@ -46,8 +74,6 @@ DEFAULT_SAMPLES = {"off": 64, "oidn": 64, "fast": 16}
 #: bake raw unless ``denoise`` says otherwise.
 FAST_DEFAULT_MAX_TEXELS = 8192 * 8192
 FORMATS = tuple(FILE_FORMATS)
-#: The formats with 8-bit channels, which ``dither`` applies to.
-EIGHT_BIT_FORMATS = tuple(f.name for f in FILE_FORMATS.values() if f.dither)
 PACK_TARGETS = ("gltf-orm", "unreal-orm", "unity-urp", "hdrp-mask")
 #: What ``pack`` accepts: a target, or "none" (no packed texture, also under a preset that packs).
 PACK_CHOICES = (*PACK_TARGETS, "none")
@@ -57,322 +83,6 @@ FALLOFFS = ("none", "linear", "smooth")
 SELF_OCCLUSION = ("all", "same-part")
 VERTEX_FITS = ("least-squares", "area")
 METHODS = ("rays", "disks")
-
-
-# ---------------------------------------------------------------------------------------------
-# Value types: how each kind of setting is written and checked, once. ``BakeSettings`` checks
-# every field through its type; ``options/flags.py`` makes each field's option from the same
-# declaration (its click type, default and help), so flags, config files, ``AOBAKE_*``
-# variables and batch manifests take what the API takes.
-
-
-class Invalid(SettingsError):
-    """A value its type refuses. The message names the value, not the setting: the API puts
-    ``field: `` in front of it (``SettingsError``), the command line click's ``Invalid value
-    for '--flag':`` (``click.BadParameter``)."""
-
-
-@dataclass(frozen=True)
-class Choice:
-    """One of ``choices``. On the command line a ``click.Choice`` of them (its message and its
-    ``[a|b]`` in ``--help``); ``what`` replaces the API's "unknown ...; choose from" message."""
-
-    choices: tuple
-    what: str | None = None
-    metavar = None
-
-    def parse(self, value):
-        if isinstance(value, bool) or value not in self.choices:
-            if self.what:
-                raise Invalid(f"must be {self.what}, got {value!r}")
-            raise Invalid(f"unknown {value!r}; choose from {', '.join(map(str, self.choices))}")
-        return type(self.choices[0])(value)
-
-    def text(self, value):
-        return None if value is None else str(value)
-
-
-@dataclass(frozen=True)
-class Int:
-    """An integer from ``lo`` to ``hi`` (None: no bound), the range the option shows in
-    ``--help`` (a ``click.IntRange``). ``most``: a guard above an open range, checked here
-    but not shown (a ray count past it is a typo, not a bake)."""
-
-    lo: int
-    hi: int | None = None
-    most: int | None = None
-    metavar = None
-
-    def parse(self, value):
-        top = self.hi if self.hi is not None else self.most
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise Invalid(f"must be an integer, got {value!r}")
-        if value < self.lo or (top is not None and value > top):
-            raise Invalid(f"must be between {self.lo} and {top}, got {value}" if top is not None else
-                          f"must be at least {self.lo}, got {value}")
-        return int(value)
-
-    def text(self, value):
-        return value
-
-
-@dataclass(frozen=True)
-class Real:
-    """A real number (not a bool) in the range ``lo``..``hi`` (open ends where said; None:
-    no bound), stored as a float; ``finite`` refuses infinities too. ``what`` says what it
-    must be in the API's message."""
-
-    what: str
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-    finite: bool = False
-    metavar = None
-
-    def parse(self, value):
-        ok = (not isinstance(value, bool) and isinstance(value, (int, float)) and not math.isnan(value)
-              and (not self.finite or math.isfinite(value))
-              and (self.lo is None or (value > self.lo if self.lo_open else value >= self.lo))
-              and (self.hi is None or (value < self.hi if self.hi_open else value <= self.hi)))
-        if not ok:
-            raise Invalid(f"must be {self.what}, got {value!r}")
-        return float(value)
-
-    def text(self, value):
-        return value
-
-
-@dataclass(frozen=True)
-class Flag:
-    """On or off: an ``is_flag`` option."""
-
-    metavar = None
-
-    def parse(self, value):
-        return bool(value)
-
-    def text(self, value):
-        return value
-
-
-@dataclass(frozen=True)
-class FilePath:
-    """A file's path, stored as a string; ``keyword``: a word accepted instead (so the option
-    is a ``click.Path`` without ``path_type``)."""
-
-    keyword: str | None = None
-    metavar = None
-
-    def parse(self, value):
-        return os.fspath(value)
-
-    def text(self, value):
-        return value
-
-
-@dataclass(frozen=True)
-class Template:
-    """An output file name template (``names.check_template``)."""
-
-    metavar = "TEMPLATE"
-
-    def parse(self, value):
-        check_template(str(value))
-        return value
-
-    def text(self, value):
-        return value
-
-
-#: Texels per side of a map.
-MAX_RES = 16384
-
-
-@dataclass(frozen=True)
-class Size:
-    """A map size: ``texture_size``."""
-
-    metavar = "N|WxH"
-
-    def parse(self, value):
-        return texture_size(value)
-
-    read = parse
-
-    def text(self, value):
-        return value if isinstance(value, int) else f"{value[0]}x{value[1]}"
-
-
-@dataclass(frozen=True)
-class Distance:
-    """A distance in scene units (a float), or a share of the bounding-box diagonal written
-    ``"N%"`` (stored as ``"N%"`` with N in its shortest form), from a number or its text.
-    ``positive``: more than 0, infinity allowed (an unlimited reach); else finite and >= 0."""
-
-    positive: bool = True
-    metavar = "D|N%"
-
-    def parse(self, value):
-        """A number, or a string ``"N%"``."""
-        if isinstance(value, str):
-            fraction = relative_fraction(value)
-            if fraction is None:
-                raise Invalid(f"{value!r} is not a distance: give scene units (e.g. 0.5) or a share of the "
-                              "bounding-box diagonal (e.g. 5%)")
-            if math.isfinite(fraction) and (fraction > 0 or not self.positive):
-                return f"{100 * fraction:g}%"
-        elif isinstance(value, (int, float)) and not isinstance(value, bool) and (
-                value > 0 if self.positive else math.isfinite(value) and value >= 0):
-            return float(value)
-        raise self._refused(value)
-
-    def read(self, value):
-        """The text typed after the flag (a number or ``N%``), or a value (``parse``)."""
-        if isinstance(value, str) and relative_fraction(value) is None:
-            try:
-                number = float(value.strip())
-            except ValueError:
-                raise self._refused(value) from None
-            try:
-                return self.parse(number)
-            except Invalid:
-                raise self._refused(value) from None
-        try:
-            return self.parse(value)
-        except Invalid:
-            raise self._refused(value) from None
-
-    def _refused(self, value) -> Invalid:
-        if self.positive:
-            return Invalid(f"{value!r}: give a distance > 0 in scene units (e.g. 0.5) or a share of the "
-                           "bounding-box diagonal (e.g. 5%)")
-        return Invalid(f"{value!r}: give a distance >= 0 in scene units or a share of the bounding-box diagonal "
-                       "such as 2%")
-
-    def text(self, value):
-        return value
-
-
-#: The most texels of padding (``padding``); None or "full" fills the whole background.
-MAX_PADDING = 1 << 16
-
-
-@dataclass(frozen=True)
-class Padding:
-    """Texels of padding, 0 to ``MAX_PADDING``, from a number or its text; None or ``"full"``:
-    the whole background (stored as None)."""
-
-    metavar = None
-
-    def parse(self, value):
-        if value is None or value == "full":
-            return None
-        n = -1
-        if isinstance(value, int) and not isinstance(value, bool):
-            n = value
-        elif isinstance(value, str) and value.strip().isascii() and value.strip().isdigit():
-            n = int(value)
-        if n < 0:
-            raise Invalid(f"{value!r}: give a number of texels (0 or more) or 'full'")
-        if n > MAX_PADDING:
-            raise Invalid(f"{value!r}: at most {MAX_PADDING} texels, or 'full' to fill the whole background")
-        return int(n)
-
-    read = parse
-
-    def text(self, value):
-        return "full" if value is None else str(value)
-
-
-@dataclass(frozen=True)
-class UvSet:
-    """A UV set: its number, 0 to 7 (an int, or its digits), or an FBX UV layer's name."""
-
-    metavar = "N|NAME"
-
-    def parse(self, value):
-        if isinstance(value, str):
-            text = value.strip()
-            if not text:
-                raise Invalid("give a UV set's number (0 is the first) or an FBX UV layer's name")
-            if not (text.isascii() and text.isdigit()):
-                return text
-            value = int(text)
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise Invalid(f"must be a number or a name, got {value!r}")
-        if not 0 <= value <= 7:
-            raise Invalid(f"{value} is not in the range 0<=x<=7")
-        return int(value)
-
-    read = parse
-
-    def text(self, value):
-        return str(value)
-
-
-@dataclass(frozen=True)
-class MapList:
-    """Map names (``MAP_NAMES``), a comma list or a sequence, kept in the order given."""
-
-    metavar = None
-
-    def parse(self, value):
-        names = value.split(",") if isinstance(value, str) else list(value)
-        names = tuple(n.strip() if isinstance(n, str) else n for n in names)
-        names = tuple(n for n in names if n != "")
-        bad = [str(n) for n in names if n not in MAP_NAMES]
-        if bad or not names:
-            raise Invalid(f"{', '.join(bad) or 'nothing'} is not a map; choose a comma list of {', '.join(MAP_NAMES)}")
-        return names
-
-    read = parse
-
-    def text(self, value):
-        return ",".join(value)
-
-
-@dataclass(frozen=True)
-class Memory:
-    """A memory size in bytes (``budget.memory_size``: bytes, or ``8G``, ``512M``...)."""
-
-    metavar = "SIZE"
-
-    def parse(self, value):
-        try:
-            return memory_size(value.strip() if isinstance(value, str) else value)
-        except SettingsError:
-            raise Invalid(f"{value!r}: give a memory size such as 8G or 512M (powers of 1024), or bytes") from None
-
-    read = parse
-
-    def text(self, value):
-        return value
-
-
-@dataclass(frozen=True)
-class Setting:
-    """What a ``BakeSettings`` field is and how it is given, in the field's metadata
-    (``setting``): its value type, its option's help, and:
-
-    default_text : what ``--help`` says for a default that depends on other settings (the
-        option is then unset by default: the field keeps its own default);
-    metavar : the option's metavar, where not its value type's;
-    via : the composite option that sets this field with others (``--ground-plane``,
-        ``--cage-distance``: declared in ``options/flags.py``); the field has no option of
-        its own.
-    """
-
-    value: object
-    help: str = ""
-    default_text: str | None = None
-    metavar: str | None = None
-    via: str | None = None
-
-
-def setting(default, value, help: str = "", **how):
-    """A ``BakeSettings`` field: ``default``, its value type and how its option reads."""
-    return dataclasses.field(default=default, metadata={"setting": Setting(value, help, **how)})
 
 
 @dataclass(frozen=True)
@@ -953,309 +663,5 @@ class BakeSettings:
         return d
 
 
-# ---------------------------------------------------------------------------------------------
-# The settings by concern. Each record holds one concern's settings as a stage uses them (the
-# defaults left to other settings decided: ``Sampling.samples`` is ``sample_count``) and
-# checks, in ``of``, the combinations that concern needs or excludes, next to its fields.
-# ``BakeSettings`` builds every record once, in ``GROUPS`` order (which error a settings
-# object with several gets), and hands each out as a read-only property (``BakeSettings.sampling``).
-
-
-@dataclass(frozen=True)
-class Sampling:
-    """The rays of a ray bake: how many per texel and how they are drawn (``methods/rays``).
-
-    samples : rays per texel in effect (``BakeSettings.sample_count``).
-    replicates : independent sequences in effect, at most ``samples`` (``replicate_count``).
-    """
-
-    samples: int
-    seed: int
-    estimator: str
-    replicates: int
-    sampler: str
-    supersample: int
-    target_error: float | None
-    target_rmse: float | None
-    max_samples: int
-
-    @property
-    def adaptive(self) -> bool:
-        return self.target_error is not None or self.target_rmse is not None
-
-    @property
-    def supersample_factor(self) -> int:
-        """Surface points per texel side: 1, 2 or 4."""
-        return {1: 1, 4: 2, 16: 4}[self.supersample]
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> Sampling:
-        if s.target_error is not None and s.target_rmse is not None:
-            raise SettingsError("target_error and target_rmse: choose one (per texel or for the whole map)")
-        if s.adaptive and not needs_ao_rays(s.maps):
-            raise SettingsError(f"target_error/target_rmse: they place the AO's rays, and maps {', '.join(s.maps)} "
-                                "trace none; bake with --samples, or add ao to maps")
-        return cls(samples=s.sample_count, seed=s.seed, estimator=s.estimator, replicates=s.replicate_count,
-                   sampler=s.sampler, supersample=s.supersample, target_error=s.target_error,
-                   target_rmse=s.target_rmse, max_samples=s.max_samples)
-
-
-@dataclass(frozen=True)
-class OutputFiles:
-    """How the maps are written (``core/result.py``, ``names.py``): the preset's defaults decided.
-
-    format : one of ``FORMATS`` (``file_format``); pack : one of ``PACK_TARGETS`` or None
-    (``pack_target``); name : the template given, None for the preset's or the built-in names
-    (``BakeSettings.name_template``)."""
-
-    format: str
-    float32: bool
-    dither: bool
-    pack: str | None
-    roughness_map: str | None
-    metallic_map: str | None
-    gltf: str | None
-    name: str | None
-    tiles: str
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> OutputFiles:
-        if s.dither and s.file_format not in EIGHT_BIT_FORMATS:
-            raise SettingsError(f"dither: only 8-bit outputs band; use it with format {' or '.join(EIGHT_BIT_FORMATS)}")
-        return cls(format=s.file_format, float32=s.float32, dither=s.dither, pack=s.pack_target,
-                   roughness_map=s.roughness_map, metallic_map=s.metallic_map, gltf=s.gltf, name=s.name,
-                   tiles=s.tiles)
-
-
-@dataclass(frozen=True)
-class NormalMapping:
-    """The input normal maps that tilt each texel's hemisphere (``core/shading.py``)."""
-
-    normal_map: str | None
-    detail_normal_map: str | None
-    convention: str
-    encoding: str
-    detail_tiling: float
-    detail_blend: str
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> NormalMapping:
-        if s.detail_normal_map is not None and s.normal_map is None:
-            raise SettingsError("detail_normal_map: needs a base normal_map as well")
-        return cls(normal_map=s.normal_map, detail_normal_map=s.detail_normal_map,
-                   convention=s.normal_map_convention, encoding=s.normal_map_encoding,
-                   detail_tiling=s.detail_tiling, detail_blend=s.detail_blend)
-
-
-@dataclass(frozen=True)
-class OcclusionRules:
-    """What occludes, and how much (the tracer's rules): reach, fade, back faces, the ground
-    plane, parts, the cone of directions."""
-
-    max_distance: float | str
-    falloff: str
-    ignore_backfaces: bool
-    ground_plane: bool
-    ground_height: float | None
-    up: str
-    self_occlusion: str
-    spread_angle: float
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> OcclusionRules:
-        if s.falloff != "none" and s.max_distance == math.inf:
-            raise SettingsError(f"falloff: {s.falloff!r} fades occlusion out to max_distance; give a max_distance too")
-        return cls(max_distance=s.max_distance, falloff=s.falloff, ignore_backfaces=s.ignore_backfaces,
-                   ground_plane=s.ground_plane, ground_height=s.ground_height, up=s.up,
-                   self_occlusion=s.self_occlusion, spread_angle=s.spread_angle)
-
-
-@dataclass(frozen=True)
-class IndirectLight:
-    """The light reflected once by the occluders (the ``indirect`` map)."""
-
-    bounces: int
-    albedo: float
-    albedo_map: str | None
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> IndirectLight:
-        if s.bounces:
-            for name, bad in (("ground_plane", True), ("self_occlusion", "same-part"), ("per_vertex", True)):
-                if getattr(s, name) == bad:
-                    raise SettingsError(f"bounces with {name}: not built yet; bake the bounce without it")
-        return cls(bounces=s.bounces, albedo=s.albedo, albedo_map=s.albedo_map)
-
-
-@dataclass(frozen=True)
-class Denoising:
-    """The filter of the AO, bent and indirect maps (``core/denoise.py``).
-
-    asked : ``BakeSettings.denoise`` as given (None: left to the default); filter : the one
-    this bake runs (``denoiser``)."""
-
-    asked: str | None
-    filter: str
-
-    @property
-    def on(self) -> bool:
-        return self.filter != "off"
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> Denoising:
-        if s.denoiser == "fast" and "ao" not in s.maps:
-            raise SettingsError("denoise fast: the built-in filter is guided by the AO and its measured noise; "
-                                "add ao to maps, or use denoise oidn")
-        if s.denoised:
-            why = ("method disks: its maps have no sampling noise to filter (their error is measured on a "
-                   "validation sample anyway)" if s.method == "disks" else
-                   "per_vertex: the values live on vertices, not in an image" if s.per_vertex else None)
-            if why:
-                raise SettingsError(f"denoise with {why}; drop denoise")
-        return cls(asked=s.denoise if isinstance(s.denoise, str) else None, filter=s.denoiser)
-
-
-@dataclass(frozen=True)
-class DiskModel:
-    """Bunnell's disk method (``methods/disks.py``): its passes and tree threshold. With
-    ``method="disks"`` the options that need rays are refused here, each with its reason
-    (docs/methods.md, "What the disk method does not do")."""
-
-    passes: int
-    threshold: float
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> DiskModel:
-        if s.method == "disks":
-            bad = [f"{name} ({why})" for name, on, why in (
-                ("target_error/target_rmse", s.adaptive, "no samples to adapt"),
-                ("normal_map", s.normal_map is not None, "disks are per vertex, coarser than its detail"),
-                ("high/cage", s.high is not None or s.cage is not None, "high-to-low projects rays"),
-                ("per_vertex", s.per_vertex, "not built for disks"),
-                ("albedo_map", s.albedo_map is not None, "not built for disks; use albedo"),
-                ("ground_plane", s.ground_plane or s.ground_height is not None, "not built for disks"),
-                ("falloff", s.falloff != "none", "not built for disks"),
-                ("self_occlusion same-part", s.self_occlusion != "all", "not built for disks"),
-                ("spread_angle", s.spread_angle < 180.0, "not built for disks"),
-                ("ignore_backfaces", s.ignore_backfaces, "disks shadow from their back faces only")) if on]
-            if bad:
-                raise SettingsError("method disks: not with " + "; ".join(bad) + "; use method rays for these")
-        return cls(passes=s.disk_passes, threshold=s.disk_threshold)
-
-
-@dataclass(frozen=True)
-class PerVertex:
-    """A bake per vertex instead of per texel (``methods/rays/pervertex.py``)."""
-
-    on: bool
-    fit: str
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> PerVertex:
-        if s.per_vertex:
-            other = [m for m in s.maps if m not in ("ao", "bent")]
-            if other:
-                raise SettingsError(f"per_vertex with maps {', '.join(other)}: per-vertex bakes store ao and bent; "
-                                    "bake the other maps as textures")
-            for name, why in (("high", "high-to-low writes textures"), ("normal_map", "normal maps need texels"),
-                              ("pack", "packs are textures"), ("gltf", "it writes its own GLB")):
-                if getattr(s, name) not in (None, "none"):
-                    raise SettingsError(f"per_vertex with {name}: not together ({why})")
-            if s.self_occlusion != "all":
-                raise SettingsError("per_vertex with self_occlusion same-part: not built; bake the parts as "
-                                    "separate files")
-            if s.adaptive:
-                raise SettingsError("per_vertex with a target error: per-vertex bakes use --samples rays per "
-                                    "surface point; drop --target-error/--target-rmse")
-        return cls(on=s.per_vertex, fit=s.vertex_fit)
-
-
-@dataclass(frozen=True)
-class HighToLow:
-    """High-to-low projection (``core/project.py``): the high mesh, the cage and how far to look.
-
-    high : None when the bake is no high-to-low bake (then every other field is unset)."""
-
-    high: str | None
-    cage: str | None
-    cage_front: float | str | None
-    cage_rear: float | str | None
-    match_names: bool
-
-    @classmethod
-    def of(cls, s: BakeSettings) -> HighToLow:
-        if s.high is None:
-            for name in ("cage", "cage_front", "cage_rear"):
-                if getattr(s, name) is not None:
-                    raise SettingsError(f"{name}: only means something when baking from a high mesh; give high too")
-            if s.match_names:
-                raise SettingsError("match_names: pairs *_low with *_high parts; give a high mesh too")
-        elif s.normal_map is not None:
-            raise SettingsError("normal_map with a high mesh: the high mesh's own normals carry the detail; "
-                                "bake one or the other")
-        return cls(high=s.high, cage=s.cage, cage_front=s.cage_front, cage_rear=s.cage_rear,
-                   match_names=s.match_names)
-
-
-#: How ``BakeSettings`` builds its record of each concern (``of``, which checks it), by the
-#: property that hands the record out, in the order they are checked.
-GROUPS: dict[str, Callable[[BakeSettings], object]] = {
-    "sampling": Sampling.of, "output": OutputFiles.of, "normal_mapping": NormalMapping.of,
-    "occlusion": OcclusionRules.of, "indirect_light": IndirectLight.of, "denoising": Denoising.of, "disk_model": DiskModel.of,
-    "vertex_bake": PerVertex.of, "high_to_low": HighToLow.of,
-}
-
-
 #: Distances that may be given as a share of the bounding-box diagonal ("5%").
 RELATIVE_DISTANCES = ("max_distance", "cage_front", "cage_rear", "thickness_distance")
-
-_PERCENT = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*%\s*$")
-
-
-def relative_fraction(value) -> float | None:
-    """0.05 for ``"5%"``; None for anything that is not such a string."""
-    match = _PERCENT.match(value) if isinstance(value, str) else None
-    return float(match.group(1)) / 100.0 if match else None
-
-
-def texture_size(value) -> int | tuple[int, int]:
-    """A map size as ``BakeSettings.res`` stores it: an int (square) or ``(width, height)``.
-
-    value : an int (square), a ``(width, height)`` pair (tuple, list or array), or a string
-    ``"N"``, ``"WxH"`` or ``"W,H"`` (how a ``[W, H]`` list in a config file or manifest reaches
-    the option, ``config.as_cli_value``).
-    Each side must be an integer from 1 to ``MAX_RES`` (the messages are click's for an
-    ``IntRange``, so the flag reads as the other integer flags do); a pair of equal sides
-    becomes the int. Raises ``Invalid``.
-    """
-    if isinstance(value, str):
-        text = value.strip()
-        parts = text.lower().replace(",", "x").split("x")
-        if len(parts) == 1:
-            return _side(text, "")
-        if len(parts) != 2 or not all(p.strip().isascii() and p.strip().isdigit() for p in parts):
-            raise Invalid(f"{text!r} is not a texture size: give N (square) or WxH, width x height in texels "
-                          "(e.g. 2048x1024; in a file also [2048, 1024])")
-        w, h = (_side(p.strip(), f"{text}: {label} ") for label, p in zip(("width", "height"), parts))
-    elif not isinstance(value, numbers.Number) and hasattr(value, "__len__"):  # a pair, list or array
-        pair = tuple(value)
-        if len(pair) != 2:
-            raise Invalid(f"a (width, height) pair, got {len(pair)} values {pair!r}")
-        w, h = (_side(side, f"{label} ") for label, side in zip(("width", "height"), pair))
-    else:
-        return _side(value, "")
-    return w if w == h else (w, h)
-
-
-def _side(value, prefix: str) -> int:
-    """One side of a map size, 1 to ``MAX_RES``; ``prefix`` names it in the message."""
-    if isinstance(value, str):
-        try:
-            value = int(value)
-        except ValueError:
-            raise Invalid(f"{value!r} is not a valid integer range.") from None
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise Invalid(f"{prefix}must be an integer, got {value!r}")
-    if not 1 <= int(value) <= MAX_RES:
-        raise Invalid(f"{prefix}{value} is not in the range 1<=x<={MAX_RES}.")
-    return int(value)
