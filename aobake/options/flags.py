@@ -212,6 +212,7 @@ class BakeCommand(ConfigCommand):
                 with formatter.section(title):
                     formatter.write_dl(sections[title])
 
+
 def path_fields() -> tuple[str, ...]:
     """Settings fields whose bake option is a path (``--normal-map``, ``--high``...)."""
     fields = {f.name for f in dataclasses.fields(BakeSettings)}

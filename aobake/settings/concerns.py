@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 #: The formats with 8-bit channels, which ``dither`` applies to.
 EIGHT_BIT_FORMATS = tuple(f.name for f in FILE_FORMATS.values() if f.dither)
 
+
 @dataclass(frozen=True)
 class Sampling:
     """The rays of a ray bake: how many per texel and how they are drawn (``methods/rays``).
