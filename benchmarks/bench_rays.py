@@ -39,44 +39,36 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @njit
-def _generate_runs(texel_index, pos_start, pos_face, pos_bary, pos_step, positions, faces, normals, face_normals,
-                   box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
-                   tmax, n_rep, open_rep, open_dir, occ_dir, shading):
+def _generate_runs(texels, geometry, sampling, rules, sums):
     """``_bake_fused``'s loop over runs of texels, generating their rays and tracing none."""
-    k_all = texel_index.shape[0]
+    samples, pos_start = texels.samples, texels.pos_start
+    k_all = samples.shape[0]
     most = accumulate.FUSED_RAYS
     for k in range(k_all):
         most = max(most, samples[k])
-    origins = np.empty((most, 3), np.float32)
-    dirs = np.empty((most, 3), np.float32)
-    ray_tex = np.empty(most, np.int32)
-    ray_rep = np.empty(most, np.int32)
-    no_limit = np.empty(0, np.float64)
+    rays = accumulate.Rays(np.empty((most, 3), np.float32), np.empty((most, 3), np.float32),
+                           np.empty(most, np.int32), np.empty(most, np.int32), np.empty(0, np.float64))
     total = 0
     k0 = 0
     while k0 < k_all:
-        rays = samples[k0]
+        count = samples[k0]
         k1 = k0 + 1
-        while k1 < k_all and rays + samples[k1] <= most:
-            rays += samples[k1]
+        while k1 < k_all and count + samples[k1] <= most:
+            count += samples[k1]
             k1 += 1
         p0, p1 = pos_start[k0], pos_start[k1]
-        shading_k = shading_in[:0] if shading_in.shape[0] == 0 else shading_in[k0:k1]
-        total += accumulate._generate(
-            texel_index[k0:k1], pos_start[k0:k1 + 1] - p0, pos_face[p0:p1], pos_bary[p0:p1], pos_step[p0:p1],
-            positions, faces, normals, face_normals, box, samples[k0:k1], sets, parts, stream, seed32,
-            random_points, want_bent, shading_k, spread, ground, False, 0, tmax, origins, dirs, ray_tex, ray_rep,
-            no_limit, n_rep[k0:k1], open_rep[k0:k1], open_dir[k0:k1], occ_dir[k0:k1], shading[k0:k1])
+        shading_k = texels.shading[:0] if texels.shading.shape[0] == 0 else texels.shading[k0:k1]
+        run = accumulate.Texels(texels.index[k0:k1], pos_start[k0:k1 + 1] - p0, texels.pos_face[p0:p1],
+                                texels.pos_bary[p0:p1], texels.pos_step[p0:p1], samples[k0:k1], shading_k)
+        run_sums = accumulate.Sums(sums.n_rep[k0:k1], sums.open_rep[k0:k1], sums.open_dir[k0:k1],
+                                   sums.occ_dir[k0:k1], sums.shading[k0:k1])
+        total += accumulate._generate(run, geometry, sampling, rules, rays, run_sums)
         k0 = k1
     return total
 
 
-# Positions of the accumulators among _bake_fused's arguments (after handle, width, packet, valid).
-_FUSED_OUT = slice(-5, None)
-
-
 def record_chunks(mesh: str, res: int, samples: int) -> tuple[list[tuple], object, object]:
-    """Bake once on one thread; every fused chunk's arguments (accumulators copied after the
+    """Bake once on one thread; every fused chunk's arguments (its ``Sums`` copied after the
     call, as the bake left them) and the bake's ``RayScene`` and tracer (kept, so that the
     scene handle the arguments hold stays valid)."""
     calls: list[tuple] = []
@@ -85,7 +77,7 @@ def record_chunks(mesh: str, res: int, samples: int) -> tuple[list[tuple], objec
 
     def recording(*args):
         n = original(*args)
-        calls.append((args, [a.copy() for a in args[_FUSED_OUT]], n))
+        calls.append((args, [a.copy() for a in args[-1]], n))
         return n
 
     def bake_texels(*args, **kw):
@@ -117,22 +109,23 @@ def main(argv=None) -> int:
     calls, scene, tracer = record_chunks(a.mesh, a.res, a.samples)
     step = max(1, len(calls) // a.chunks)
     chosen = calls[step // 2::step][:a.chunks]
-    generated = sum(int(c[0][14].sum()) for c in chosen)  # samples[lo:hi]
+    generated = sum(int(c[0][1].samples.sum()) for c in chosen)
     traced = sum(c[2] for c in chosen)
 
     def fresh(args):
-        return args[:-5] + tuple(np.zeros_like(x) for x in args[_FUSED_OUT])
+        """The call's arguments with zeroed sums (``_bake_fused``'s last argument)."""
+        return (*args[:-1], accumulate.Sums(*(np.zeros_like(x) for x in args[-1])))
 
     # Every chunk's traced rays, written by _generate in one call, for the tracers alone.
     rays = []
     for args, _, n in chosen:
-        g = fresh(args)[4:]
-        cap = int(g[10].sum())
-        o, d = np.empty((cap, 3), np.float32), np.empty((cap, 3), np.float32)
-        ti, tr = np.empty(cap, np.int32), np.empty(cap, np.int32)
-        w = accumulate._generate(*g[:20], False, 0, g[20], o, d, ti, tr, np.empty(0), *g[21:])
+        _, texels, geometry, sampling, rules, sums = fresh(args)
+        cap = int(texels.samples.sum())
+        buffer = accumulate.Rays(np.empty((cap, 3), np.float32), np.empty((cap, 3), np.float32),
+                                 np.empty(cap, np.int32), np.empty(cap, np.int32), np.empty(0))
+        w = accumulate._generate(texels, geometry, sampling, rules, buffer, sums)
         assert w == n, (w, n)
-        rays.append((o[:w], d[:w], embree.tmax_lanes(np.inf, w)))
+        rays.append((buffer.origins[:w], buffer.dirs[:w], embree.tmax_lanes(np.inf, w)))
     exx = trace.Tracer(scene.positions, scene.faces, backend=embree.EMBREEX)
     pk = embree.PacketScene(scene.positions.astype(np.float32), scene.faces.astype(np.uint32))
     width = embree.availability().width
@@ -145,11 +138,11 @@ def main(argv=None) -> int:
     for args, expected, _ in chosen:
         f = fresh(args)
         accumulate._bake_fused(*f)
-        wrong_sums += sum(not np.array_equal(x, y) for x, y in zip(f[_FUSED_OUT], expected))
+        wrong_sums += sum(not np.array_equal(x, y) for x, y in zip(f[-1], expected))
 
     def generate():
         for args, _, _ in chosen:
-            _generate_runs(*fresh(args)[4:])
+            _generate_runs(*fresh(args)[1:])
 
     def fused():
         for args, _, _ in chosen:

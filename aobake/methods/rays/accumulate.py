@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -77,6 +78,123 @@ def mean_cosine(spread: float) -> float:
 #: Blocks of the "net" estimator (``settings.ESTIMATORS``, docs/accuracy.md): all of a
 #: texel's rays are one scrambled Sobol' sequence, cut into this many consecutive blocks.
 NET_BLOCKS = 4
+
+
+# The kernels' arguments, grouped by what they are: a swapped pair of same-typed arrays in a
+# list of thirty positional ones would fail silently. numba takes named tuples as they are
+# (each field typed on its own) and builds them in compiled code, which is how
+# ``_bake_fused`` hands ``_generate`` its runs of texels.
+
+
+class Geometry(NamedTuple):
+    """The mesh the rays leave, in the tracer's local frame (``RayScene``'s arrays).
+
+    positions : (n, 3) float64.  faces : (m, 3) int64.  normals : (n, 3) float64 unit.
+    face_normals : (m, 3) float64 unit, zero for degenerate faces.
+    box : (6,) float64 the scene bounds, lo xyz then hi xyz.
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    face_normals: np.ndarray
+    box: np.ndarray
+
+
+class Texels(NamedTuple):
+    """The texels of one call and their surface points.
+
+    index : (k,) int64 linear texel index (drives the scrambling).
+    pos_start : (k + 1,) int64, from 0: texel j's points are pos_start[j]..pos_start[j+1]-1.
+    pos_face : (p,) int64.  pos_bary : (p, 3) float64.
+    pos_step : (p,) float64 how far each point's ray origin moves along its geometric normal
+        (``point_steps``).
+    samples : (k,) int64 rays per texel.
+    shading : (k, 3) float64 unit normals the rays spread around (a normal map's), or (0, 3)
+        for the interpolated vertex normals.
+    """
+
+    index: np.ndarray
+    pos_start: np.ndarray
+    pos_face: np.ndarray
+    pos_bary: np.ndarray
+    pos_step: np.ndarray
+    samples: np.ndarray
+    shading: np.ndarray
+
+
+class Sampling(NamedTuple):
+    """How a texel's rays are drawn: ``sets`` independently scrambled sequences, each cut into
+    ``parts`` consecutive runs (``bake_texels``' estimator), the first numbered ``stream``;
+    ``seed32`` the bake's hashed seed; ``random_points`` independent uniform points instead of
+    Sobol' sets; ``want_bent`` whether the direction sums are kept; ``spread`` the sine of the
+    cone's half-angle (1: the hemisphere)."""
+
+    sets: int
+    parts: int
+    stream: int
+    seed32: int
+    random_points: bool
+    want_bent: bool
+    spread: float
+
+
+class Rules(NamedTuple):
+    """The occlusion rules the rays are generated under.
+
+    ground : (4,) float64 (up xyz, height) of a solid ground plane, or (0,) for none.
+    weigh_ground : a falloff weighs the ground's hit (the ray is traced up to it).
+    falloff : ``_FALLOFF_CODES`` of the scene's falloff.  tmax : float, inf for unlimited.
+    """
+
+    ground: np.ndarray
+    weigh_ground: bool
+    falloff: int
+    tmax: float
+
+
+class Rays(NamedTuple):
+    """The rays ``_generate`` writes for tracing, (n,) rows each: origins, dirs (n, 3)
+    float32; tex (n,) int32 the texel (within the call); rep (n,) int32 its run's column of
+    ``Sums``; limit (n,) float64 its distance limit with ``Rules.weigh_ground``, else (0,)."""
+
+    origins: np.ndarray
+    dirs: np.ndarray
+    tex: np.ndarray
+    rep: np.ndarray
+    limit: np.ndarray
+
+
+class Sums(NamedTuple):
+    """Per-texel sums the rays add into, (k, ...) rows aligned with ``Texels``.
+
+    n_rep : (k, sets * parts) int32 rays per run.  open_rep : (k, sets * parts) float64 open
+    rays per run (fractional under a falloff).  open_dir, occ_dir : (k, 3) float64 sums of
+    the open and of the blocked directions (weighted).  shading : (k, 3) float64 the mean of
+    the texel's points' shading normals (``_finalize``'s control variate and fallback).
+    """
+
+    n_rep: np.ndarray
+    open_rep: np.ndarray
+    open_dir: np.ndarray
+    occ_dir: np.ndarray
+    shading: np.ndarray
+
+
+class Packets(NamedTuple):
+    """Where the fused kernel traces: the Embree ``scene`` handle, the packet ``width`` and a
+    packet and its lane mask of ``embree.new_packet(width)`` (one per thread)."""
+
+    scene: int
+    width: int
+    packet: np.ndarray
+    valid: np.ndarray
+
+
+def _sums(c: int, columns: int) -> Sums:
+    """Zeroed ``Sums`` of c texels with ``columns`` runs each."""
+    return Sums(np.zeros((c, columns), np.int32), np.zeros((c, columns), np.float64), np.zeros((c, 3), np.float64),
+                np.zeros((c, 3), np.float64), np.empty((c, 3), np.float64))
 
 
 @dataclass
@@ -201,46 +319,39 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
     fused = handle is not None and bounce is None and not scene.needs_distance
     width = embree.availability().width if fused else 0
 
+    geometry = Geometry(scene.positions, scene.faces, scene.normals, scene.face_normals, box)
+    sampling = Sampling(int(sets), int(parts), int(stream), int(seed_hash), bool(random_points), bool(want_bent),
+                        float(scene.spread))
+    rules = Rules(ground, bool(weigh_ground), int(falloff), float(scene.tmax))
+    no_bent = np.empty((0, 3), np.float32)
+
     def run(lo: int, hi: int):
         t0 = clock()
         c = hi - lo
         cap = int(samples[lo:hi].sum())
-        buffered = 0 if fused else cap
-        origins = np.empty((buffered, 3), np.float32)
-        dirs = np.empty((buffered, 3), np.float32)
-        ray_tex = np.empty(buffered, np.int32)
-        ray_rep = np.empty(buffered, np.int32)
-        ray_limit = np.empty(buffered if weigh_ground else 0, np.float64)
-        # Rays and open rays (a falloff makes them fractional) per run of each sequence.
-        n_rep = np.zeros((c, sets * parts), np.int32)
-        open_rep = np.zeros((c, sets * parts), np.float64)
-        open_dir = np.zeros((c, 3), np.float64)
-        occ_dir = np.zeros((c, 3), np.float64)
-        shading_out = np.empty((c, 3), np.float64)
+        sums = _sums(c, sets * parts)
         shading_in, finish = chunk_hook(lo, hi) if chunk_hook is not None else (None, None)
         shading_in = np.zeros((0, 3)) if shading_in is None else np.ascontiguousarray(shading_in, dtype=np.float64)
         p_lo, p_hi = pos_start[lo], pos_start[hi]
         pos_step = point_steps(tracer, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi], scene.positions, scene.faces,
                                scene.normals, scene.face_normals)
+        texels = Texels(texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi],
+                        pos_step, samples[lo:hi], shading_in)
+        bent_out = bent[lo:hi] if want_bent else no_bent
         if fused:
-            n = _bake_fused(handle, width, *embree.new_packet(width), texel_index[lo:hi],
-                            pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi], pos_step,
-                            scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
-                            sets, parts, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
-                            scene.tmax, n_rep, open_rep, open_dir, occ_dir, shading_out)
+            n = _bake_fused(Packets(handle, width, *embree.new_packet(width)), texels, geometry, sampling, rules,
+                            sums)
             t1 = clock()
-            _finalize(n_rep, open_rep, open_dir, occ_dir, shading_out, want_bent, mean_cos, ao[lo:hi],
-                      bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
-            spread[lo:hi], coarse[lo:hi] = _spreads(open_rep, n_rep, sets, parts)
+            _finalize(*sums, want_bent, mean_cos, ao[lo:hi], bent_out)
+            spread[lo:hi], coarse[lo:hi] = _spreads(sums.open_rep, sums.n_rep, sets, parts)
             if finish is not None and want_bent:
                 bent[lo:hi] = finish(bent[lo:hi])
             # Generation, trace and accumulation are one kernel: its time is all "fused".
             return c, n, cap - n, 0.0, 0.0, clock() - t1, t1 - t0
-        n = _generate(texel_index[lo:hi], pos_start[lo:hi + 1] - p_lo, pos_face[p_lo:p_hi], pos_bary[p_lo:p_hi],
-                      pos_step, scene.positions, scene.faces, scene.normals, scene.face_normals, box, samples[lo:hi],
-                      sets, parts, stream, seed_hash, random_points, want_bent, shading_in, scene.spread, ground,
-                      weigh_ground, falloff, scene.tmax, origins, dirs, ray_tex, ray_rep, ray_limit, n_rep,
-                      open_rep, open_dir, occ_dir, shading_out)
+        rays = Rays(np.empty((cap, 3), np.float32), np.empty((cap, 3), np.float32), np.empty(cap, np.int32),
+                    np.empty(cap, np.int32), np.empty(cap if weigh_ground else 0, np.float64))
+        n = _generate(texels, geometry, sampling, rules, rays, sums)
+        origins, dirs = rays.origins, rays.dirs
         t1 = clock()
         ind_rep = None
         if bounce is not None:
@@ -251,23 +362,22 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
             hits = tracer.first_hit(origins[:n], dirs[:n], scene.tmax, cull_backfaces=scene.cull_backfaces)
             weight = falloff_weight(hits.t, scene.tmax, scene.falloff)
             # A faded occluder also reflects in proportion to how much it occludes.
-            _accumulate_indirect(weight * bounce.at_hits(tracer.faces, hits), ray_tex, ray_rep, ind_rep)
+            _accumulate_indirect(weight * bounce.at_hits(tracer.faces, hits), rays.tex, rays.rep, ind_rep)
         elif scene.needs_distance:
-            limit = ray_limit[:n] if weigh_ground else scene.tmax
+            limit = rays.limit[:n] if weigh_ground else scene.tmax
             t = tracer.first_hit_distance(origins[:n], dirs[:n], limit, cull_backfaces=scene.cull_backfaces)
             if weigh_ground:
-                t = np.minimum(t, ray_limit[:n])
+                t = np.minimum(t, rays.limit[:n])
             weight = falloff_weight(t, scene.tmax, scene.falloff)
         else:
             weight = tracer.occluded(origins[:n], dirs[:n], scene.tmax)
         t2 = clock()
-        _accumulate(weight, dirs, ray_tex, ray_rep, want_bent, open_rep, open_dir, occ_dir)
-        _finalize(n_rep, open_rep, open_dir, occ_dir, shading_out, want_bent, mean_cos, ao[lo:hi],
-                  bent[lo:hi] if want_bent else np.empty((0, 3), np.float32))
-        spread[lo:hi], coarse[lo:hi] = _spreads(open_rep, n_rep, sets, parts)
+        _accumulate(weight, dirs, rays.tex, rays.rep, want_bent, sums.open_rep, sums.open_dir, sums.occ_dir)
+        _finalize(*sums, want_bent, mean_cos, ao[lo:hi], bent_out)
+        spread[lo:hi], coarse[lo:hi] = _spreads(sums.open_rep, sums.n_rep, sets, parts)
         if ind_rep is not None:
-            indirect[lo:hi] = ind_rep.sum(axis=1) / n_rep.sum(axis=1)
-            ind_spread[lo:hi], ind_coarse[lo:hi] = _spreads(ind_rep, n_rep, sets, parts)
+            indirect[lo:hi] = ind_rep.sum(axis=1) / sums.n_rep.sum(axis=1)
+            ind_spread[lo:hi], ind_coarse[lo:hi] = _spreads(ind_rep, sums.n_rep, sets, parts)
         if finish is not None and want_bent:
             bent[lo:hi] = finish(bent[lo:hi])
         t3 = clock()
@@ -515,19 +625,22 @@ _PX, _PY, _PZ, _GX, _GY, _GZ, _SX, _SY, _SZ, _OX, _OY, _OZ, _TX, _TY, _TZ, _BX, 
 
 
 @njit
-def _generate(texel_index, pos_start, pos_face, pos_bary, pos_step, positions, faces, normals, face_normals,
-              box, samples, sets, parts, stream, seed32, random_points, want_bent, shading_in, spread, ground,
-              weigh_ground, falloff, tmax, origins, dirs, ray_tex, ray_rep, ray_limit, n_rep, open_rep,
-              open_dir, occ_dir, shading):
-    """Write the rays that must be traced; count the ones whose answer is known.
+def _generate(texels, geometry, sampling, rules, rays, sums):
+    """Write the rays that must be traced (``Rays``); add the ones whose answer is known
+    into ``Sums``. The records are ``Texels``, ``Geometry``, ``Sampling``, ``Rules``.
 
     Texel k's rays leave the surface points pos_start[k]..pos_start[k+1]-1. They come from
     ``sets`` independently scrambled sequences (an equal share each), each cut into ``parts``
     consecutive runs; run p of set r is column r * parts + p of ``n_rep``/``open_rep`` and the
-    ``ray_rep`` code of its traced rays. The rays of point q leave it moved ``pos_step[q]``
-    along its geometric normal (``point_steps``). Returns the number of rays written to
-    ``origins``/``dirs``.
+    ``rep`` code of its traced rays. The rays of point q leave it moved ``pos_step[q]``
+    along its geometric normal (``point_steps``). Returns the number of rays written.
     """
+    texel_index, pos_start, pos_face, pos_bary, pos_step, samples, shading_in = texels
+    positions, faces, normals, face_normals, box = geometry
+    sets, parts, stream, seed32, random_points, want_bent, spread = sampling
+    ground, weigh_ground, falloff, tmax = rules
+    origins, dirs, ray_tex, ray_rep, ray_limit = rays
+    n_rep, open_rep, open_dir, occ_dir, shading = sums
     max_points = 1
     for k in range(texel_index.shape[0]):
         max_points = max(max_points, pos_start[k + 1] - pos_start[k])
@@ -676,43 +789,41 @@ def _generate(texel_index, pos_start, pos_face, pos_bary, pos_step, positions, f
 
 @embree.packet_kernel
 @njit
-def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_face, pos_bary, pos_step, positions,
-                faces, normals, face_normals, box, samples, sets, parts, stream, seed32, random_points, want_bent,
-                shading_in, spread, ground, tmax, n_rep, open_rep, open_dir, occ_dir, shading):
+def _bake_fused(packets, texels, geometry, sampling, rules, sums):
     """``_generate``, the occlusion trace and ``_accumulate`` in one kernel, for plain
-    occlusion (no falloff, no back-face rule, no bounce): texels are taken a run at a time,
-    their rays (about ``FUSED_RAYS``) generated into a small buffer and traced in packets of
-    ``width`` straight from it. Results and sums are exactly those of the three steps apart.
-    Returns the number of rays traced."""
-    k_all = texel_index.shape[0]
+    occlusion (no falloff, no back-face rule, no bounce: ``rules`` weighs no ground): texels
+    are taken a run at a time, their rays (about ``FUSED_RAYS``) generated into a small
+    buffer and traced in ``packets`` straight from it. Results and sums are exactly those of
+    the three steps apart. Returns the number of rays traced."""
+    scene_handle, width, packet, valid = packets
+    tmax = rules.tmax
+    want_bent = sampling.want_bent
+    samples = texels.samples
+    pos_start = texels.pos_start
+    k_all = samples.shape[0]
     most = FUSED_RAYS
     for k in range(k_all):
         most = max(most, samples[k])
-    origins = np.empty((most, 3), np.float32)
-    dirs = np.empty((most, 3), np.float32)
-    ray_tex = np.empty(most, np.int32)
-    ray_rep = np.empty(most, np.int32)
+    rays = Rays(np.empty((most, 3), np.float32), np.empty((most, 3), np.float32), np.empty(most, np.int32),
+                np.empty(most, np.int32), np.empty(0, np.float64))
+    origins, dirs = rays.origins, rays.dirs
     blocked = np.empty(most, np.bool_)
-    no_limit = np.empty(0, np.float64)
-    has_shading = shading_in.shape[0] > 0
-    no_shading = shading_in[:0]
+    has_shading = texels.shading.shape[0] > 0
     traced = 0
     k0 = 0
     while k0 < k_all:
-        rays = samples[k0]
+        count = samples[k0]
         k1 = k0 + 1
-        while k1 < k_all and rays + samples[k1] <= most:
-            rays += samples[k1]
+        while k1 < k_all and count + samples[k1] <= most:
+            count += samples[k1]
             k1 += 1
         p0, p1 = pos_start[k0], pos_start[k1]
-        shading_k = no_shading
-        if has_shading:
-            shading_k = shading_in[k0:k1]
-        n = _generate(texel_index[k0:k1], pos_start[k0:k1 + 1] - p0, pos_face[p0:p1], pos_bary[p0:p1],
-                      pos_step[p0:p1], positions, faces, normals, face_normals, box, samples[k0:k1], sets, parts,
-                      stream, seed32, random_points, want_bent, shading_k, spread, ground, False, 0, tmax,
-                      origins, dirs, ray_tex, ray_rep, no_limit, n_rep[k0:k1], open_rep[k0:k1], open_dir[k0:k1],
-                      occ_dir[k0:k1], shading[k0:k1])
+        shading_k = texels.shading[k0:k1] if has_shading else texels.shading[:0]
+        run = Texels(texels.index[k0:k1], pos_start[k0:k1 + 1] - p0, texels.pos_face[p0:p1], texels.pos_bary[p0:p1],
+                     texels.pos_step[p0:p1], samples[k0:k1], shading_k)
+        run_sums = Sums(sums.n_rep[k0:k1], sums.open_rep[k0:k1], sums.open_dir[k0:k1], sums.occ_dir[k0:k1],
+                        sums.shading[k0:k1])
+        n = _generate(run, geometry, sampling, rules, rays, run_sums)
         for start in range(0, n, width):
             lanes = min(width, n - start)
             for j in range(lanes):
@@ -722,8 +833,8 @@ def _bake_fused(scene_handle, width, packet, valid, texel_index, pos_start, pos_
             embree.occlude_packet(scene_handle, packet, valid, width, lanes)
             for j in range(lanes):
                 blocked[start + j] = embree.lane_occluded(packet, width, j)
-        _accumulate(blocked[:n], dirs, ray_tex, ray_rep, want_bent, open_rep[k0:k1], open_dir[k0:k1],
-                    occ_dir[k0:k1])
+        _accumulate(blocked[:n], dirs, rays.tex, rays.rep, want_bent, run_sums.open_rep, run_sums.open_dir,
+                    run_sums.occ_dir)
         traced += n
         k0 = k1
     return traced
