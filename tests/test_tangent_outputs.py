@@ -254,3 +254,47 @@ def test_gltf_tangents_are_read_and_used():
     assert np.mean(surface.signs == signs) > 0.99
     unwrapped = aobake.bake(SUZANNE, res=32, samples=2, unwrap=True)
     assert unwrapped.mesh.tangents is None  # new UVs: the file's tangents no longer apply
+
+
+@pytest.mark.parametrize("convention", ["opengl", "directx"])
+def test_compiled_decoder_tangent_space_is_the_numpy_path_bit_for_bit(convention):
+    """The bake's compiled tangent-space finish (``decoder_tangent_space_at``) against the
+    numpy functions it replaced, on random corner frames with singular ones (zero tangents,
+    tangents along the normal), barycentric ties and vectors along the decoded normal (the
+    flat snap): every bit equal, signed zeros included. And against the shader itself: the
+    stored vector decodes to the input direction, normalize(x t + y b + z n) = v."""
+    from aobake.core.frames import decoder_tangent_space_at, texel_frames, to_decoder_tangent_space
+
+    rng = np.random.default_rng(7)
+    m, k = 300, 50_000
+    tang, nrm = rng.normal(size=(m, 3, 3)), rng.normal(size=(m, 3, 3))
+    tang[:10] = 0.0
+    nrm[10:20] = 2.0 * tang[10:20]
+    signs = np.where(rng.random((m, 3)) < 0.3, -1.0, 1.0)
+    face = rng.integers(0, m, k)
+    bary = rng.random((k, 3))
+    bary /= bary.sum(axis=1, keepdims=True)
+    bary[:500] = (0.5, 0.5, 0.0)
+    v = rng.normal(size=(k, 3))
+    t = np.einsum("kc,kcd->kd", bary, tang[face])
+    n = np.einsum("kc,kcd->kd", bary, nrm[face])
+    v[500:1500] = n[500:1500]
+    v = (v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32).astype(np.float64)
+    sign = np.where(signs[face, np.argmax(bary, axis=1)] < 0, -1.0, 1.0)
+    frames = texel_frames(tang, signs, nrm, face, bary)
+    asked = []
+
+    def fallback(rows):
+        asked.append(rows)
+        return tuple(a[rows] for a in frames)
+
+    want = to_decoder_tangent_space(v, t, n, sign, convention, fallback=frames)
+    got = decoder_tangent_space_at(v, tang, signs, nrm, face, bary, convention, fallback)
+    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+    singular = np.flatnonzero(np.isin(face, np.arange(20)))
+    assert len(asked) == 1 and np.array_equal(asked[0], singular)
+    regular = np.setdiff1d(np.arange(k), singular)
+    y = -got[:, 1:2] if convention == "directx" else got[:, 1:2]
+    decoded = got[:, :1] * t + y * (sign[:, None] * np.cross(n, t)) + got[:, 2:3] * n
+    decoded /= np.linalg.norm(decoded, axis=1, keepdims=True)
+    assert np.max(np.abs(decoded[regular] - v[regular])) < 1e-6

@@ -7,8 +7,11 @@ sign * cross(N, T) (+v), Z along the normal. "opengl" stores +Y (glTF, Blender, 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from aobake._jit import njit
 from aobake.geometry import row_dot, unit_or_zero
 from aobake.settings import CONVENTIONS
 
@@ -205,3 +208,87 @@ def to_decoder_tangent_space(vectors: np.ndarray, tangent: np.ndarray, normal: n
         out[:, 1] = -out[:, 1]
         out[flat, 1] = 0.0
     return out
+
+
+def decoder_tangent_space_at(vectors: np.ndarray, tangents: np.ndarray, signs: np.ndarray,
+                             corner_normals: np.ndarray, face: np.ndarray, bary: np.ndarray,
+                             convention: str, fallback) -> np.ndarray:
+    """``to_decoder_tangent_space`` of ``vectors`` (k, 3) at the surface points (``face``
+    (k,) int, ``bary`` (k, 3) float64) of a mesh's per-corner ``tangents``, ``signs`` and
+    ``corner_normals`` (as ``texel_frames`` takes them), in one compiled pass: the same
+    floats, bit for bit, as building the decoder frames with numpy and calling it.
+
+    fallback : callable(rows) -> (T, B, N), the orthonormal frames of just those rows ((r,)
+        int64 indices), for the texels whose M is singular; only called when some are, so a
+        bake without a normal map never builds a frame it does not use.
+    Returns (k, 3) float64.
+    """
+    check_convention(convention)
+    v = np.ascontiguousarray(vectors, np.float64)
+    face = np.ascontiguousarray(face, np.int64)
+    bary = np.ascontiguousarray(bary, np.float64)
+    out = np.empty((len(v), 3), np.float64)
+    singular = np.zeros(len(v), np.bool_)
+    _decoder_tangent_space(v, tangents, signs, corner_normals, face, bary, convention == "directx", out, singular)
+    rows = np.flatnonzero(singular)
+    if len(rows):
+        # Row by row the same as the numpy path, which handles these few rows as it always did.
+        t = np.einsum("kc,kcd->kd", bary[rows], tangents[face[rows]])
+        n = np.einsum("kc,kcd->kd", bary[rows], corner_normals[face[rows]])
+        sign = signs[face[rows], np.argmax(bary[rows], axis=1)]
+        out[rows] = to_decoder_tangent_space(v[rows], t, n, np.where(sign < 0, -1.0, 1.0), convention,
+                                             fallback=fallback(rows))
+    return out
+
+
+@njit
+def _dot3(ax, ay, az, bx, by, bz):
+    # numpy's einsum "ij,ij->i" (``geometry.row_dot``) on rows of three adds the first and
+    # the last product, then the middle one (its two-lane loop and tail): the same order
+    # here keeps every bit of the numpy code this replaces (tests/test_tangent_outputs.py).
+    return (ax * bx + az * bz) + ay * by
+
+
+@njit
+def _decoder_tangent_space(v, tangents, signs, corner_normals, face, bary, directx, out, singular):
+    """``to_decoder_tangent_space`` row by row for ``decoder_tangent_space_at``, in numpy's
+    order of operations; rows whose M is singular are only flagged in ``singular``."""
+    for k in range(v.shape[0]):
+        f = face[k]
+        b0, b1, b2 = bary[k, 0], bary[k, 1], bary[k, 2]
+        tx = b0 * tangents[f, 0, 0] + b1 * tangents[f, 1, 0] + b2 * tangents[f, 2, 0]
+        ty = b0 * tangents[f, 0, 1] + b1 * tangents[f, 1, 1] + b2 * tangents[f, 2, 1]
+        tz = b0 * tangents[f, 0, 2] + b1 * tangents[f, 1, 2] + b2 * tangents[f, 2, 2]
+        nx = b0 * corner_normals[f, 0, 0] + b1 * corner_normals[f, 1, 0] + b2 * corner_normals[f, 2, 0]
+        ny = b0 * corner_normals[f, 0, 1] + b1 * corner_normals[f, 1, 1] + b2 * corner_normals[f, 2, 1]
+        nz = b0 * corner_normals[f, 0, 2] + b1 * corner_normals[f, 1, 2] + b2 * corner_normals[f, 2, 2]
+        # The corner of largest weight (the first on a tie, as argmax) gives the sign.
+        corner = 0
+        if b1 > bary[k, corner]:
+            corner = 1
+        if b2 > bary[k, corner]:
+            corner = 2
+        sign = -1.0 if signs[f, corner] < 0 else 1.0
+        # n x t, the bitangent b = sign (n x t), then b x n and t x b.
+        ntx, nty, ntz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+        bx, by, bz = sign * ntx, sign * nty, sign * ntz
+        bnx, bny, bnz = by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx
+        tbx, tby, tbz = ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx
+        det = _dot3(tx, ty, tz, bnx, bny, bnz)
+        scale = math.sqrt(_dot3(tx, ty, tz, tx, ty, tz) * _dot3(bx, by, bz, bx, by, bz)
+                          * _dot3(nx, ny, nz, nx, ny, nz))
+        if not (math.isfinite(det) and abs(det) > 1e-9 * scale):
+            singular[k] = True
+            continue
+        vx, vy, vz = v[k, 0], v[k, 1], v[k, 2]
+        s = 1.0 if det > 0.0 else -1.0
+        ox = _dot3(bnx, bny, bnz, vx, vy, vz) * s
+        oy = _dot3(ntx, nty, ntz, vx, vy, vz) * s
+        oz = _dot3(tbx, tby, tbz, vx, vy, vz) * s
+        length = math.sqrt(_dot3(ox, oy, oz, ox, oy, oz))
+        lateral = math.hypot(ox, oy)
+        if length == 0.0 or (oz > 0.0 and lateral <= FLAT_SNAP_RAD * length):
+            out[k, 0], out[k, 1], out[k, 2] = 0.0, 0.0, 1.0
+            continue
+        ox, oy, oz = ox / length, oy / length, oz / length
+        out[k, 0], out[k, 1], out[k, 2] = ox, -oy if directx else oy, oz

@@ -86,17 +86,28 @@ class Surface:
         T1, B1, N1 = perturb(T, B, N, n1)
         return perturb(T1, B1, N1, n2)[2]
 
+    @property
+    def tilts(self) -> bool:
+        """Whether a normal map tilts the rays' hemisphere (``shading_normals`` needs frames)."""
+        return self.base is not None
+
     def bent_output(self, bent: np.ndarray, frames, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
         """Bent normals (k, 3) object space -> the output space and convention. In tangent
         space they are stored as a normal map is, for the MikkTSpace pixel shader that decodes
         both (``frames.to_decoder_tangent_space`` at the points ``face``, ``bary``; ``frames``
-        the orthonormal ones, for texels whose tangent is degenerate)."""
+        the orthonormal ones, for texels whose tangent is degenerate, or None to build them
+        for just those texels)."""
         if self.settings.bent_space == "object":
             return bent
-        from aobake.core.frames import to_decoder_tangent_space
+        from aobake.core.frames import decoder_tangent_space_at
 
-        return to_decoder_tangent_space(bent, *self.decoder_frames(face, bary), self.settings.output_convention,
-                                        fallback=frames)
+        def fallback(rows):
+            if frames is None:
+                return self.frames(face[rows], bary[rows])
+            return tuple(np.asarray(a)[rows] for a in frames)
+
+        return decoder_tangent_space_at(bent, self.tangents, self.signs, self.corner_normals, face, bary,
+                                        self.settings.output_convention, fallback)
 
 
 def cone_aperture(ao: np.ndarray) -> np.ndarray:

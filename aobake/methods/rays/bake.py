@@ -441,7 +441,9 @@ class RayTile:
             fbary = texels.bary if texels.frame_bary is None else texels.frame_bary
 
             def hook(lo, hi):
-                frames = surface.frames(fface[lo:hi], fbary[lo:hi])
+                # Without a normal map the frames only serve the few texels whose tangent
+                # is degenerate: bent_output builds them for those alone.
+                frames = surface.frames(fface[lo:hi], fbary[lo:hi]) if surface.tilts else None
                 shading = surface.shading_normals(fface[lo:hi], fbary[lo:hi], frames)
                 return shading, (lambda bent: surface.bent_output(bent, frames, fface[lo:hi], fbary[lo:hi]))
 
