@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aobake import embree
+from aobake._jit import njit_inline
 
 
 @dataclass(frozen=True)
@@ -250,6 +251,25 @@ def offset_step(points: np.ndarray) -> np.ndarray:
     steps = np.where(np.abs(points) < OFFSET_ORIGIN, OFFSET_FLOAT_SCALE,
                      up.astype(np.float64) - mag.astype(np.float64))
     return steps.max(axis=1)
+
+
+@njit_inline
+def offset_step_at(px, py, pz, bits):
+    """``offset_step`` of one point, in compiled code: the same float64. bits : (1,) float32
+    scratch (its int32 view turns a float32 into its ulps)."""
+    step = -np.inf
+    ints = bits.view(np.int32)
+    for c in (px, py, pz):
+        a = abs(c)
+        if a < OFFSET_ORIGIN:
+            s = OFFSET_FLOAT_SCALE
+        else:
+            bits[0] = a
+            mag = np.float64(bits[0])
+            ints[0] += np.int32(OFFSET_INT_SCALE)
+            s = np.float64(bits[0]) - mag
+        step = max(step, s)
+    return step
 
 
 def origin_steps(tracer: "Tracer", points: np.ndarray, normals: np.ndarray) -> np.ndarray:

@@ -171,6 +171,41 @@ def test_fused_bake_gives_the_bytes_of_the_embreex_bake(monkeypatch):
     assert packets[0].report["rays_traced"] == plain.report["rays_traced"]
 
 
+@pytest.mark.skipif(embree.PACKETS not in BACKENDS, reason="Embree packets not available here")
+def test_origin_steps_kernel_gives_the_numpy_steps():
+    """``accumulate.point_steps`` on a packet scene (one kernel: probes in packets, then the
+    crossed ones' hits) against ``trace.origin_steps`` through the Python calls, bit for bit,
+    on a square with a copy GAP above half of it: there every step is shortened, and must
+    leave the origin between the two surfaces; elsewhere it is the full ``offset_step``."""
+    from aobake.geometry import face_normals, unit_or_zero
+    from aobake.methods.rays import accumulate
+    from aobake.trace import PROBE_START, offset_step, origin_steps
+
+    gap = 4e-6
+    square = np.array([[-0.9, -0.9, 0.5], [0.9, -0.9, 0.5], [0.9, 0.9, 0.5], [-0.9, 0.9, 0.5]])
+    half = square * [0.5, 1.0, 1.0] + [0.45, 0.0, gap]
+    positions = np.vstack([square, half])
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    normals = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
+    fn = unit_or_zero(face_normals(positions, faces))
+    tracer = Tracer(positions, faces, backend=embree.PACKETS)
+    rng = np.random.default_rng(5)
+    k = 4001
+    face = rng.integers(0, 2, k)
+    bary = rng.random((k, 3))
+    bary /= bary.sum(axis=1, keepdims=True)
+    got = accumulate.point_steps(tracer, face, bary, positions, faces, normals, fn)
+    points, geometric = np.empty((k, 3)), np.empty((k, 3))
+    accumulate._points_and_normals(face, bary, positions, faces, normals, fn, points, geometric)
+    want = origin_steps(tracer, points, geometric)
+    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+    full = offset_step(points)
+    under = points[:, 0] > 0.01  # well inside the covered half, clear of its edge
+    assert under.sum() > 1000 and (~under).sum() > 1000
+    assert np.all((got[under] < gap) & (got[under] > PROBE_START * full[under]))
+    assert np.array_equal(got[points[:, 0] < -0.01], full[points[:, 0] < -0.01])
+
+
 def test_tracer_choice_follows_availability():
     tracer = Tracer(np.eye(3), np.array([[0, 1, 2]]))
     assert tracer.backend == (embree.EMBREEX if FORCED else BACKENDS[-1])

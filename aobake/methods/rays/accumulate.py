@@ -42,7 +42,7 @@ from aobake.sample import (
     scrambled_sobol2_run,
     seed32,
 )
-from aobake.trace import origin_steps
+from aobake.trace import PROBE_START, offset_step_at, origin_steps
 
 # Rays per chunk: large enough to amortise a Python round trip and an Embree call, small
 # enough (about 7 MB of rays) that memory stays flat at any resolution.
@@ -613,11 +613,68 @@ def _points_and_normals(pos_face, pos_bary, positions, faces, normals, face_norm
 def point_steps(tracer, pos_face, pos_bary, positions, faces, normals, face_normals) -> np.ndarray:
     """(p,) float64: how far each surface point's ray origin moves along its geometric
     normal (``trace.origin_steps``: the Wächter-Binder step, shortened where it would cross
-    a surface)."""
+    a surface). On an Embree packet scene in one kernel (``_point_steps``), the same floats."""
+    handle = getattr(tracer, "scene_handle", None)
+    if handle is not None and len(pos_face):
+        width = embree.availability().width
+        steps = np.empty(len(pos_face), np.float64)
+        _point_steps(Packets(handle, width, *embree.new_packet(width)), pos_face, pos_bary,
+                     Geometry(positions, faces, normals, face_normals, np.zeros(6)), steps)
+        return steps
     points = np.empty((len(pos_face), 3), np.float64)
     geometric = np.empty((len(pos_face), 3), np.float64)
     _points_and_normals(pos_face, pos_bary, positions, faces, normals, face_normals, points, geometric)
     return origin_steps(tracer, points, geometric)
+
+
+@embree.packet_kernel
+@njit
+def _point_steps(packets, pos_face, pos_bary, geometry, steps):
+    """``trace.origin_steps`` of every surface point, written to ``steps`` (p,) float64: the
+    probe rays traced in packets as ``Tracer.occluded`` traces them (in order, ``width`` at
+    a time), then the crossed ones' nearest hits as ``Tracer.intersect`` does, packed in
+    order; so each packet holds the rays it held there, and the answers are the same."""
+    scene, width, packet, valid = packets
+    positions, faces, normals, face_normals, _ = geometry
+    p = pos_face.shape[0]
+    # Probe origin (float32, as the numpy path rounds it), direction (the geometric normal)
+    # and reach of each point.
+    probe = np.empty((p, 6), np.float32)
+    reach = np.empty(p, np.float64)
+    bits = np.empty(1, np.float32)
+    for q in range(p):
+        px, py, pz, gx, gy, gz, _, _, _ = surface_point(positions, faces, normals, face_normals, pos_face[q],
+                                                        pos_bary[q, 0], pos_bary[q, 1], pos_bary[q, 2])
+        step = offset_step_at(px, py, pz, bits)
+        steps[q] = step
+        start = PROBE_START * step
+        probe[q, 0], probe[q, 1], probe[q, 2] = px + start * gx, py + start * gy, pz + start * gz
+        probe[q, 3], probe[q, 4], probe[q, 5] = gx, gy, gz
+        reach[q] = (1.0 - PROBE_START) * step
+    crossed = np.empty(p, np.int64)
+    n_crossed = 0
+    for first in range(0, p, width):
+        lanes = min(width, p - first)
+        for j in range(lanes):
+            q = first + j
+            embree.load_lane(packet, valid, width, j, probe[q, 0], probe[q, 1], probe[q, 2], probe[q, 3],
+                             probe[q, 4], probe[q, 5], reach[q])
+        embree.occlude_packet(scene, packet, valid, width, lanes)
+        for j in range(lanes):
+            if embree.lane_occluded(packet, width, j):
+                crossed[n_crossed] = first + j
+                n_crossed += 1
+    for first in range(0, n_crossed, width):
+        lanes = min(width, n_crossed - first)
+        for j in range(lanes):
+            q = crossed[first + j]
+            embree.load_lane(packet, valid, width, j, probe[q, 0], probe[q, 1], probe[q, 2], probe[q, 3],
+                             probe[q, 4], probe[q, 5], reach[q])
+        embree.intersect_packet(scene, packet, valid, width, lanes)
+        for j in range(lanes):
+            q = crossed[first + j]
+            t = np.float64(embree.lane_hit(packet, width, j)[1])
+            steps[q] = PROBE_START * steps[q] + 0.5 * min(t, reach[q])
 
 
 # Per-point quantities _generate keeps while it draws a texel's rays (columns of ``point``).
