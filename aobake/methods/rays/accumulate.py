@@ -785,6 +785,36 @@ def _generate(texels, geometry, sampling, rules, rays, sums):
                     ddy[i] = lx[i] * ty + ly[i] * by + lz[i] * sy
                     ddz[i] = lx[i] * tz + ly[i] * bz + lz[i] * sz
                 i_lo = i_hi
+            if n_points == 1 and not has_ground:
+                # One point and no ground (the default): a ray's answer is known only below
+                # the plane, or when nothing is above it. The same answers and sums, in the
+                # same order, as the loop below, with less to decide per ray.
+                gx, gy, gz = point[0, _GX], point[0, _GY], point[0, _GZ]
+                ox, oy, oz = point[0, _OX], point[0, _OY], point[0, _OZ]
+                all_open = point[0, _OPEN] > 0.0
+                for p in range(parts):
+                    col = r * parts + p
+                    for i in range((p * count) // parts, ((p + 1) * count) // parts):
+                        dx, dy, dz = ddx[i], ddy[i], ddz[i]
+                        below = dx * gx + dy * gy + dz * gz <= 0.0
+                        if below or all_open:
+                            known = 1.0 if below else 0.0
+                            opened = 1.0 - known
+                            open_rep[k, col] += opened
+                            if want_bent:
+                                open_dir[k, 0] += opened * dx
+                                open_dir[k, 1] += opened * dy
+                                open_dir[k, 2] += opened * dz
+                                occ_dir[k, 0] += known * dx
+                                occ_dir[k, 1] += known * dy
+                                occ_dir[k, 2] += known * dz
+                        else:
+                            origins[w, 0], origins[w, 1], origins[w, 2] = ox, oy, oz
+                            dirs[w, 0], dirs[w, 1], dirs[w, 2] = dx, dy, dz
+                            ray_tex[w] = k
+                            ray_rep[w] = col
+                            w += 1
+                continue
             # The point (j) and the run (p) of ray i, kept incrementally: the same values as
             # j = (i * n_points) // count and p = ((i + 1) * parts - 1) // count, without
             # two integer divisions per ray.
