@@ -80,6 +80,31 @@ def test_chunking_does_not_change_the_result(monkeypatch):
     assert np.array_equal(ref.images["bent"], other.images["bent"])
 
 
+def test_chunks_cover_every_texel_once_and_shrink_only_at_the_end():
+    """``_chunks``: consecutive runs covering every texel once, none over RAYS_PER_CHUNK
+    rays (bar a single texel with more); on several threads the last ones shrink to a share
+    of the rays left, down to TAIL_CHUNK_RAYS, so the threads end together; on one, none do."""
+    import aobake.methods.rays.accumulate as acc
+
+    rng = np.random.default_rng(2)
+    samples = rng.integers(16, 129, 60_000)
+    samples[100] = 3 * acc.RAYS_PER_CHUNK
+    for threads in (1, 2, 8):
+        bounds = acc._chunks(samples, threads)
+        assert bounds[0][0] == 0 and bounds[-1][1] == len(samples)
+        assert all(a[1] == b[0] and a[0] < a[1] for a, b in zip(bounds, bounds[1:]))
+        rays = np.array([samples[lo:hi].sum() for lo, hi in bounds])
+        single = np.array([hi - lo == 1 for lo, hi in bounds])
+        assert np.all((rays <= acc.RAYS_PER_CHUNK) | single)
+        left = samples.sum() - np.concatenate([[0], np.cumsum(rays)[:-1]])
+        if threads == 1:
+            assert np.all(rays[:-1] > acc.RAYS_PER_CHUNK - samples.max())
+        else:
+            cap = np.maximum(acc.TAIL_CHUNK_RAYS, left // (2 * threads))
+            assert np.all((rays <= cap) | single)
+            assert rays[-2] <= acc.TAIL_CHUNK_RAYS < acc.RAYS_PER_CHUNK
+
+
 def test_failed_write_keeps_earlier_output(tmp_path, monkeypatch):
     res = aobake.bake(_quadrant_mesh(), res=16, samples=8, maps=("ao",))
     path = res.save(tmp_path)["ao"]

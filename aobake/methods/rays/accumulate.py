@@ -47,6 +47,8 @@ from aobake.trace import PROBE_START, offset_step_at, origin_steps
 # Rays per chunk: large enough to amortise a Python round trip and an Embree call, small
 # enough (about 7 MB of rays) that memory stays flat at any resolution.
 RAYS_PER_CHUNK = 1 << 18
+#: The smallest of the chunks a band ends with (``_chunks``).
+TAIL_CHUNK_RAYS = RAYS_PER_CHUNK // 16
 
 # Rays the fused kernel (``_bake_fused``) generates at a time before tracing them in packets:
 # about 100 kB per thread, which stays in the core's cache between generation and trace.
@@ -304,7 +306,7 @@ def bake_texels(texel_index, texel_face, texel_bary, scene: RayScene, tracer, *,
         pos_face, pos_bary = texel_face, texel_bary
     else:
         pos_start, pos_face, pos_bary = positions.start, positions.face, positions.bary
-    bounds = _chunks(samples)
+    bounds = _chunks(samples, threads)
     seed_hash = seed32(seed)
     box = np.concatenate([scene.box_lo, scene.box_hi])
     ground = np.zeros(0) if scene.ground is None else np.asarray(scene.ground, np.float64)
@@ -515,15 +517,25 @@ def net_variance_factor(gamma: float, blocks: int = NET_BLOCKS) -> float:
     return (blocks - 1) / (blocks**gamma - 1.0)
 
 
-def _chunks(samples: np.ndarray) -> list[tuple[int, int]]:
-    """Split texels into runs of about ``RAYS_PER_CHUNK`` rays (at least one texel each)."""
+def _chunks(samples: np.ndarray, threads: int = 1) -> list[tuple[int, int]]:
+    """Split texels into runs of about ``RAYS_PER_CHUNK`` rays (at least one texel each).
+
+    With several threads the runs shrink near the end, to a share of the rays left (not under
+    ``TAIL_CHUNK_RAYS``): a band's last full chunk would otherwise keep one thread busy while
+    the others wait, up to a chunk's time per band. Where the cuts fall changes no result
+    (see the module docstring).
+    """
     ends = np.cumsum(samples)
     bounds = []
     lo = 0
     k = len(samples)
+    total = int(ends[-1]) if k else 0
     while lo < k:
         start = ends[lo - 1] if lo else 0
-        hi = int(np.searchsorted(ends, start + RAYS_PER_CHUNK, side="right"))
+        size = RAYS_PER_CHUNK
+        if threads > 1:
+            size = min(size, max(TAIL_CHUNK_RAYS, (total - int(start)) // (2 * threads)))
+        hi = int(np.searchsorted(ends, start + size, side="right"))
         hi = min(k, max(hi, lo + 1))
         bounds.append((lo, hi))
         lo = hi
