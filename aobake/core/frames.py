@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from aobake._jit import njit
+from aobake._jit import njit, njit_inline
 from aobake.geometry import row_dot, unit_or_zero
 from aobake.settings import CONVENTIONS
 
@@ -241,7 +241,7 @@ def decoder_tangent_space_at(vectors: np.ndarray, tangents: np.ndarray, signs: n
     return out
 
 
-@njit
+@njit_inline
 def _dot3(ax, ay, az, bx, by, bz):
     # numpy's einsum "ij,ij->i" (``geometry.row_dot``) on rows of three adds the first and
     # the last product, then the middle one (its two-lane loop and tail): the same order
