@@ -12,7 +12,12 @@ process, one thread:
 * ``fused``: ``_bake_fused`` itself, on fresh accumulators;
 * ``packets``: ``embree.occluded_rays`` on the rays ``_generate`` wrote for the chunk;
 * ``embreex``: embreex's batched ``Tracer.occluded`` on the same rays (a scene of the
-  same triangles), the reference of issue 14's "bake/embreex" ratio.
+  same triangles), the reference of issue 14's "bake/embreex" ratio;
+* ``bake``: ``bake_texels`` on every band of the recorded bake, as the bake called it:
+  the fused kernel and the work around it per chunk and per texel (the origin steps'
+  probes, the tangent-space finish of the bent normals, the spreads), per traced ray of
+  the whole bake. Against ``embreex`` it is the whole trace's rate on one thread, measured
+  in one process (``bench_bake.py`` measures it on all threads, in separate phases).
 
 Every variant runs once untimed, then ``--passes`` times; a pass times all chosen chunks
 and each figure is the median pass, in ns per ray (generation: per generated ray, known
@@ -67,12 +72,14 @@ def _generate_runs(texels, geometry, sampling, rules, sums):
     return total
 
 
-def record_chunks(mesh: str, res: int, samples: int) -> tuple[list[tuple], object, object]:
+def record_chunks(mesh: str, res: int, samples: int) -> tuple[list[tuple], object, object, list[tuple]]:
     """Bake once on one thread; every fused chunk's arguments (its ``Sums`` copied after the
-    call, as the bake left them) and the bake's ``RayScene`` and tracer (kept, so that the
-    scene handle the arguments hold stays valid)."""
+    call, as the bake left them), the bake's ``RayScene`` and tracer (kept, so that the
+    scene handle the arguments hold stays valid) and every ``bake_texels`` call's
+    (arguments, keywords)."""
     calls: list[tuple] = []
     scenes: list = []
+    bands: list[tuple] = []
     original, original_bake = accumulate._bake_fused, accumulate.bake_texels
 
     def recording(*args):
@@ -82,6 +89,7 @@ def record_chunks(mesh: str, res: int, samples: int) -> tuple[list[tuple], objec
 
     def bake_texels(*args, **kw):
         scenes.append(args[3:5])
+        bands.append((args, {**kw, "progress": None}))
         return original_bake(*args, **kw)
 
     from aobake.methods.rays import bake as bake_module
@@ -92,7 +100,7 @@ def record_chunks(mesh: str, res: int, samples: int) -> tuple[list[tuple], objec
     finally:
         accumulate._bake_fused = original
         bake_module.bake_texels = original_bake
-    return calls, *scenes[0]
+    return calls, *scenes[0], bands
 
 
 def main(argv=None) -> int:
@@ -106,7 +114,8 @@ def main(argv=None) -> int:
     if not embree.availability().packets:
         print(f"no Embree packets here: {embree.availability().note}", file=sys.stderr)
         return 1
-    calls, scene, tracer = record_chunks(a.mesh, a.res, a.samples)
+    calls, scene, tracer, bands = record_chunks(a.mesh, a.res, a.samples)
+    traced_all = sum(c[2] for c in calls)
     step = max(1, len(calls) // a.chunks)
     chosen = calls[step // 2::step][:a.chunks]
     generated = sum(int(c[0][1].samples.sum()) for c in chosen)
@@ -156,8 +165,12 @@ def main(argv=None) -> int:
         for o, d, _ in rays:
             exx.occluded(o, d, np.inf)
 
+    def bake():
+        for args, kw in bands:
+            accumulate.bake_texels(*args, **kw)
+
     variants = {"generate": (generate, generated), "fused": (fused, traced), "packets": (packets, traced),
-                "embreex": (embreex, traced)}
+                "embreex": (embreex, traced), "bake": (bake, traced_all)}
     times = {name: [] for name in variants}
     for run, _ in variants.values():
         run()
@@ -174,7 +187,8 @@ def main(argv=None) -> int:
     print("| variant | ns a ray | Mrays/s |\n| --- | ---: | ---: |")
     for name in variants:
         print(f"| {name} | {ns[name]:.1f} | {1e3 / ns[name]:.2f} |")
-    print(f"fused/embreex rate: {ns['embreex'] / ns['fused']:.2f}x; packets/embreex: "
+    print(f"bake/embreex rate (one thread): {ns['embreex'] / ns['bake']:.2f}x; "
+          f"fused/embreex rate: {ns['embreex'] / ns['fused']:.2f}x; packets/embreex: "
           f"{ns['embreex'] / ns['packets']:.2f}x; packet answers differing from embreex: {mismatches}; "
           f"fused chunks whose sums differ from the bake's: {wrong_sums}")
     pk.close()
