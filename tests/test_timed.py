@@ -60,7 +60,7 @@ def test_another_threads_block_is_not_taken_out_of_this_ones(fake_clock):
     assert timings == {"other": 3.0, "mine": 3.0}
 
 
-#: A stage of a high-to-low, denoised rays bake -> (module, name) of a function only that
+#: A stage of a high-to-low, denoised rays bake with a surface map -> (module, name) of a function only that
 #: stage runs (``bake_texels`` also traces the validation sample: ``RayTile.bake`` is the trace's).
 STAGE_WORK = {
     "trace": ("aobake.methods.rays.bake", "RayTile.bake"),
@@ -68,6 +68,7 @@ STAGE_WORK = {
     "project": ("aobake.core.project", "project"),
     "pad": ("aobake.core.bands", "pad"),
     "denoise": ("aobake.methods.rays.bake", "denoise_images"),
+    "surface_maps": ("aobake.methods.rays.bake", "texel_maps"),
 }
 
 #: Seconds the fake clock jumps in each call of a stage's function: far above the bake's own.
@@ -98,7 +99,8 @@ def test_time_spent_in_a_stage_lands_in_that_stage_alone(monkeypatch, spot_path,
         return real(*args, **kwargs)
 
     monkeypatch.setattr(target, name, jumping)
-    r = aobake.bake(spot_path, res=32, samples=4, high=str(spot_path), denoise="fast", threads=1)
+    r = aobake.bake(spot_path, res=32, samples=4, high=str(spot_path), denoise="fast", threads=1,
+                    maps=("ao", "bent", "height"))
     timings = r.report["timings_s"]
     jumped = calls[0] * JUMP
     assert calls[0] >= 1

@@ -76,12 +76,8 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     validate = settings.denoised and "ao" in settings.maps
     with timed(timings, "trace"):
         runs = _trace_tiles(inp, scene, surface, validate)
-    # RayTile times its surface maps itself (inside the trace, by hand): they are a stage of
-    # their own, not tracing.
-    surface_maps_s = sum(r.surface_maps_s for r in runs)
-    timings["trace"] -= surface_maps_s
     if surface_maps.wanted(settings):
-        timings["surface_maps"] = surface_maps_s
+        timings.setdefault("surface_maps", 0.0)  # timed inside the trace (RayTile), when any texel had them
     baked, runs = _finish_tiles(inp, runs)
     validation = None
     if validate:
@@ -154,7 +150,8 @@ def _trace_tiles(inp: BakeInput, scene: _Scene, surface: Surface | None, validat
         bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
                       edges=settings.denoised and not settings.adaptive, timings=inp.timings)
-        run = RayTile(scene.occluders, settings, surface, images, maps_from=(inp.high, data, scene.frame.scale))
+        run = RayTile(scene.occluders, settings, surface, images, maps_from=(inp.high, data, scene.frame.scale),
+                      timings=inp.timings)
         run.bake(bands)
         # The error estimate's convergence rate is measured on the whole image: each UDIM
         # tile's errors are those of a bake of that tile alone.
@@ -368,14 +365,19 @@ class RayTile:
 
     maps_from : (high mesh or None, low mesh, the local frame's scale) for the maps that come
     from the surface and the projection (``surface_maps``), or None (the validation sample's).
+    timings : the bake's stage times, where the surface maps' seconds go (``_jit.timed``: out
+    of the trace's, inside which they run), or None.
     """
 
     def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None, images: TileImages,
-                 maps_from: tuple | None = None):
+                 maps_from: tuple | None = None, timings: dict[str, float] | None = None):
         self.occluders, self.settings, self.surface, self.images = occluders, settings, surface, images
         self.maps_from = maps_from
-        #: Seconds of the surface maps (``surface_maps.texel_maps``) and of the thickness rays.
-        self.surface_maps_s = self.thickness_s = 0.0
+        # A bake without surface maps keeps no stage for them (a throwaway dict: the trace
+        # still counts the call, which returns at once).
+        self._maps_timings: dict[str, float] = timings if timings is not None and surface_maps.wanted(settings) else {}
+        #: Seconds of the thickness rays (traced: inside the trace's time; the thickness map's report).
+        self.thickness_s = 0.0
         self.want_bent = "bent" in settings.maps
         #: The thickness rays' groups (``surface_maps.inside_scene`` of each), when asked for.
         self.inside = None
@@ -432,10 +434,9 @@ class RayTile:
             maps["indirect"] = result.indirect
             spreads.update(indirect_spread=result.indirect_spread, indirect_coarse=result.indirect_coarse)
         if self.maps_from is not None:
-            t = clock()
-            high, low, _ = self.maps_from
-            maps.update(texel_maps(texels, self.settings, self.surface, high, low))
-            self.surface_maps_s += clock() - t
+            with timed(self._maps_timings, "surface_maps"):
+                high, low, _ = self.maps_from
+                maps.update(texel_maps(texels, self.settings, self.surface, high, low))
         if self.inside is not None:
             t = clock()
             inner = self._bake(texels, None, samples=self.settings.sample_count, want_bent=False, want_indirect=False,
