@@ -348,6 +348,13 @@ def packet_kernel(dispatcher):
     return dispatcher
 
 
+def fallback_kernel(dispatcher):
+    """Decorator (above ``njit``): marks a kernel only the embreex fallback calls, in place
+    of a packet kernel; ``warmup`` leaves it out where ``availability().packets``."""
+    dispatcher.embreex_fallback_only = True
+    return dispatcher
+
+
 # Declared, not bound: LLVM finds them in the library ``_probe`` linked. A kernel calling
 # them is only ever compiled or run after ``availability().packets`` is True.
 _occluded16 = external_function("rtcOccluded16", 4)

@@ -54,6 +54,13 @@ class MeshData:
     def face_count(self) -> int:
         return len(self.faces)
 
+    @property
+    def uv_layout(self) -> np.ndarray:
+        """``uv``, for the stages after the unwrap, where every mesh has UVs."""
+        if self.uv is None:
+            raise ValueError(f"{self.name}: the mesh has no UVs yet (the unwrap comes first)")
+        return self.uv
+
 
 def row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(k,) the dot products of the rows of ``a`` and ``b``, both (k, 3)."""

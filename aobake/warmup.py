@@ -63,10 +63,11 @@ def _define_all_kernels() -> list:
     A kernel defined on first use (the 16-bit PNG reader) is counted once it exists."""
     for name in kernel_modules():
         importlib.import_module(name)
-    # Kernels that call Embree packets are never compiled where the embreex fallback runs.
-    packets = embree.availability().packets
+    # Kernels that call Embree packets are never compiled where the embreex fallback runs,
+    # and those standing in for them only there.
+    other_path = "embreex_fallback_only" if embree.availability().packets else "needs_embree_packets"
     return [k for k in _jit.kernels() if k.targetoptions.get("inline", "never") == "never"
-            and (packets or not getattr(k, "needs_embree_packets", False))]
+            and not getattr(k, other_path, False)]
 
 
 def _name(dispatcher) -> str:

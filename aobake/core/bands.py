@@ -56,7 +56,7 @@ class RasterTile:
     def expected_texels(self, mesh: MeshData, shape: tuple[int, int]) -> float:
         """About how many texels of an (H, W) image the tile bakes: its faces' UV area times H W."""
         faces = mesh.faces if self.faces is None else mesh.faces[self.faces]
-        return coverage(mesh.uv, faces)[0] * shape[0] * shape[1]
+        return coverage(mesh.uv_layout, faces)[0] * shape[0] * shape[1]
 
 
 def raster_tiles(mesh: MeshData, tiles: list[Tile], settings: BakeSettings) -> list[RasterTile]:
@@ -66,10 +66,10 @@ def raster_tiles(mesh: MeshData, tiles: list[Tile], settings: BakeSettings) -> l
     out = []
     for tile in tiles:
         if tile.faces is None:
-            out.append(RasterTile(None, None, prepare(mesh.uv, mesh.faces, shape), np.asarray(tile.offset, float)))
+            out.append(RasterTile(None, None, prepare(mesh.uv_layout, mesh.faces, shape), np.asarray(tile.offset, float)))
         else:
             # The tile's faces only, moved onto [0, 1)^2; texels map back to mesh faces.
-            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv - tile.offset, mesh.faces[tile.faces], shape),
+            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv_layout - tile.offset, mesh.faces[tile.faces], shape),
                                   np.asarray(tile.offset, float)))
     return out
 
@@ -161,9 +161,10 @@ class TileImages:
             self.picker.take(texels)
         if self.surface is not None:
             # The texel's own point on the low mesh, whose UVs laid out the tile.
-            low = texels.frame_face is not None
-            self.surface.store(flat, texels.frame_face if low else texels.face,
-                               texels.frame_bary if low else texels.bary)
+            if texels.frame_face is not None and texels.frame_bary is not None:
+                self.surface.store(flat, texels.frame_face, texels.frame_bary)
+            else:
+                self.surface.store(flat, texels.face, texels.bary)
         for name, v in values.spreads.items():
             self.spreads.setdefault(name, np.zeros(self.shape, np.float32)).reshape(-1)[flat] = v
         n = self.shape[0] * self.shape[1]
@@ -259,7 +260,7 @@ class Bands:
 
     def _rasterise(self, r0: int, r1: int) -> TexelSet:
         f = self.settings.supersample_factor
-        uv, faces, prepared = self.mesh.uv, self.mesh.faces, self.tile.prepared
+        uv, faces, prepared = self.mesh.uv_layout, self.mesh.faces, self.tile.prepared
         if f > 1:
             texels = rasterize_supersampled(uv, faces, self.shape, f, (r0, r1), prepared_fine=prepared)
         else:

@@ -779,14 +779,14 @@ def split_overlapping_charts(vmap: np.ndarray, faces: np.ndarray,
     pairs = usable[overlapping_pairs(t[usable], chart[usable])]
     if not len(pairs):
         return vmap, faces, uv, 0
-    moved = []
+    picked: list[int] = []
     while len(pairs):
         count = np.bincount(pairs.reshape(-1), minlength=len(faces))
         most = np.flatnonzero(count == count.max())
-        worst = most[np.argmin(area[most])]
-        moved.append(worst)
+        worst = int(most[np.argmin(area[most])])
+        picked.append(worst)
         pairs = pairs[(pairs != worst).all(axis=1)]
-    moved = np.sort(np.asarray(moved, np.int64))
+    moved = np.sort(np.asarray(picked, np.int64))
     vmap, faces, uv = _charts_of_their_own(vmap, faces, uv, moved, t[moved], t[usable][:, :, 0].max())
     return vmap, faces, uv, len(moved)
 
@@ -970,13 +970,13 @@ def piece_groups(positions: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndar
     # Units to group: the pieces, a large one replaced by its blocks; ``parent`` is the
     # piece a unit came from.
     unit = label.copy()
-    parent = list(range(len(sizes)))
-    for piece in np.flatnonzero(sizes > MAX_PIECE_FACES):
-        members = np.flatnonzero(label == piece)
+    parents = list(range(len(sizes)))
+    for big in np.flatnonzero(sizes > MAX_PIECE_FACES):
+        members = np.flatnonzero(label == big)
         blocks = _blocks(positions[faces[members]].mean(axis=1), -(-len(members) // BLOCK_FACES))
-        unit[members[blocks > 0]] = len(parent) + blocks[blocks > 0] - 1
-        parent += [int(piece)] * int(blocks.max())
-    parent = np.asarray(parent)
+        unit[members[blocks > 0]] = len(parents) + blocks[blocks > 0] - 1
+        parents += [int(big)] * int(blocks.max())
+    parent = np.asarray(parents)
     sizes = np.bincount(unit, minlength=len(parent))
     units = np.flatnonzero(sizes)
     count = min(max(MAX_MESHES, -(-m // BLOCK_FACES)), len(units))

@@ -59,7 +59,7 @@ def bake(mesh, settings: BakeSettings | None = None, *, progress=None, **kwargs)
             name: {"given": given, "scene_units": getattr(result.settings, name)}
             for name, given in settings.relative_distances.items()}
     if result.unwrapped:
-        covered, flat = coverage(result.mesh.uv, result.mesh.faces)
+        covered, flat = coverage(result.mesh.uv_layout, result.mesh.faces)
         result.report["unwrap"] = {"coverage": round(covered, 4), "zero_area_uv_faces": flat,
                                    "seconds": round(timings.get("uv", 0.0), 3), "low_coverage": covered < LOW_COVERAGE,
                                    "stage_seconds": {k: round(v, 3) for k, v in unwrap_timings.items()}}
@@ -117,7 +117,7 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict[str, float], t_s
             uv_tiles: list[Tile] = [Tile(None, None, np.zeros(2))]
             tile_warnings: dict = {}
         else:
-            uv_tiles, tile_warnings = layout(data.uv, data.faces, settings.name, settings.tiles)
+            uv_tiles, tile_warnings = layout(data.uv_layout, data.faces, settings.name, settings.tiles)
             if len(uv_tiles) > 1:
                 budget.check(settings, label=label, **sizes, images=len(uv_tiles))
         tiles = raster_tiles(data, uv_tiles, settings)

@@ -611,6 +611,7 @@ def height_above_plane(box, px, py, pz, gx, gy, gz):
     return top
 
 
+@embree.fallback_kernel
 @njit
 def _points_and_normals(pos_face, pos_bary, positions, faces, normals, face_normals, points, geometric):
     """Every surface point (``surface_point``) and its geometric normal, the side the vertex
