@@ -23,12 +23,13 @@ from aobake import _jit, compile_costs, embree
 #: The notice "compiling kernels once, about N s" sums, over the kernels its kind of run uses
 #: that have no compiled code yet, the seconds each took to compile in a measured run of that
 #: kind (``compile_costs.RUNS``, written by ``benchmarks/compile_cost.py --runs``): the
-#: README's first command compiles about 22 s at first, a per-vertex bake about 2 s, and
-#: ``light`` after a bake only the kernels of its own.
+#: README's first command compiles about 25 s at first; after it, a per-vertex bake about
+#: 0.3 s and ``light`` about 3 s, only the kernels of their own.
 #: What ``warm_up()`` takes with an empty cache (every kernel, for every argument type the
-#: CLI and the library pass, the packet tracer's included): 68.2 s of compiling in 46 kernels
-#: after issue 27, one run (51.2 s, 32 kernels, before it); about a second once warm.
-WARM_UP_SECONDS = 68
+#: CLI and the library pass, the packet tracer's included): 78.7 s, 76.1 s of it compiling
+#: 46 kernels, after issue 27's ray kernels, one run (51.2 s, 32 kernels, before issue 27);
+#: about a second once warm.
+WARM_UP_SECONDS = 79
 
 #: How a module that defines kernels imports the decorators (``from aobake._jit import
 #: njit``; also inside a function, for lazy kernels). Others import only ``clock`` and ``timed``.
