@@ -204,10 +204,10 @@ def test_one_group_of_occluders_shares_the_meshs_faces_and_skips_front_normals()
     sphere = trimesh.creation.icosphere(subdivisions=2)
     p, f = np.asarray(sphere.vertices, np.float64), np.asarray(sphere.faces, np.int64)
     mesh = MeshData(p, f, geometry.smooth_normals(p, f), None, np.zeros(len(f), np.int32))
-    o = occ.Occluders.of_mesh(mesh, BakeSettings())
+    o = occ.Occluders.of_mesh(mesh, BakeSettings().occlusion)
     scene, tracer = o.single
     assert np.shares_memory(tracer.faces, mesh.faces) and tracer.front_normals is None
-    culled = occ.Occluders.of_mesh(mesh, BakeSettings(ignore_backfaces=True))
+    culled = occ.Occluders.of_mesh(mesh, BakeSettings(ignore_backfaces=True).occlusion)
     assert same_bits(culled.single[1].front_normals,
                      geometry.outward_normals(mesh, geometry.unit_or_zero(geometry.face_normals(
                          LocalFrame.fit(p).to_local(p), f))))

@@ -128,9 +128,9 @@ def test_texel_centres_land_on_the_analytic_surface_points(res, monkeypatch):
     settings = BakeSettings(res=res, padding=0)
     w, h = res
     monkeypatch.setattr(bands_module, "BAND_TEXELS", 3 * w)
-    (tile,) = raster_tiles(data, layout(data.uv, data.faces, None)[0], settings)
+    (tile,) = raster_tiles(data, layout(data.uv, data.faces, None)[0], settings.shape, settings.sampling)
     images = TileImages(settings.shape, settings)
-    bands = Bands(data, tile, settings, images)
+    bands = Bands(data, tile, settings.sampling, images)
     assert len(bands.rows) == -(-h // 3)
     index, points = [], []
     for texels, _ in bands():

@@ -158,6 +158,7 @@ def test_the_concerns_follow_the_settings():
     assert s.sampling.samples == s.sample_count == 64 and s.sampling.adaptive  # adaptive bakes are raw: 64 rays
     assert s.denoising.filter == "off" and not s.denoising.on and s.denoising.asked is None
     assert s.output.format == s.file_format and s.output.pack == s.pack_target
+    assert s.output.normal_convention == s.output_convention and s.output.bent_space == s.bent_space
     assert s.occlusion.ground_plane and s.occlusion.ground_height == -1.0
     assert s.high_to_low.cage_front == "2%" and s.high_to_low.cage_rear is None
     again = dataclasses.replace(s, seed=5, target_rmse=None, samples=8)

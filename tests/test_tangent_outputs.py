@@ -91,7 +91,7 @@ def test_tangent_and_object_space_describe_the_same_vectors(spot_path):
     # Raw bakes: the filter takes the tangent-space vectors' taps from their own chart only.
     obj = aobake.bake(spot_path, res=32, samples=8, bent_space="object", padding=0, denoise="off")
     tan = aobake.bake(spot_path, res=32, samples=8, padding=0, denoise="off")
-    surface = Surface(obj.mesh, obj.settings)
+    surface = Surface(obj.mesh, obj.settings.normal_mapping, obj.settings.output)
     ts = rasterize(obj.mesh.uv, obj.mesh.faces, (32, 32))
     t = np.einsum("kc,kcd->kd", ts.bary, surface.tangents[ts.face])
     n = np.einsum("kc,kcd->kd", ts.bary, obj.mesh.normals[obj.mesh.faces[ts.face]])
@@ -247,7 +247,8 @@ def test_gltf_tangents_are_read_and_used():
     raw = np.frombuffer(blob, np.float32, count=4 * acc["count"], offset=start).reshape(-1, 4)
     assert np.allclose(mesh.tangents[:, :3], raw[:, :3], atol=1e-6)
     assert np.array_equal(mesh.tangents[:, 3], -raw[:, 3])
-    surface = Surface(mesh, aobake.BakeSettings(res=32))
+    s = aobake.BakeSettings(res=32)
+    surface = Surface(mesh, s.normal_mapping, s.output)
     assert surface.source == "file"
     # The flipped sign agrees with MikkTSpace computed on aobake's own (v-up) UVs.
     _, signs = mikktspace(mesh.positions, mesh.normals, mesh.uv, mesh.faces)

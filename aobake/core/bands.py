@@ -30,7 +30,7 @@ from aobake.geometry import MeshData
 from aobake.maps import MAPS
 from aobake.mesh.udim import Tile
 from aobake.mesh.uv import coverage
-from aobake.settings import BakeSettings
+from aobake.settings import BakeSettings, Sampling
 
 #: Texels per band: the image is rasterised and traced in bands of rows this large, so the
 #: per-texel working set (about 100 bytes a texel) stays near 26 MB at any resolution: a
@@ -59,17 +59,18 @@ class RasterTile:
         return coverage(mesh.uv_layout, faces)[0] * shape[0] * shape[1]
 
 
-def raster_tiles(mesh: MeshData, tiles: list[Tile], settings: BakeSettings) -> list[RasterTile]:
-    """Prepare every tile's UV triangles once, at the (supersampled) raster resolution."""
-    f = settings.supersample_factor
-    shape = (f * settings.height, f * settings.width)
+def raster_tiles(mesh: MeshData, tiles: list[Tile], shape: tuple[int, int], sampling: Sampling) -> list[RasterTile]:
+    """Prepare every tile's UV triangles once, at the raster resolution: the maps' (H, W)
+    ``shape`` times ``sampling``'s supersampling factor."""
+    f = sampling.supersample_factor
+    fine = (f * shape[0], f * shape[1])
     out = []
     for tile in tiles:
         if tile.faces is None:
-            out.append(RasterTile(None, None, prepare(mesh.uv_layout, mesh.faces, shape), np.asarray(tile.offset, float)))
+            out.append(RasterTile(None, None, prepare(mesh.uv_layout, mesh.faces, fine), np.asarray(tile.offset, float)))
         else:
             # The tile's faces only, moved onto [0, 1)^2; texels map back to mesh faces.
-            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv_layout - tile.offset, mesh.faces[tile.faces], shape),
+            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv_layout - tile.offset, mesh.faces[tile.faces], fine),
                                   np.asarray(tile.offset, float)))
     return out
 
@@ -226,6 +227,8 @@ BandProgress = Callable[[int, int], None] | None
 class Bands:
     """Rasterise one tile band by band, once per pass over it.
 
+    sampling : the bake's (its supersampling points per texel). images : the tile's
+        ``TileImages``, whose (H, W) shape the bands cut into rows.
     transform : callable(texels) -> (texels, missed (j,) int64 linear indices) or None; moves
         the texels before they are baked (high-to-low projection). The first pass records
         every rasterised texel in ``TileImages.mask`` and the missed ones in ``TileImages.missed``.
@@ -238,10 +241,10 @@ class Bands:
         dict of its own.
     """
 
-    def __init__(self, mesh: MeshData, tile: RasterTile, settings: BakeSettings, images: TileImages, *,
+    def __init__(self, mesh: MeshData, tile: RasterTile, sampling: Sampling, images: TileImages, *,
                  transform=None, progress=None, passes: int = 1, edges: bool = False,
                  timings: dict[str, float] | None = None):
-        self.mesh, self.tile, self.settings, self.images = mesh, tile, settings, images
+        self.mesh, self.tile, self.sampling, self.images = mesh, tile, sampling, images
         self.edges = edges
         #: (j,) int64 ascending: the chart-edge texels of the band last yielded (``edges``).
         self.band_edges = np.zeros(0, np.int64)
@@ -252,14 +255,14 @@ class Bands:
         self.transform = transform
         self.progress = progress
         self.passes = passes
-        h, w = self.shape = settings.shape
+        h, w = self.shape = images.shape
         # Supersampled bands hold that many more points per texel: keep their memory flat.
-        rows = max(1, BAND_TEXELS // (w * settings.supersample))
+        rows = max(1, BAND_TEXELS // (w * sampling.supersample))
         self.rows = [(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
         self.timings: dict[str, float] = {} if timings is None else timings
 
     def _rasterise(self, r0: int, r1: int) -> TexelSet:
-        f = self.settings.supersample_factor
+        f = self.sampling.supersample_factor
         uv, faces, prepared = self.mesh.uv_layout, self.mesh.faces, self.tile.prepared
         if f > 1:
             texels = rasterize_supersampled(uv, faces, self.shape, f, (r0, r1), prepared_fine=prepared)

@@ -19,19 +19,22 @@ import numpy as np
 
 from aobake.formats.images import read_normal_image
 from aobake.geometry import MeshData
-from aobake.settings import BakeSettings
+from aobake.settings import NormalMapping, OutputFiles
 
 
 class Surface:
     """Per-texel frames and shading normals for one bake."""
 
-    def __init__(self, mesh: MeshData, settings: BakeSettings, positions: np.ndarray | None = None):
-        """positions : (n, 3) float64, the mesh in the tracer's local frame (a translation and
+    def __init__(self, mesh: MeshData, normal_mapping: NormalMapping, output: OutputFiles,
+                 positions: np.ndarray | None = None):
+        """normal_mapping : the input normal maps that tilt the rays (``BakeSettings.normal_mapping``).
+        output : the bent normals' output space and convention (``BakeSettings.output``).
+        positions : (n, 3) float64, the mesh in the tracer's local frame (a translation and
         a uniform scale of ``MeshData.positions``, which leave tangents unchanged)."""
         from aobake.mesh.tangents import mikktspace
 
         self.mesh = mesh
-        self.settings = settings
+        self.output = output
         p = mesh.positions if positions is None else positions
         if mesh.tangents is not None:
             # The file's own tangents (glTF TANGENT): the basis its normal maps were made in.
@@ -42,7 +45,7 @@ class Surface:
             self.tangents, self.signs = mikktspace(p, mesh.normals, mesh.uv, mesh.faces)
             self.source = "mikktspace"
         self.corner_normals = mesh.normals[mesh.faces]
-        self.normal_mapping = maps = settings.normal_mapping
+        self.normal_mapping = maps = normal_mapping
         self.base = read_normal_image(maps.normal_map, maps.encoding) if maps.normal_map else None
         self.detail = read_normal_image(maps.detail_normal_map, maps.encoding) if maps.detail_normal_map else None
 
@@ -97,7 +100,7 @@ class Surface:
         both (``frames.to_decoder_tangent_space`` at the points ``face``, ``bary``; ``frames``
         the orthonormal ones, for texels whose tangent is degenerate, or None to build them
         for just those texels)."""
-        if self.settings.bent_space == "object":
+        if self.output.bent_space == "object":
             return bent
         from aobake.core.frames import decoder_tangent_space_at
 
@@ -107,7 +110,7 @@ class Surface:
             return tuple(np.asarray(a)[rows] for a in frames)
 
         return decoder_tangent_space_at(bent, self.tangents, self.signs, self.corner_normals, face, bary,
-                                        self.settings.output_convention, fallback)
+                                        self.output.normal_convention, fallback)
 
 
 def cone_aperture(ao: np.ndarray) -> np.ndarray:

@@ -203,8 +203,8 @@ def read_maps(mesh, ao_path, bent_path, settings: BakeSettings | None = None, be
     if space == "tangent":
 
         frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
-        plain = dataclasses.replace(settings, normal_map=None, detail_normal_map=None)
-        surface = Surface(data, plain, frame.to_local(data.positions))
+        plain = dataclasses.replace(settings.normal_mapping, normal_map=None, detail_normal_map=None)
+        surface = Surface(data, plain, settings.output, frame.to_local(data.positions))
         T, B, N = surface.frames(texels.face, texels.bary)
         bent = from_tangent_space(bent, T, B, N, conv)
     else:
@@ -268,7 +268,7 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
     t_start = time.perf_counter()
     k = len(index)
     replicates = max(1, min(s.replicates, samples))
-    occluders = Occluders.of_mesh(mesh, s)
+    occluders = Occluders.of_mesh(mesh, s.occlusion)
     scene, tracer = occluders.single
     local, fn, tmax = scene.positions, scene.face_normals, scene.tmax
     box = np.concatenate([scene.box_lo, scene.box_hi])
@@ -276,7 +276,7 @@ def reference_light(mesh: MeshData, face: np.ndarray, bary: np.ndarray, index: n
     shading_all = None
     if s.normal_map is not None:
 
-        surface = Surface(mesh, s, local)
+        surface = Surface(mesh, s.normal_mapping, s.output, local)
         shading_all = surface.shading_normals(face, bary, surface.frames(face, bary))
     seed_hash = hash_combine(seed32(s.seed), _REFERENCE_SALT)
     needs_distance = s.falloff != "none" or s.ignore_backfaces

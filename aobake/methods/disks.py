@@ -654,7 +654,7 @@ def bake_disks(inp: BakeInput) -> BakeResult:
     if "bent" in s.maps and s.bent_space == "tangent":
         with timed(timings, "tangents"):
             frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
-            surface = Surface(data, s, frame.to_local(data.positions))
+            surface = Surface(data, s.normal_mapping, s.output, frame.to_local(data.positions))
     with timed(timings, "occlusion"):
         model, bounce = s.disk_model, s.indirect_light
         result = compute(disks, passes=model.passes, threshold=model.threshold, bounces=bounce.bounces,
@@ -672,7 +672,7 @@ def bake_disks(inp: BakeInput) -> BakeResult:
         pickers = vl.pickers(data, inp.tiles, s.shape, s.seed, 16) if "ao" in s.maps else [None] * len(inp.tiles)
         for tile, picker in zip(inp.tiles, pickers):
             images = TileImages(s.shape, s, picker)
-            bands = Bands(data, tile, s, images)
+            bands = Bands(data, tile, s.sampling, images)
             for texels, _ in bands():
                 if texels.count:
                     images.store(texels, per_vertex.at(texels))
@@ -731,7 +731,7 @@ def _validate(data, baked: list, pickers: list, settings) -> dict:
 
     frame = LocalFrame.fit(data.positions[np.unique(data.faces)])
     local = frame.to_local(data.positions)
-    occluders = Occluders(data, local, unit_or_zero(face_normals(local, data.faces)), frame, settings)
+    occluders = Occluders(data, local, unit_or_zero(face_normals(local, data.faces)), frame, settings.occlusion)
     # Texels and the ray cap as for a 16-ray bake of the same texels.
     texels = sum(b.texel_count for b in baked)
     return validate_tiles(baked, pickers, occluders, None, settings, kind="disk model", samples=16,

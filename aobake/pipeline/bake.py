@@ -120,7 +120,7 @@ def _bake(mesh, settings: BakeSettings, progress, timings: dict[str, float], t_s
             uv_tiles, tile_warnings = layout(data.uv_layout, data.faces, settings.name, settings.tiles)
             if len(uv_tiles) > 1:
                 budget.check(settings, label=label, **sizes, images=len(uv_tiles))
-        tiles = raster_tiles(data, uv_tiles, settings)
+        tiles = raster_tiles(data, uv_tiles, settings.shape, settings.sampling)
     inp = BakeInput(data, settings, tiles, tile_warnings, high, cage, unwrapped, suffix, timings, t_start, progress)
     if settings.method == "disks":
         # Bunnell's disks: no Embree scene, no rays; the same tiles and outputs.

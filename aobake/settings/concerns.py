@@ -66,11 +66,14 @@ class Sampling:
 
 @dataclass(frozen=True)
 class OutputFiles:
-    """How the maps are written (``core/result.py``, ``names.py``): the preset's defaults decided.
+    """How the maps are written (``core/result.py``, ``names.py``, the bent and normal maps'
+    space in ``core/shading.py``): the preset's defaults decided.
 
     format : one of ``FORMATS`` (``file_format``); pack : one of ``PACK_TARGETS`` or None
     (``pack_target``); name : the template given, None for the preset's or the built-in names
-    (``BakeSettings.name_template``)."""
+    (``BakeSettings.name_template``); normal_convention : the green channel of tangent-space
+    outputs, one of ``CONVENTIONS`` (``output_convention``); bent_space : one of
+    ``BENT_SPACES``."""
 
     format: str
     float32: bool
@@ -81,6 +84,8 @@ class OutputFiles:
     gltf: str | None
     name: str | None
     tiles: str
+    normal_convention: str
+    bent_space: str
 
     @classmethod
     def of(cls, s: BakeSettings) -> OutputFiles:
@@ -88,7 +93,7 @@ class OutputFiles:
             raise SettingsError(f"dither: only 8-bit outputs band; use it with format {' or '.join(EIGHT_BIT_FORMATS)}")
         return cls(format=s.file_format, float32=s.float32, dither=s.dither, pack=s.pack_target,
                    roughness_map=s.roughness_map, metallic_map=s.metallic_map, gltf=s.gltf, name=s.name,
-                   tiles=s.tiles)
+                   tiles=s.tiles, normal_convention=s.output_convention, bent_space=s.bent_space)
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ from aobake.methods.rays.accumulate import (
 from aobake.methods.rays.bounce import prepare_bounce
 from aobake.methods.rays.occluders import Occluders
 from aobake.methods.rays.surface_maps import inside_scene, normal_source, texel_maps
-from aobake.settings import BakeSettings
+from aobake.settings import BakeSettings, Denoising, OcclusionRules
 from aobake.trace import LocalFrame, Tracer
 
 
@@ -63,20 +63,21 @@ def bake_rays(inp: BakeInput) -> BakeResult:
     bounce_info = None
     if settings.bounces:
         with timed(timings, "bounce_prepass"):
-            bounce_info = prepare_bounce(inp.high if inp.high is not None else inp.mesh, scene.occluders, settings)
+            bounce_info = prepare_bounce(inp.high if inp.high is not None else inp.mesh, scene.occluders,
+                                         settings.indirect_light, settings.sampling, settings.thread_count)
     surface = None
     if settings.needs_tangents:
         inp.progress("tangents", 0, 0)
         with timed(timings, "tangents"):
             # MikkTSpace works in float32: give it the re-centred, rescaled positions too.
-            surface = Surface(inp.mesh, settings, scene.local)
+            surface = Surface(inp.mesh, settings.normal_mapping, settings.output, scene.local)
 
     inp.progress("trace", 0, 0)
     # A denoised map is measured on a validation sample (validation.py); a raw one needs none.
     validate = settings.denoised and "ao" in settings.maps
     with timed(timings, "trace"):
         runs = _trace_tiles(inp, scene, surface, validate)
-    if surface_maps.wanted(settings):
+    if surface_maps.wanted(settings.maps):
         timings.setdefault("surface_maps", 0.0)  # timed inside the trace (RayTile), when any texel had them
     baked, runs = _finish_tiles(inp, runs)
     validation = None
@@ -121,10 +122,11 @@ def _build(inp: BakeInput) -> _Scene:
     degenerate_faces = int(np.count_nonzero(~np.any(fn != 0.0, axis=1)))
     projector = None
     if high is None:
-        occluders = Occluders(data, local, fn, frame, settings)
+        occluders = Occluders(data, local, fn, frame, settings.occlusion)
     else:
         high_local = frame.to_local(high.positions)
-        occluders = Occluders(high, high_local, unit_or_zero(face_normals(high_local, high.faces)), frame, settings)
+        occluders = Occluders(high, high_local, unit_or_zero(face_normals(high_local, high.faces)), frame,
+                              settings.occlusion)
         projector = Projector(data, local, high, high_local, cage, frame, settings, inp.timings)
         if not settings.match_names and len(occluders.groups) == 1:
             # The projection's one group is every high face, the occluders' scene's own
@@ -147,7 +149,7 @@ def _trace_tiles(inp: BakeInput, scene: _Scene, surface: Surface | None, validat
         images = TileImages(settings.shape, settings, pickers[i])
         # A denoised map traces more rays at chart edges (denoise.edge_rays); an adaptive
         # bake places its rays by the measured variance instead.
-        bands = Bands(data, tile, settings, images, transform=projector.apply if projector is not None else None,
+        bands = Bands(data, tile, settings.sampling, images, transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
                       edges=settings.denoised and not settings.adaptive, timings=inp.timings)
         run = RayTile(scene.occluders, settings, surface, images, maps_from=(inp.high, data, scene.frame.scale),
@@ -206,7 +208,8 @@ def _report(inp: BakeInput, scene: _Scene, runs: list[RayTile], baked: list[Tile
         "mrays_per_s": round(rays_traced / trace_s / 1e6, 3) if trace_s > 0 else None,
     }, error=error, warnings=warnings, thread_seconds=thread_seconds)
     if settings.denoised:
-        report["denoise"] = denoise_summary([r.denoised for r in runs if r.denoised is not None], settings)
+        report["denoise"] = denoise_summary([r.denoised for r in runs if r.denoised is not None], settings.denoising,
+                                            settings.maps)
         plans = [r.edge_rays for r in runs if r.edge_rays is not None]
         if plans:
             report["denoise"]["rays_per_texel"] = plans[0] if len(plans) == 1 else {"tiles": plans}
@@ -239,7 +242,8 @@ def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: B
     out = {}
     maps = settings.maps
     if "normal" in maps or "object-normal" in maps:
-        out["normal_maps"] = {"source": normal_source(settings), "convention": settings.output_convention,
+        out["normal_maps"] = {"source": normal_source(settings.high_to_low, settings.normal_mapping),
+                              "convention": settings.output_convention,
                          "tangents": surface.source if surface is not None else None}
     if "height" in maps:
         values = np.concatenate([b.images["height"][b.mask] for b in baked]).astype(np.float64)
@@ -277,10 +281,11 @@ def denoise_tile(images: TileImages, mesh, tile, settings: BakeSettings) -> dict
     return figures
 
 
-def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
-    """The report's ``denoise``: the filter and the tiles' figures (``denoise_tile``) summed."""
+def denoise_summary(figures: list[dict], denoising: Denoising, maps: tuple[str, ...]) -> dict:
+    """The report's ``denoise``: the filter and the tiles' figures (``denoise_tile``) summed;
+    a note on the error map where ``maps`` (those asked for) hold it."""
     out: dict[str, Any]
-    if settings.denoiser == "oidn":
+    if denoising.filter == "oidn":
         from aobake.core.denoise import oidn_version
 
         out = {"filter": "Open Image Denoise RTLightmap (quality high)", "oidn": oidn_version()}
@@ -292,7 +297,7 @@ def denoise_summary(figures: list[dict], settings: BakeSettings) -> dict:
     out.update({"maps": figures[0]["maps"] if figures else [],
                 "gutter_texels_across_seams": sum(f["gutter_texels_across_seams"] for f in figures),
                 "gutter_texels_padded": sum(f["gutter_texels_padded"] for f in figures)})
-    if "error" in settings.maps:
+    if "error" in maps:
         out["error_map"] = ERROR_MAP_NOTE
     return out
 
@@ -375,14 +380,17 @@ class RayTile:
         self.maps_from = maps_from
         # A bake without surface maps keeps no stage for them (a throwaway dict: the trace
         # still counts the call, which returns at once).
-        self._maps_timings: dict[str, float] = timings if timings is not None and surface_maps.wanted(settings) else {}
+        self._maps_timings: dict[str, float] = (timings if timings is not None and surface_maps.wanted(settings.maps)
+                                                else {})
         #: Seconds of the thickness rays (traced: inside the trace's time; the thickness map's report).
         self.thickness_s = 0.0
         self.want_bent = "bent" in settings.maps
         #: The thickness rays' groups (``surface_maps.inside_scene`` of each), when asked for.
         self.inside = None
         if maps_from is not None and "thickness" in settings.maps:
-            self.inside = {p: (inside_scene(scene, settings, maps_from[2]), _unculled(occluders, p, tracer, settings))
+            distance = float(settings.thickness_distance)  # scene units (BakeSettings.with_model_distances)
+            self.inside = {p: (inside_scene(scene, distance, maps_from[2]),
+                               _unculled(occluders, p, tracer, settings.occlusion))
                            for p, (scene, tracer) in occluders.groups.items()}
         self.rays_traced = 0
         self.rays_known = 0
@@ -436,7 +444,7 @@ class RayTile:
         if self.maps_from is not None:
             with timed(self._maps_timings, "surface_maps"):
                 high, low, _ = self.maps_from
-                maps.update(texel_maps(texels, self.settings, self.surface, high, low))
+                maps.update(texel_maps(texels, self.settings.maps, self.settings.output, self.surface, high, low))
         if self.inside is not None:
             t = clock()
             inner = self._bake(texels, None, samples=self.settings.sample_count, want_bent=False, want_indirect=False,
@@ -563,10 +571,10 @@ class RayTile:
         }
 
 
-def _unculled(occluders: Occluders, part: int, tracer: Tracer, settings: BakeSettings) -> Tracer:
+def _unculled(occluders: Occluders, part: int, tracer: Tracer, rules: OcclusionRules) -> Tracer:
     """A tracer of group ``part`` that counts every hit: the group's own, unless it culls
-    back faces (``ignore_backfaces``), which every hit from inside would be."""
-    if not settings.ignore_backfaces:
+    back faces (``rules.ignore_backfaces``), which every hit from inside would be."""
+    if not rules.ignore_backfaces:
         return tracer
     scene = occluders.groups[part][0]
     return Tracer(scene.positions, scene.faces[np.flatnonzero(occluders.part_of_face == part)], None)

@@ -16,7 +16,7 @@ from aobake.formats.meshes import material_albedo
 from aobake.geometry import MeshData, rms
 from aobake.methods.rays.occluders import Occluders
 from aobake.methods.rays.pervertex import bake_vertices
-from aobake.settings import BakeSettings
+from aobake.settings import IndirectLight, Sampling
 
 
 @dataclass
@@ -81,26 +81,28 @@ MATERIAL_ALBEDO = "material"
 BOUNCE_PREPASS_SAMPLES = 64
 
 
-def prepare_bounce(mesh: MeshData, occluders: Occluders, settings: BakeSettings) -> dict:
-    """Per-vertex AO of the occluder mesh (``pervertex``), then ``RayScene.bounce``; returns
-    the report's figures of the pre-pass."""
+def prepare_bounce(mesh: MeshData, occluders: Occluders, light: IndirectLight, sampling: Sampling,
+                   threads: int) -> dict:
+    """Per-vertex AO of the occluder mesh (``pervertex``, with the bake's estimator and a seed
+    of its own from ``sampling``'s), then ``RayScene.bounce`` with ``light``'s reflectance;
+    returns the report's figures of the pre-pass."""
     scene, tracer = occluders.single
-    vb = bake_vertices(mesh, scene, tracer, samples=BOUNCE_PREPASS_SAMPLES, estimator=settings.estimator,
-                       seed=settings.seed ^ 0x5EED, threads=settings.thread_count)
+    vb = bake_vertices(mesh, scene, tracer, samples=BOUNCE_PREPASS_SAMPLES, estimator=sampling.estimator,
+                       seed=sampling.seed ^ 0x5EED, threads=threads)
     image = parts = None
-    if settings.albedo_map is not None:
+    if light.albedo_map is not None:
         if mesh.uv is None:
-            raise InputError(f"{settings.albedo_map}: --albedo-map needs UVs on {mesh.source or mesh.name}; "
+            raise InputError(f"{light.albedo_map}: --albedo-map needs UVs on {mesh.source or mesh.name}; "
                              "use --albedo instead")
-        if settings.albedo_map == MATERIAL_ALBEDO:
+        if light.albedo_map == MATERIAL_ALBEDO:
             if mesh.source is None:
                 raise InputError("--albedo-map material reads the mesh file's materials; bake from a file")
             parts = material_albedo(mesh.source)
         else:
-            image = read_albedo(settings.albedo_map)
-    scene.bounce = Bounce(vertex_ao=vb.ao.astype(np.float64), albedo=settings.albedo, albedo_image=image,
+            image = read_albedo(light.albedo_map)
+    scene.bounce = Bounce(vertex_ao=vb.ao.astype(np.float64), albedo=light.albedo, albedo_image=image,
                           uv=mesh.uv, part_albedo=parts, face_part=mesh.part)
-    return {"albedo": settings.albedo, "albedo_map": settings.albedo_map,
+    return {"albedo": light.albedo, "albedo_map": light.albedo_map,
             "prepass_samples_per_point": BOUNCE_PREPASS_SAMPLES, "prepass_surface_points": int(vb.sample_count),
             # The hits read this per-vertex AO; its own error is not in the indirect map's.
             "prepass_ao_rmse": rms(vb.error), "prepass_rays": int(vb.rays_traced)}

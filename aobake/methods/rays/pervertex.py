@@ -518,7 +518,7 @@ def bake_per_vertex(data: MeshData, settings: BakeSettings, timings: dict, t_sta
                     suffix: str) -> BakeResult:
     """``per_vertex``: AO and bent normals fitted to the vertices; no UVs, no texels."""
     with timed(timings, "build"):
-        occluders = Occluders.of_mesh(data, settings)
+        occluders = Occluders.of_mesh(data, settings.occlusion)
         scene, tracer = occluders.single
     vb = bake_vertices(data, scene, tracer, samples=settings.sample_count, estimator=settings.estimator,
                        replicates=settings.replicate_count, seed=settings.seed, threads=settings.thread_count,

@@ -35,35 +35,39 @@ from aobake.core.raster import TexelSet
 from aobake.geometry import MeshData, unit_or_zero
 from aobake.maps import FLAT_NORMAL
 from aobake.methods.rays.accumulate import RayScene
-from aobake.settings import BakeSettings
+from aobake.settings import HighToLow, NormalMapping, OutputFiles
 
 #: The maps this module computes.
 NORMAL_MAPS = ("normal", "object-normal")
 
 
-def wanted(settings: BakeSettings) -> tuple[str, ...]:
-    """The maps asked for that ``texel_maps`` computes (thickness is traced: ``inside_scene``)."""
-    return tuple(m for m in (*NORMAL_MAPS, "height") if m in settings.maps)
+def wanted(maps: tuple[str, ...]) -> tuple[str, ...]:
+    """The maps of ``maps`` (those asked for, ``BakeSettings.maps``) that ``texel_maps``
+    computes (thickness is traced: ``inside_scene``)."""
+    return tuple(m for m in (*NORMAL_MAPS, "height") if m in maps)
 
 
-def normal_source(settings: BakeSettings) -> str:
-    """What the normal maps hold, for the report."""
-    if settings.high is not None:
+def normal_source(projection: HighToLow, normal_mapping: NormalMapping) -> str:
+    """What the normal maps hold, for the report: the high mesh's normals, else the input
+    normal map's, else the flat normal."""
+    if projection.high is not None:
         return "high mesh: its vertex normals at each texel's projected point"
-    if settings.normal_map is not None:
+    if normal_mapping.normal_map is not None:
         return "normal_map resampled: the shading normal of each texel (detail map included), no high mesh"
     return "flat: no high mesh and no normal_map, so the mesh's own interpolated normal (0, 0, 1 in tangent space)"
 
 
-def texel_maps(texels: TexelSet, settings: BakeSettings, surface, high: MeshData | None, low: MeshData
-               ) -> dict[str, np.ndarray]:
-    """The ``wanted`` maps of a band's texels: name -> (k, 3) unit vectors or (k,) float64.
+def texel_maps(texels: TexelSet, maps: tuple[str, ...], output: OutputFiles, surface, high: MeshData | None,
+               low: MeshData) -> dict[str, np.ndarray]:
+    """The ``wanted`` maps of ``maps`` for a band's texels: name -> (k, 3) unit vectors or (k,)
+    float64.
 
     texels : as baked (on the high mesh when ``high``, their own low points in
-    ``frame_face``/``frame_bary``).  surface : the bake's ``shading.Surface`` (tangents and
-    the normal map), needed for ``normal`` and for a normal map.
+    ``frame_face``/``frame_bary``).  output : the tangent-space normal map's convention
+    (``OutputFiles.normal_convention``).  surface : the bake's ``shading.Surface`` (tangents
+    and the normal map), needed for ``normal`` and for a normal map.
     """
-    names = wanted(settings)
+    names = wanted(maps)
     out: dict[str, np.ndarray] = {}
     if not names or not texels.count:
         return {name: np.zeros((texels.count, 3) if name in NORMAL_MAPS else texels.count) for name in names}
@@ -85,11 +89,11 @@ def texel_maps(texels: TexelSet, settings: BakeSettings, surface, high: MeshData
         if "normal" in names:
             if high is not None:
                 out["normal"] = to_decoder_tangent_space(n, *surface.decoder_frames(own_face, own_bary),
-                                                         settings.output_convention, fallback=frames)
+                                                         output.normal_convention, fallback=frames)
             elif surface.base is not None:
                 # The inverse of the decode that tilted the rays (``normalmap.perturb``), so an
                 # input map in the mesh's own layout comes back as it was.
-                out["normal"] = to_tangent_space(n, *frames, settings.output_convention)
+                out["normal"] = to_tangent_space(n, *frames, output.normal_convention)
             else:
                 out["normal"] = np.broadcast_to(np.asarray(FLAT_NORMAL), n.shape).copy()
     if "height" in names:
@@ -97,13 +101,13 @@ def texel_maps(texels: TexelSet, settings: BakeSettings, surface, high: MeshData
     return out
 
 
-def inside_scene(scene: RayScene, settings: BakeSettings, scale: float) -> RayScene:
-    """The thickness map's rays: ``scene`` with its normals reversed, out to
-    ``thickness_distance`` (scene units; ``scale`` turns them into the local frame's), with
+def inside_scene(scene: RayScene, distance: float, scale: float) -> RayScene:
+    """The thickness map's rays: ``scene`` with its normals reversed, out to ``distance``
+    (``thickness_distance`` in scene units; ``scale`` turns them into the local frame's), with
     none of the AO's occlusion rules (falloff, ground, spread, back faces): every surface
     met inside counts."""
     return dataclasses.replace(scene, normals=-scene.normals, face_normals=-scene.face_normals,
-                               tmax=float(settings.thickness_distance) * scale, falloff="none",
+                               tmax=distance * scale, falloff="none",
                                cull_backfaces=False, ground=None, spread=1.0, bounce=None)
 
 
