@@ -66,12 +66,13 @@ def raster_tiles(mesh: MeshData, tiles: list[Tile], shape: tuple[int, int], samp
     fine = (f * shape[0], f * shape[1])
     out = []
     for tile in tiles:
+        offset = np.asarray(tile.offset, float)
         if tile.faces is None:
-            out.append(RasterTile(None, None, prepare(mesh.uv_layout, mesh.faces, fine), np.asarray(tile.offset, float)))
+            out.append(RasterTile(None, None, prepare(mesh.uv_layout, mesh.faces, fine), offset))
         else:
             # The tile's faces only, moved onto [0, 1)^2; texels map back to mesh faces.
-            out.append(RasterTile(tile.udim, tile.faces, prepare(mesh.uv_layout - tile.offset, mesh.faces[tile.faces], fine),
-                                  np.asarray(tile.offset, float)))
+            prepared = prepare(mesh.uv_layout - tile.offset, mesh.faces[tile.faces], fine)
+            out.append(RasterTile(tile.udim, tile.faces, prepared, offset))
     return out
 
 

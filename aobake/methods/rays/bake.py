@@ -149,7 +149,8 @@ def _trace_tiles(inp: BakeInput, scene: _Scene, surface: Surface | None, validat
         images = TileImages(settings.shape, settings, pickers[i])
         # A denoised map traces more rays at chart edges (denoise.edge_rays); an adaptive
         # bake places its rays by the measured variance instead.
-        bands = Bands(data, tile, settings.sampling, images, transform=projector.apply if projector is not None else None,
+        bands = Bands(data, tile, settings.sampling, images,
+                      transform=projector.apply if projector is not None else None,
                       progress=tile_progress(inp.progress, i, len(inp.tiles)), passes=2 if settings.adaptive else 1,
                       edges=settings.denoised and not settings.adaptive, timings=inp.timings)
         run = RayTile(scene.occluders, settings, surface, images, maps_from=(inp.high, data, scene.frame.scale),
@@ -244,7 +245,7 @@ def surface_map_report(baked: list[TileBake], runs: list["RayTile"], settings: B
     if "normal" in maps or "object-normal" in maps:
         out["normal_maps"] = {"source": normal_source(settings.high_to_low, settings.normal_mapping),
                               "convention": settings.output_convention,
-                         "tangents": surface.source if surface is not None else None}
+                              "tangents": surface.source if surface is not None else None}
     if "height" in maps:
         values = np.concatenate([b.images["height"][b.mask] for b in baked]).astype(np.float64)
         lo, hi = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
