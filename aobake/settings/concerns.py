@@ -4,9 +4,9 @@ high-to-low), each with the settings a stage of that concern reads and, in ``of`
 of the combinations that concern needs or excludes.
 
 Each record holds its settings as a stage uses them, the defaults left to other settings
-decided (``concerns.Sampling.samples`` is ``BakeSettings.sample_count``). ``BakeSettings``
-builds every record once when it is made, in ``GROUPS`` order (which error a settings object
-with several gets), and hands each out as a read-only property (``BakeSettings.sampling``).
+decided (``concerns.Sampling.samples`` is ``sample_count``). ``BakeSettings`` builds every
+record once when it is made, in ``GROUPS`` order (which error a settings object with several
+gets), and hands each out as a read-only property (``BakeSettings.sampling``).
 """
 
 from __future__ import annotations
