@@ -86,7 +86,7 @@ def bake_rays(inp: BakeInput) -> BakeResult:
         with timed(timings, "validate"):
             # The rays each texel got (an adaptive bake's mean, rays known without tracing counted).
             spent = sum(r.rays_traced + r.rays_known for r in runs)
-            validation = validate_tiles(baked, [r.images.picker for r in runs], scene.occluders, surface, settings,
+            validation = validate_tiles(baked, [r.tile_images.picker for r in runs], scene.occluders, surface, settings,
                                         kind="denoised", samples=spent / max(sum(b.texel_count for b in baked), 1),
                                         bake_rays=spent)
     timings["total"] = time.perf_counter() - inp.t_start
@@ -158,8 +158,8 @@ def _trace_tiles(inp: BakeInput, scene: _Scene, surface: Surface | None, validat
         run.bake(bands)
         # The error estimate's convergence rate is measured on the whole image: each UDIM
         # tile's errors are those of a bake of that tile alone.
-        run.calibration = calibrate(run.images, settings.estimator)
-        run.images.set_error({prefix: run.calibration[prefix + "factor"] for prefix in ESTIMATES})
+        run.calibration = calibrate(images, settings.estimator)
+        images.set_error({prefix: run.calibration[prefix + "factor"] for prefix in ESTIMATES})
         runs.append(run)
     return runs
 
@@ -172,8 +172,8 @@ def _finish_tiles(inp: BakeInput, runs: list[RayTile]) -> tuple[list[TileBake], 
         if inp.settings.denoised:
             inp.progress("denoise", 0, 0)
             with timed(inp.timings, "denoise"):
-                run.denoised = denoise_tile(run.images, inp.mesh, tile, inp.settings)
-        baked.append(run.images.finish(tile.udim, inp.timings, run.adaptive_summary()))
+                run.denoised = denoise_tile(run.tile_images, inp.mesh, tile, inp.settings)
+        baked.append(run.tile_images.finish(tile.udim, inp.timings, run.adaptive_summary()))
     kept = kept_tiles(baked)
     return kept, [r for b, r in zip(baked, runs) if any(b is k for k in kept)]
 
@@ -366,6 +366,14 @@ def calibrate(images: TileImages, estimator: str) -> dict:
     return out
 
 
+def _spread_pair(prefix: str, spread: np.ndarray | None, coarse: np.ndarray | None) -> dict[str, np.ndarray]:
+    """One estimate's two entries of ``TexelValues.spreads``; the ray kernels fill both
+    (``TexelBake``'s None is for results that carry no spread)."""
+    if spread is None or coarse is None:
+        raise ValueError(f"the rays gave no {prefix}spread")
+    return {prefix + "spread": spread, prefix + "coarse": coarse}
+
+
 class RayTile:
     """Trace one tile's texels, band by band, into its ``TileImages``; counts rays.
 
@@ -375,8 +383,8 @@ class RayTile:
     of the trace's, inside which they run), or None.
     """
 
-    def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None, images: TileImages,
-                 maps_from: tuple | None = None, timings: dict[str, float] | None = None):
+    def __init__(self, occluders: Occluders, settings: BakeSettings, surface: Surface | None,
+                 images: TileImages | None, maps_from: tuple | None = None, timings: dict[str, float] | None = None):
         self.occluders, self.settings, self.surface, self.images = occluders, settings, surface, images
         self.maps_from = maps_from
         # A bake without surface maps keeps no stage for them (a throwaway dict: the trace
@@ -404,14 +412,21 @@ class RayTile:
         #: Rays per texel inside the charts and at their edges, when they differ (denoising).
         self.edge_rays: dict | None = None
 
+    @property
+    def tile_images(self) -> TileImages:
+        """``images``: every pass but the validation sample's (which calls ``_bake`` alone) has them."""
+        if self.images is None:
+            raise ValueError("RayTile: the validation sample's tracer keeps no images to bake into")
+        return self.images
+
     def bake(self, bands: Bands) -> None:
         """Run the pass(es): the spreads go into ``images``, the errors follow once the whole
         map is baked (``calibrate``)."""
-        s = self.settings
+        s, images = self.settings, self.tile_images
         if not needs_ao_rays(s.maps):
             # No map asked for comes from the AO's rays (normal, height, thickness only).
             for texels, report in bands(0):
-                self.images.store(texels, self._values(texels, None))
+                images.store(texels, self._values(texels, None))
                 if report is not None:
                     report(texels.count, texels.count)
         elif not s.adaptive:
@@ -423,25 +438,26 @@ class RayTile:
             for texels, report in bands(0):
                 samples = np.where(bands.on_edge(texels), edge, interior) if bands.edges else s.sample_count
                 result = self._bake(texels, report, samples=samples, want_bent=self.want_bent)
-                self.images.store(texels, self._values(texels, result))
+                images.store(texels, self._values(texels, result))
         else:
             self._bake_adaptive(bands)
-        self.overlapped = self.images.overlapped
-        self.missed_count = int(self.images.missed.sum())
+        self.overlapped = images.overlapped
+        self.missed_count = int(images.missed.sum())
 
     def _values(self, texels: TexelSet, result: TexelBake | None) -> TexelValues:
         """The band's values of every map asked for: the AO rays' (``result``, None when no
         map needs them; bent normals already in the output space: the chunk hook rewrote
         them), the surface's and the thickness rays'."""
-        maps, spreads = {}, {}
+        maps: dict[str, np.ndarray] = {}
+        spreads: dict[str, np.ndarray] = {}
         if result is not None:
             maps["ao"] = result.ao
-            spreads = {"spread": result.spread, "coarse": result.coarse}
+            spreads = _spread_pair("", result.spread, result.coarse)
         if result is not None and result.bent is not None:
             maps["bent"] = result.bent
         if result is not None and result.indirect is not None:
             maps["indirect"] = result.indirect
-            spreads.update(indirect_spread=result.indirect_spread, indirect_coarse=result.indirect_coarse)
+            spreads.update(_spread_pair("indirect_", result.indirect_spread, result.indirect_coarse))
         if self.maps_from is not None:
             with timed(self._maps_timings, "surface_maps"):
                 high, low, _ = self.maps_from
@@ -452,7 +468,7 @@ class RayTile:
                                groups=self.inside, shade=False)
             self.thickness_s += clock() - t
             maps["thickness"] = inner.ao
-            spreads.update(thickness_spread=inner.spread, thickness_coarse=inner.coarse)
+            spreads.update(_spread_pair("thickness_", inner.spread, inner.coarse))
         return TexelValues(maps, spreads)
 
     def _bake(self, texels: TexelSet, report, groups=None, **kw) -> TexelBake:
@@ -510,7 +526,7 @@ class RayTile:
 
     def _bake_adaptive(self, bands: Bands) -> None:
         """Pilot everywhere, plan from the whole pilot, then the fresh pass (adaptive.py)."""
-        s, images = self.settings, self.images
+        s, images = self.settings, self.tile_images
         h, w = images.shape
         net = s.estimator == "net"
         pilot_rays = ad.PILOT_REPLICATES * ad.PILOT_POINTS
@@ -531,6 +547,8 @@ class RayTile:
         replicates = ad.PILOT_REPLICATES if net else max(2, s.replicates)
         per_texel = s.target_error is not None
         target = s.target_error if per_texel else s.target_rmse
+        if target is None:  # s.adaptive: BakeSettings sets one of the two
+            raise ValueError("an adaptive bake without a target error or target RMSE")
         variance = ad.pilot_variance_image(pilot_ao, pilot_se, mask, conservative=per_texel)
         planner = ad.plan if per_texel else ad.plan_rmse
         fresh_rays = np.zeros((h, w), np.int64)
@@ -547,7 +565,7 @@ class RayTile:
         """The adaptive plan's figures, once the errors are set (None without a target)."""
         if self._plan is None:
             return None
-        s, images, p = self.settings, self.images, self._plan
+        s, images, p = self.settings, self.tile_images, self._plan
         mask = images.mask
         k = images.texel_count
         se = images.error[mask].astype(np.float64)
@@ -585,7 +603,7 @@ def _merged(parts: list[tuple[np.ndarray, TexelBake]], k: int) -> TexelBake:
     """One ``TexelBake`` of k texels from the groups' (texel indices, result) parts: every
     per-texel array of the results, put back in texel order; the counts summed."""
     first = parts[0][1] if parts else TexelBake(np.zeros(0, np.float32), np.zeros(0, np.float32), None)
-    out = {}
+    out: dict[str, Any] = {}
     for f in dataclasses.fields(TexelBake):
         v = getattr(first, f.name)
         if isinstance(v, np.ndarray):
