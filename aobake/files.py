@@ -267,6 +267,12 @@ class _OutputSet:
                 raise OutputError(f"{path}: cannot be renamed into place ({reason}); the set's other files "
                                   "were written: fix that path and bake again") from exc
             raise OutputError(cannot_write(path, reason, exc.errno in _NO_SPACE)) from exc
+        except BaseException:
+            # An interrupt before the journal (waiting for the folder's lock, say): nothing was
+            # replaced, so the set's temporary files go. After it they are renamed already.
+            if not started:
+                self.discard()
+            raise
 
 
 def _write_journal(journal: Path, renames: list[tuple[Path, Path]]) -> None:

@@ -317,3 +317,28 @@ def test_concurrent_saves_from_processes_leave_one_whole_set(tmp_path):
         assert p.returncode == 0, err
     assert sorted(p.name for p in out.iterdir()) == SET
     assert len(seeds(out)) == 1
+
+
+def test_interrupt_while_waiting_to_commit_leaves_no_temporary_file(tmp_path, monkeypatch):
+    """SIGINT can land after the set's files are written but before its journal: while the
+    commit waits for the folder's lock or completes an earlier set (``files._recover``). The
+    old files stay and the new set's temporary files go (seen in the batch interrupt test)."""
+    from aobake import files
+
+    (tmp_path / "a.txt").write_text("old a")
+    calls = []
+
+    def recover(home):
+        calls.append(home)
+        if len(calls) == 2:  # the first is output_set's own, on entering the block
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(files, "_recover", recover)
+    with pytest.raises(KeyboardInterrupt):
+        with files.output_set(tmp_path):
+            for name in ("a.txt", "b.txt"):
+                with files.atomic_path(tmp_path / name) as tmp:
+                    Path(tmp).write_text("new")
+    assert len(calls) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+    assert (tmp_path / "a.txt").read_text() == "old a"
