@@ -602,7 +602,9 @@ def _unculled(occluders: Occluders, part: int, tracer: Tracer, rules: OcclusionR
 def _merged(parts: list[tuple[np.ndarray, TexelBake]], k: int) -> TexelBake:
     """One ``TexelBake`` of k texels from the groups' (texel indices, result) parts: every
     per-texel array of the results, put back in texel order; the counts summed."""
-    first = parts[0][1] if parts else TexelBake(np.zeros(0, np.float32), np.zeros(0, np.float32), None)
+    # No texels (no group holds one): empty arrays, the spreads included (``_spread_pair``).
+    first = parts[0][1] if parts else TexelBake(np.zeros(0, np.float32), np.zeros(0, np.float32), None,
+                                                np.zeros(0), np.zeros(0))
     out: dict[str, Any] = {}
     for f in dataclasses.fields(TexelBake):
         v = getattr(first, f.name)
