@@ -59,6 +59,13 @@ def check() -> None:
 
 def _handler(signum, frame):
     _caught.append(signum)
+    # Raised inside importlib's own code (a module lock's weakref callback, between a
+    # module's creation and its entry in sys.modules) the exception is printed as
+    # "Exception ignored" with a traceback and lost, or leaves a module half made. There the
+    # signal is only remembered: ``check()`` raises it at the next chunk or stage, and the
+    # bake command checks once more before it writes anything.
+    if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
+        return
     _raise(signum)
 
 

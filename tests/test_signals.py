@@ -71,3 +71,20 @@ def test_restore_puts_back_the_previous_handlers():
     restore()
     assert {s: signal.getsignal(s) for s in before} == before and signals.caught() is None
     assert sorted(run_chunks(lambda i: i, [(1,), (2,)], threads=2)) == [1, 2]
+
+
+def test_a_signal_inside_importlib_is_remembered_not_raised(installed):
+    """In importlib's own frames (a module lock's weakref callback) a raised signal would be
+    printed as "Exception ignored ... Traceback" and lost (seen once in the CLI's interrupt
+    test during the load's imports): there the handler only remembers it, for ``check()``."""
+    from types import SimpleNamespace
+
+    handler = signal.getsignal(signal.SIGINT)
+    inside = SimpleNamespace(f_code=SimpleNamespace(co_filename="<frozen importlib._bootstrap>"))
+    handler(signal.SIGINT, inside)
+    assert signals.caught() == signal.SIGINT
+    with pytest.raises(signals.Interrupted):
+        signals.check()
+    outside = SimpleNamespace(f_code=SimpleNamespace(co_filename=__file__))
+    with pytest.raises(signals.Terminated):
+        handler(signal.SIGTERM, outside)
