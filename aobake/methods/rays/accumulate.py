@@ -690,6 +690,21 @@ def _point_steps(packets, pos_face, pos_bary, geometry, steps):
             steps[q] = PROBE_START * steps[q] + 0.5 * min(t, reach[q])
 
 
+@njit_inline
+def _add_known(open_rep, open_dir, occ_dir, k, col, known, dx, dy, dz, want_bent):
+    """Add a ray whose answer is known without tracing (``known``: its occluded weight, 1 for
+    blocked, 0 for open) to texel k's sums of run ``col``, as ``_accumulate`` adds a traced one."""
+    opened = 1.0 - known
+    open_rep[k, col] += opened
+    if want_bent:
+        open_dir[k, 0] += opened * dx
+        open_dir[k, 1] += opened * dy
+        open_dir[k, 2] += opened * dz
+        occ_dir[k, 0] += known * dx
+        occ_dir[k, 1] += known * dy
+        occ_dir[k, 2] += known * dz
+
+
 # Per-point quantities _generate keeps while it draws a texel's rays (columns of ``point``).
 _PX, _PY, _PZ, _GX, _GY, _GZ, _SX, _SY, _SZ, _OX, _OY, _OZ, _TX, _TY, _TZ, _BX, _BY, _BZ, _OPEN, _HEIGHT = range(20)
 
@@ -811,16 +826,8 @@ def _generate(texels, geometry, sampling, rules, rays, sums):
                         dx, dy, dz = ddx[i], ddy[i], ddz[i]
                         below = dx * gx + dy * gy + dz * gz <= 0.0
                         if below or all_open:
-                            known = 1.0 if below else 0.0
-                            opened = 1.0 - known
-                            open_rep[k, col] += opened
-                            if want_bent:
-                                open_dir[k, 0] += opened * dx
-                                open_dir[k, 1] += opened * dy
-                                open_dir[k, 2] += opened * dz
-                                occ_dir[k, 0] += known * dx
-                                occ_dir[k, 1] += known * dy
-                                occ_dir[k, 2] += known * dz
+                            _add_known(open_rep, open_dir, occ_dir, k, col, 1.0 if below else 0.0, dx, dy, dz,
+                                       want_bent)
                         else:
                             origins[w, 0], origins[w, 1], origins[w, 2] = ox, oy, oz
                             dirs[w, 0], dirs[w, 1], dirs[w, 2] = dx, dy, dz
@@ -867,15 +874,7 @@ def _generate(texels, geometry, sampling, rules, rays, sums):
                 # The run of the set this point falls in: p with (p * count) // parts <= i.
                 col = r * parts + p
                 if known >= 0.0:
-                    opened = 1.0 - known
-                    open_rep[k, col] += opened
-                    if want_bent:
-                        open_dir[k, 0] += opened * dx
-                        open_dir[k, 1] += opened * dy
-                        open_dir[k, 2] += opened * dz
-                        occ_dir[k, 0] += known * dx
-                        occ_dir[k, 1] += known * dy
-                        occ_dir[k, 2] += known * dz
+                    _add_known(open_rep, open_dir, occ_dir, k, col, known, dx, dy, dz, want_bent)
                 else:
                     origins[w, 0], origins[w, 1], origins[w, 2] = point[j, _OX], point[j, _OY], point[j, _OZ]
                     dirs[w, 0], dirs[w, 1], dirs[w, 2] = dx, dy, dz
